@@ -1,0 +1,93 @@
+"""IDM parameters and the sources that assign them to background agents.
+
+A source maps (scenario, agent ids) to one :class:`IDMParams` per agent. Source names on the command line:
+
+* ``default``: nuPlan's reactive-agent values (v0 = lane limit, s0 1.0 m, T 1.5 s, a 1.0 m/s^2, b 2.0 m/s^2);
+* ``truth``: the ground truth a synthetic log keeps in ``metadata["truth"]["agents"]``;
+* explicit values, ``v0=8,s0=2,T=1.2,a=1.5,b=2.5``: any subset, the rest from ``default``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+from cosim.errors import CosimError
+from cosim.scenario.model import Scenario
+
+#: Plausible ranges; values outside are rejected as absurd rather than silently simulated.
+LIMITS = {"v0": (0.5, 70.0), "s0": (0.0, 20.0), "T": (0.0, 10.0), "a": (0.05, 10.0), "b": (0.05, 15.0)}
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """Intelligent Driver Model parameters. v0 None means "the lane's speed limit" (nuPlan's default)."""
+
+    v0: float | None = None
+    s0: float = 1.0
+    T: float = 1.5
+    a: float = 1.0
+    b: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in LIMITS.items():
+            value = getattr(self, name)
+            if value is None and name == "v0":
+                continue
+            if not isinstance(value, int | float) or not math.isfinite(value) or not lo <= value <= hi:
+                raise CosimError(f"IDM parameter {name}={value!r} is outside the plausible range [{lo}, {hi}]")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(doc: dict) -> IDMParams:
+        try:
+            return IDMParams(**{k: (None if doc[k] is None else float(doc[k])) if k == "v0" else float(doc[k])
+                                for k in ("v0", "s0", "T", "a", "b")})
+        except (KeyError, TypeError, ValueError) as err:
+            raise CosimError(f"bad IDM parameter record {doc!r}: {err}") from None
+
+
+DEFAULT = IDMParams()
+
+
+@dataclass(frozen=True)
+class ParamSource:
+    """A named way of choosing per-agent IDM parameters; build one with :func:`parse_source`."""
+
+    name: str
+    explicit: IDMParams | None = None
+
+    def params_for(self, scenario: Scenario, agent_ids) -> dict[str, IDMParams]:
+        if self.name == "default":
+            return {agent_id: DEFAULT for agent_id in agent_ids}
+        if self.name == "explicit":
+            return {agent_id: self.explicit for agent_id in agent_ids}
+        truth = scenario.metadata.get("truth", {}).get("agents")
+        if truth is None:
+            raise CosimError("--params truth needs ground-truth parameters (synthetic logs only)", scenario.id)
+        missing = [a for a in agent_ids if a not in truth]
+        if missing:
+            raise CosimError(f"no ground-truth parameters for agent {missing[0]!r}", scenario.id)
+        return {agent_id: IDMParams.from_dict(truth[agent_id]) for agent_id in agent_ids}
+
+
+def parse_source(text: str) -> ParamSource:
+    """``default`` | ``truth`` | ``k=v,...`` with k in v0, s0, T, a, b."""
+    text = text.strip()
+    if text in ("default", "truth"):
+        return ParamSource(text)
+    if "=" not in text:
+        raise CosimError(f"unknown parameter source {text!r} (expected default, truth or v0=..,s0=..,T=..,a=..,b=..)")
+    values: dict[str, float] = {}
+    for item in text.split(","):
+        key, _, raw = item.partition("=")
+        key = key.strip()
+        if key not in LIMITS:
+            raise CosimError(f"unknown IDM parameter {key!r} in {text!r} (expected v0, s0, T, a, b)")
+        try:
+            values[key] = float(raw)
+        except ValueError:
+            raise CosimError(f"IDM parameter {key} is not a number: {raw!r}") from None
+    return ParamSource("explicit", replace(DEFAULT, **values))

@@ -1,0 +1,108 @@
+"""The ``cosim`` command."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from cosim.errors import CosimError
+
+DEMO_CONFIGS = (("log", "default"), ("idm", "truth"), ("idm", "default"))
+
+
+def _shipped_scenarios() -> Path:
+    return Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-cities"
+
+
+def _add_run(sub) -> None:
+    from cosim.planning import PLANNERS
+
+    p = sub.add_parser("run", help="run scenarios closed-loop in SUMO",
+                       description="Run scenarios closed-loop in SUMO and write DIR/<scenario_id>/result.json, "
+                                   "the history and the SUMO bundle beside it, and DIR/summary.json.")
+    p.add_argument("scenarios", nargs="+", metavar="SCENARIO",
+                   help="a scenario folder, or a folder searched recursively for scenarios")
+    p.add_argument("--planner", default="log-replay", help=f"ego planner (available: {', '.join(PLANNERS)})")
+    p.add_argument("--agents", default="log", choices=("log", "idm"),
+                   help="log: non-reactive replay; idm: SUMO's IDM along each agent's logged route")
+    p.add_argument("--params", default="default",
+                   help="IDM parameter source: default | truth | v0=..,s0=..,T=..,a=..,b=.. (default: default)")
+    p.add_argument("--seed", type=int, default=0, help="SUMO random seed (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="processes, one libsumo simulation each (default 1)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="the main job: the shipped synthetic cities under three agent set-ups",
+                       description="Run the shipped synthetic-city logs with the log-replay ego under --agents log, "
+                                   "--agents idm --params truth and --agents idm --params default, and print a "
+                                   "per-city table of validity and realism.")
+    p.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default 2)")
+    p.add_argument("--scenarios", type=Path, default=None, help="scenario folder (default: the shipped set)")
+
+
+def _cmd_run(args) -> int:
+    from cosim.experiment.runner import RunConfig, run_many
+    from cosim.scenario import find_scenarios, load
+
+    config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed)
+    config.check()
+    if args.workers < 1:
+        raise CosimError(f"--workers must be at least 1, got {args.workers}")
+    folders = find_scenarios(args.scenarios)
+    ids = {}
+    for folder in folders:  # validate everything before writing anything
+        scenario = load(folder)
+        if scenario.id in ids:
+            raise CosimError(f"scenario id {scenario.id!r} also in {ids[scenario.id]}", folder)
+        ids[scenario.id] = folder
+    _, summary = run_many(folders, config, args.out, workers=args.workers, progress=not args.quiet)
+    overall = summary["overall"]
+    print(f"{overall['n']} scenarios -> {args.out}  ADE {overall['ade_m']} m  FDE {overall['fde_m']} m  "
+          f"collisions {overall['collisions']}  teleports {overall['teleports']}")
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from cosim.experiment.report import demo_table
+    from cosim.experiment.runner import RunConfig, run_many
+    from cosim.scenario import find_scenarios
+
+    folders = find_scenarios([args.scenarios or _shipped_scenarios()])
+    with tempfile.TemporaryDirectory(prefix="cosim-demo-") as tmp:
+        root = args.out or Path(tmp)
+        summaries = {}
+        for agents, params in DEMO_CONFIGS:
+            config = RunConfig(agents=agents, params=params)
+            _, summaries[(agents, params)] = run_many(folders, config, root / f"{agents}-{params}",
+                                                      workers=args.workers)
+        print(demo_table(summaries))
+        if args.out:
+            print(f"\nruns kept in {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cosim", description="SUMO-backed co-simulation testbed for closed-loop "
+                                                               "motion planning with adaptive world models.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
+    _add_demo(sub)
+    args = parser.parse_args(argv)
+    try:
+        return {"run": _cmd_run, "demo": _cmd_demo}[args.command](args)
+    except CosimError as err:
+        print(f"cosim: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cosim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,27 @@
+"""Tables of run summaries (Markdown)."""
+
+from __future__ import annotations
+
+
+def _fmt(value, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def demo_table(summaries: dict[tuple[str, str], dict]) -> str:
+    """One row per city and agent set-up: validity counts and realism (ADE/FDE of simulated agents, metres)."""
+    head = ("| city | agents | params | n | ADE m | FDE m | collisions | teleports | insertion fail. | "
+            "emerg. brakes | unmatched | max place. err m | sim ms/step |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    cities = sorted({c for s in summaries.values() for c in s["cities"]})
+    for city in [*cities, "overall"]:
+        for (agents, params), summary in summaries.items():
+            b = summary["overall"] if city == "overall" else summary["cities"].get(city)
+            if b is None:
+                continue
+            lines.append(f"| {city} | {agents} | {params} | {b['n']} | {_fmt(b['ade_m'])} | {_fmt(b['fde_m'])} | "
+                         f"{b['collisions']} | {b['teleports']} | {b['insertion_failures']} | "
+                         f"{b['emergency_brakes']} | {b['unmatched_agents']} | {_fmt(b['max_placement_error_m'], 4)} |"
+                         f" {_fmt(b['sim_ms_per_step'])} |")
+    return "\n".join(lines)

@@ -1,0 +1,329 @@
+"""Logged paths to SUMO routes: map matching, departure states and the route file.
+
+Map matching is a Viterbi search over the lanes near a track: the emission cost of a lane at a step is the distance
+to its centerline plus a heading penalty, the transition cost is zero for staying, small for moving to a successor or
+a lateral neighbour, and large otherwise. The matched lane sequence, with gaps bridged by the shortest path through
+the lane graph, becomes the SUMO edge list.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from cosim.agents.params import IDMParams
+from cosim.scenario.model import LaneGraph, Scenario, Tracks
+from cosim.sumo.network import SumoNetwork
+
+HEADING_WEIGHT_M_PER_RAD = 3.0
+MAX_MATCH_DISTANCE_M = 4.0
+ROUTE_EXTENSION_M = 150.0
+_STAY, _NEXT, _SIDE, _FAR = 0.0, 0.5, 1.5, 25.0
+
+
+@dataclass(frozen=True)
+class LaneIndex:
+    """All lane segments of a lane graph as flat arrays (S segments) for vectorised projection."""
+
+    lane_ids: tuple[str, ...]
+    seg_lane: np.ndarray  # (S,) int index into lane_ids
+    seg_start: np.ndarray  # (S, 2)
+    seg_vec: np.ndarray  # (S, 2)
+    seg_s0: np.ndarray  # (S,) arc length of the segment start within its lane
+    seg_heading: np.ndarray  # (S,)
+    transition: np.ndarray  # (L, L) Viterbi transition cost
+
+    @staticmethod
+    def build(graph: LaneGraph) -> LaneIndex:
+        lanes = graph.lanes
+        ids = tuple(lane.id for lane in lanes)
+        pos = {lane_id: i for i, lane_id in enumerate(ids)}
+        starts, vecs, s0s, owner = [], [], [], []
+        for i, lane in enumerate(lanes):
+            pts = lane.centerline
+            vec = np.diff(pts, axis=0)
+            seg_len = np.linalg.norm(vec, axis=1)
+            starts.append(pts[:-1])
+            vecs.append(vec)
+            s0s.append(np.concatenate([[0.0], np.cumsum(seg_len)[:-1]]))
+            owner.append(np.full(len(vec), i))
+        n = len(lanes)
+        trans = np.full((n, n), _FAR)
+        np.fill_diagonal(trans, _STAY)
+        for i, lane in enumerate(lanes):
+            for succ in lane.successors:
+                trans[i, pos[succ]] = _NEXT
+                for succ2 in graph.by_id[succ].successors:  # a connector may be crossed within one step
+                    trans[i, pos[succ2]] = min(trans[i, pos[succ2]], 2 * _NEXT)
+            for side in (lane.left, lane.right):
+                if side is not None:
+                    trans[i, pos[side]] = _SIDE
+        vec = np.concatenate(vecs)
+        return LaneIndex(ids, np.concatenate(owner), np.concatenate(starts), vec, np.concatenate(s0s),
+                         np.arctan2(vec[:, 1], vec[:, 0]), trans)
+
+    def project(self, xy: np.ndarray, yaw: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per point and lane: (K, L) cost, (K, L) distance, (K, L) arc position of the nearest centerline point."""
+        rel = xy[:, None, :] - self.seg_start[None]
+        sq = np.maximum((self.seg_vec ** 2).sum(axis=1), 1e-12)
+        t = np.clip((rel * self.seg_vec[None]).sum(axis=2) / sq, 0.0, 1.0)
+        foot = self.seg_start[None] + t[..., None] * self.seg_vec[None]
+        dist = np.linalg.norm(xy[:, None, :] - foot, axis=2)
+        cost = dist.copy()
+        if yaw is not None:
+            dh = np.abs((yaw[:, None] - self.seg_heading[None] + np.pi) % (2 * np.pi) - np.pi)
+            cost += HEADING_WEIGHT_M_PER_RAD * dh
+        arc = self.seg_s0[None] + t * np.sqrt(sq)[None]
+        # segments are stored lane by lane, so per-lane minima are reductions over contiguous column blocks
+        first = np.flatnonzero(np.r_[True, self.seg_lane[1:] != self.seg_lane[:-1]])
+        best_cost = np.minimum.reduceat(cost, first, axis=1)
+        at_min = cost == best_cost[:, self.seg_lane]
+        best_dist = np.minimum.reduceat(np.where(at_min, dist, np.inf), first, axis=1)
+        best_arc = np.minimum.reduceat(np.where(at_min, arc, np.inf), first, axis=1)
+        return best_cost, best_dist, best_arc
+
+
+@dataclass(frozen=True)
+class LaneMatch:
+    """Matched lane per valid step of one track (K steps): lane index, arc position, distance to the centerline."""
+
+    steps: np.ndarray  # (K,) step indices
+    lane: np.ndarray  # (K,) index into LaneIndex.lane_ids
+    arc: np.ndarray  # (K,)
+    dist: np.ndarray  # (K,)
+
+
+def match_track(index: LaneIndex, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, valid: np.ndarray) -> LaneMatch | None:
+    """Viterbi lane matching of one track; None when most valid points are far from every lane."""
+    steps = np.flatnonzero(valid)
+    if len(steps) == 0:
+        return None
+    xy = np.column_stack([x[steps], y[steps]])
+    cost, dist, arc = index.project(xy, yaw[steps])
+    if np.mean(dist.min(axis=1) > MAX_MATCH_DISTANCE_M) > 0.5:
+        return None
+    acc = cost[0].copy()
+    back = np.zeros(cost.shape, dtype=np.int64)
+    for k in range(1, len(steps)):
+        total = acc[:, None] + index.transition
+        back[k] = np.argmin(total, axis=0)
+        acc = total[back[k], np.arange(total.shape[1])] + cost[k]
+    path = np.zeros(len(steps), dtype=np.int64)
+    path[-1] = int(np.argmin(acc))
+    for k in range(len(steps) - 1, 0, -1):
+        path[k - 1] = back[k, path[k]]
+    rows = np.arange(len(steps))
+    return LaneMatch(steps, path, arc[rows, path], dist[rows, path])
+
+
+def _shortest_lane_path(graph: LaneGraph, start: str, goal: str, limit: int = 12) -> list[str] | None:
+    """BFS over successors and lateral neighbours; the path excludes ``start`` and includes ``goal``."""
+    prev: dict[str, str | None] = {start: None}
+    queue = deque([start])
+    while queue:
+        cur = queue.popleft()
+        if cur == goal:
+            path = []
+            while cur != start:
+                path.append(cur)
+                cur = prev[cur]
+            return path[::-1]
+        lane = graph.by_id[cur]
+        for nxt in (*lane.successors, lane.left, lane.right):
+            if nxt is not None and nxt not in prev:
+                prev[nxt] = cur
+                queue.append(nxt)
+        if len(prev) > limit * 50:
+            break
+    return None
+
+
+def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch) -> list[str] | None:
+    """Distinct matched lanes in driving order, gaps bridged through the lane graph; None if they cannot be."""
+    raw = [index.lane_ids[i] for i in match.lane]
+    seq = [raw[0]]
+    for lane_id in raw[1:]:
+        if lane_id == seq[-1]:
+            continue
+        bridge = _shortest_lane_path(graph, seq[-1], lane_id)
+        if bridge is None:
+            return None
+        seq.extend(bridge)
+    return seq
+
+
+# --------------------------------------------------------------------------------------------------- routes
+@dataclass(frozen=True)
+class VehiclePlan:
+    """How one vehicle enters SUMO: route edges, departure step and state (SUMO's front-bumper lane position)."""
+
+    id: str
+    edges: tuple[str, ...]
+    depart_step: int
+    depart_lane: int
+    depart_pos: float
+    depart_speed: float
+    length: float
+    width: float
+    kind: str  # "ego", "vehicle", "pedestrian", "bicycle", "static"
+
+
+def _sumo_edges(network: SumoNetwork, graph: LaneGraph, lanes: list[str]) -> list[str]:
+    """SUMO edges of a source lane sequence; a sequence starting on a connector starts at its predecessor."""
+    by_id = graph.by_id
+    if by_id[lanes[0]].is_connector and by_id[lanes[0]].predecessors:
+        lanes = [by_id[lanes[0]].predecessors[0], *lanes]
+    edges: list[str] = []
+    for lane_id in lanes:
+        if by_id[lane_id].is_connector:
+            continue
+        edge = SumoNetwork.edge_of(network.source_to_sumo[lane_id][0])
+        if not edges or edges[-1] != edge:
+            edges.append(edge)
+    return edges
+
+
+def extend_route(network: SumoNetwork, edges: list[str], min_extra_m: float = ROUTE_EXTENSION_M) -> list[str]:
+    """Continue a route past the logged path, straight on where possible (as nuPlan's IDM agents do).
+
+    A log ends wherever the recording stopped; a vehicle whose SUMO route ended there would drive to the end of that
+    edge and vanish, blind to the signal or queue ahead that the logged driver was reacting to.
+    """
+    net = network.net
+    out, extra = list(edges), 0.0
+    while extra < min_extra_m and len(out) < len(edges) + 8:
+        outgoing = net.getEdge(out[-1]).getOutgoing()
+        if not outgoing:
+            break
+        rank = {"s": 0, "r": 1, "l": 1, "R": 2, "L": 2}
+        nxt = min(outgoing, key=lambda e: (min(rank.get(c.getDirection(), 3) for c in outgoing[e]), e.getID()))
+        out.append(nxt.getID())
+        extra += nxt.getLength()
+    return out
+
+
+def plan_vehicle(network: SumoNetwork, graph: LaneGraph, index: LaneIndex, tracks: Tracks, row: int,
+                 kind: str, lanes_hint: list[str] | None = None) -> VehiclePlan | None:
+    """Route and departure of track ``row``; None if its path cannot be matched to the network."""
+    match = match_track(index, tracks.x[row], tracks.y[row], tracks.yaw[row], tracks.valid[row])
+    if match is None:
+        return None
+    lanes = lanes_hint or lane_sequence(graph, index, match)
+    if not lanes:
+        return None
+    edges = _sumo_edges(network, graph, lanes)
+    if not edges:
+        return None
+    edges = extend_route(network, edges)
+    first = int(match.steps[0])
+    lane_id = index.lane_ids[match.lane[0]]
+    length = float(tracks.length[row])
+    sumo_lane = network.source_to_sumo[lane_id][0]
+    if graph.by_id[lane_id].is_connector:  # departs inside a junction: placed there by moveToXY
+        sumo_lane = network.source_to_sumo[graph.by_id[lane_id].predecessors[0]][0] \
+            if graph.by_id[lane_id].predecessors else sumo_lane
+        pos = network.lane_length.get(sumo_lane, 0.0)
+    else:
+        geometric = graph.by_id[lane_id].length
+        pos = (match.arc[0] + length / 2) * network.lane_length[sumo_lane] / max(geometric, 1e-9)
+    pos = float(min(max(pos, 0.0), network.lane_length.get(sumo_lane, pos)))
+    speed = float(np.hypot(tracks.vx[row, first], tracks.vy[row, first]))
+    return VehiclePlan(tracks.ids[row], tuple(edges), first, SumoNetwork.index_of(sumo_lane), pos, speed,
+                       length, float(tracks.width[row]), kind)
+
+
+@dataclass(frozen=True)
+class RoutePlan:
+    """Every vehicle SUMO will carry for one scenario; ``unmatched`` agents could not be put on the network."""
+
+    ego: VehiclePlan
+    agents: dict[str, VehiclePlan]
+    unmatched: tuple[str, ...]
+
+
+def plan_routes(scenario: Scenario, network: SumoNetwork) -> RoutePlan:
+    graph = scenario.lane_graph
+    index = LaneIndex.build(graph)
+    route_hint = list(scenario.route) if scenario.route else None
+    ego = plan_vehicle(network, graph, index, scenario.ego, 0, "ego", route_hint)
+    if ego is None:
+        from cosim.errors import CosimError
+
+        raise CosimError("the ego's path does not match the lane graph", scenario.id)
+    agents, unmatched = {}, []
+    for row, (agent_id, kind) in enumerate(zip(scenario.agents.ids, scenario.agents.types, strict=True)):
+        plan = plan_vehicle(network, graph, index, scenario.agents, row, kind)
+        if plan is None:
+            unmatched.append(agent_id)
+        else:
+            agents[agent_id] = plan
+    return RoutePlan(ego, agents, tuple(unmatched))
+
+
+#: Desired-speed cap of an IDM vehicle whose v0 follows the lane limit (SUMO: v0 = min(maxSpeed, factor * limit)).
+NO_SPEED_CAP = 70.0
+
+
+def idm_vtype_xml(type_id: str, p: IDMParams, length: float, width: float) -> str:
+    """A vType element for one IDM vehicle.
+
+    Per-vehicle IDM parameters must be set in XML: SUMO 1.28's IDM caches 2*sqrt(a*b) from its vType when built, so
+    run-time setAccel/setDecel leave the interaction term at the type's old values (measured: -0.21 instead of
+    -0.08 m/s^2 in a following case). Lane changes are strategic only (no speed-gain or keep-right changes).
+    """
+    max_speed = NO_SPEED_CAP if p.v0 is None else p.v0
+    return (f'<vType id={quoteattr(type_id)} carFollowModel="IDM" delta="4" speedDev="0" speedFactor="1" '
+            f'accel="{p.a!r}" decel="{p.b!r}" tau="{p.T!r}" minGap="{p.s0!r}" maxSpeed="{max_speed!r}" '
+            f'emergencyDecel="9" length="{length!r}" width="{width!r}" lcSpeedGain="0" lcKeepRight="0"/>')
+
+
+def vtype_id(veh: VehiclePlan) -> str:
+    return "ego" if veh.kind == "ego" else f"t_{veh.id}"
+
+
+def vtypes_xml(plan: RoutePlan, params: dict[str, IDMParams]) -> list[str]:
+    """One vType per vehicle: IDM where ``params`` has the vehicle, an externally moved box otherwise."""
+    out = []
+    for veh in (plan.ego, *plan.agents.values()):
+        p = params.get(veh.id)
+        if p is not None:
+            out.append(idm_vtype_xml(vtype_id(veh), p, veh.length, veh.width))
+        else:
+            color = "1,1,0" if veh.kind == "ego" else "0.6,0.6,0.6"
+            out.append(f'<vType id={quoteattr(vtype_id(veh))} speedDev="0" maxSpeed="{NO_SPEED_CAP}" '
+                       f'emergencyDecel="9" color="{color}" length="{veh.length!r}" width="{veh.width!r}"/>')
+    return out
+
+
+def _write(path: Path, lines: list[str]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+
+
+def write_types_file(path: Path, plan: RoutePlan, params: dict[str, IDMParams]) -> None:
+    """The vTypes of a run as a SUMO additional file (what the session loads)."""
+    _write(path, ['<?xml version="1.0" encoding="UTF-8"?>', "<additional>",
+                  *("  " + v for v in vtypes_xml(plan, params)), "</additional>"])
+
+
+def write_route_file(path: Path, plan: RoutePlan, params: dict[str, IDMParams], dt: float) -> None:
+    """A self-contained .rou.xml (vTypes, routes, vehicles) that sumo-gui opens beside the network."""
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>", *("  " + v for v in vtypes_xml(plan, params))]
+    for veh in sorted([plan.ego, *plan.agents.values()], key=lambda v: (v.depart_step, v.id)):
+        lines.append(
+            f'  <vehicle id={quoteattr(veh.id)} type={quoteattr(vtype_id(veh))} depart="{veh.depart_step * dt:.2f}" '
+            f'departLane="{veh.depart_lane}" departPos="{veh.depart_pos:.3f}" '
+            f'departSpeed="{veh.depart_speed:.3f}"><route edges="{" ".join(veh.edges)}"/></vehicle>')
+    lines.append("</routes>")
+    _write(path, lines)
+
+
+def heading_to_sumo_angle(yaw: float) -> float:
+    """Math heading (rad, CCW from +x) to SUMO's navigation angle (deg, 0 = north, clockwise)."""
+    return (90.0 - math.degrees(yaw)) % 360.0

@@ -1,0 +1,135 @@
+"""One libsumo simulation: start with the project's options, add and place vehicles, read states back.
+
+libsumo is a process-wide singleton (a second start silently replaces the first), so a process holds at most one
+open :class:`SumoSession`; parallel runs use processes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.errors import CosimError
+from cosim.sumo.network import SumoNetwork
+from cosim.sumo.routes import VehiclePlan, heading_to_sumo_angle, vtype_id
+
+_TL_CHARS = {0: "G", 1: "y", 2: "r", 3: "O"}
+_SPEED_MODE_EXACT = 0  # setSpeed is obeyed without safety checks: replayed and planned vehicles go exactly there
+
+
+@dataclass(frozen=True)
+class VehicleStates:
+    """States of the vehicles on the network after a step. ids (M,); xy (M, 2) front bumper; angle_deg, speed (M,)."""
+
+    ids: tuple[str, ...]
+    xy: np.ndarray
+    angle_deg: np.ndarray
+    speed: np.ndarray
+
+
+class SumoSession:
+    """Context manager around libsumo.start/close with DESIGN.md's options (0.1 s, no teleports, warn on collision)."""
+
+    def __init__(self, network: SumoNetwork, types_file: Path, seed: int = 0, step_length: float = 0.1) -> None:
+        self.network = network
+        self.types_file = types_file
+        self.seed = seed
+        self.step_length = step_length
+        self._tls_major: dict[str, str] = {}
+
+    def __enter__(self) -> SumoSession:
+        import libsumo
+
+        self.sumo = libsumo
+        args = ["sumo", "-n", str(self.network.net_path), "-a", str(self.types_file),
+                "--step-length", str(self.step_length), "--time-to-teleport", "-1", "--collision.action", "warn",
+                "--collision.check-junctions", "true", "--seed", str(int(self.seed)), "--no-step-log", "true",
+                "--no-warnings", "true", "--duration-log.disable", "true", "--insertion-checks", "none"]
+        try:
+            libsumo.start(args)
+        except libsumo.TraCIException as err:
+            raise CosimError(f"SUMO failed to start: {err}", self.network.net_path) from None
+        for tls in self.network.tls_links:
+            phases = libsumo.trafficlight.getAllProgramLogics(tls)[0].phases
+            n = len(phases[0].state)
+            self._tls_major[tls] = "".join("G" if any(p.state[i] == "G" for p in phases) else "g" for i in range(n))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.sumo.close()
+
+    # ----------------------------------------------------------------------------------------- vehicles
+    def add(self, plan: VehiclePlan, driven_by_sumo: bool, x: float, y: float, yaw: float) -> None:
+        """Insert a vehicle (of vType ``vtype_id(plan)``) in the coming step exactly at its logged centre.
+
+        driven_by_sumo False: the vehicle is moved from outside (replayed or planned) and ignores SUMO's models.
+        """
+        vehicle = self.sumo.vehicle
+        route_id = f"r_{plan.id}"
+        self.sumo.route.add(route_id, list(plan.edges))
+        vehicle.add(plan.id, route_id, vtype_id(plan), depart="now", departLane=str(plan.depart_lane),
+                    departPos=f"{plan.depart_pos:.3f}", departSpeed=f"{max(plan.depart_speed, 0.0):.3f}")
+        if not driven_by_sumo:
+            vehicle.setSpeedMode(plan.id, _SPEED_MODE_EXACT)
+            vehicle.setLaneChangeMode(plan.id, 0)
+        self.place(plan.id, x, y, yaw, plan.length, plan.depart_speed)
+        if driven_by_sumo:
+            vehicle.setSpeed(plan.id, -1)  # hand over to IDM once placed
+
+    def place(self, veh_id: str, x: float, y: float, yaw: float, length: float, speed: float) -> None:
+        """Put a vehicle's box centre at (x, y) with heading yaw and speed, effective in the coming step."""
+        xf = x + 0.5 * length * math.cos(yaw)
+        yf = y + 0.5 * length * math.sin(yaw)
+        self.sumo.vehicle.moveToXY(veh_id, "", -1, xf, yf, heading_to_sumo_angle(yaw), 2)
+        self.sumo.vehicle.setSpeed(veh_id, max(speed, 0.0))
+
+    def remove(self, veh_id: str) -> None:
+        self.sumo.vehicle.remove(veh_id)
+
+    def set_traffic_lights(self, states: dict[str, int]) -> None:
+        """Signal states per source connector id (TL_* codes); links the log does not cover are switched off."""
+        for tls, links in self.network.tls_links.items():
+            major = self._tls_major[tls]
+            chars = ["O"] * len(major)
+            for link_index, connector in links:
+                code = states.get(connector)
+                if code is not None:
+                    char = _TL_CHARS[int(code)]
+                    chars[link_index] = major[link_index] if char == "G" else char
+            self.sumo.trafficlight.setRedYellowGreenState(tls, "".join(chars))
+
+    # ----------------------------------------------------------------------------------------- stepping
+    def step(self) -> None:
+        self.sumo.simulationStep()
+
+    def time(self) -> float:
+        return self.sumo.simulation.getTime()
+
+    def states(self) -> VehicleStates:
+        vehicle = self.sumo.vehicle
+        ids = vehicle.getIDList()
+        n = len(ids)
+        xy = np.empty((n, 2))
+        angle = np.empty(n)
+        speed = np.empty(n)
+        for i, veh_id in enumerate(ids):
+            xy[i] = vehicle.getPosition(veh_id)
+            angle[i] = vehicle.getAngle(veh_id)
+            speed[i] = vehicle.getSpeed(veh_id)
+        return VehicleStates(tuple(ids), xy, angle, speed)
+
+    def collisions(self) -> list[tuple[str, str, str]]:
+        """(collider, victim, type) pairs SUMO detected in the last step."""
+        return [(c.collider, c.victim, c.type) for c in self.sumo.simulation.getCollisions()]
+
+    def teleports(self) -> tuple[str, ...]:
+        return tuple(self.sumo.simulation.getStartingTeleportIDList())
+
+    def arrived(self) -> tuple[str, ...]:
+        return tuple(self.sumo.simulation.getArrivedIDList())
+
+    def pending(self) -> tuple[str, ...]:
+        return tuple(self.sumo.simulation.getPendingVehicles())
