@@ -47,7 +47,7 @@ def _add_demo(sub) -> None:
 
 
 def _cmd_run(args) -> int:
-    from cosim.experiment.runner import RunConfig, run_many
+    from cosim.experiment.runner import RunConfig, prepare_network, run_many
     from cosim.scenario import find_scenarios, load
 
     config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed)
@@ -56,11 +56,12 @@ def _cmd_run(args) -> int:
         raise CosimError(f"--workers must be at least 1, got {args.workers}")
     folders = find_scenarios(args.scenarios)
     ids = {}
-    for folder in folders:  # validate everything before writing anything
+    for folder in folders:  # load, validate and convert everything before writing anything
         scenario = load(folder)
         if scenario.id in ids:
             raise CosimError(f"scenario id {scenario.id!r} also in {ids[scenario.id]}", folder)
         ids[scenario.id] = folder
+        prepare_network(scenario)
     _, summary = run_many(folders, config, args.out, workers=args.workers, progress=not args.quiet)
     overall = summary["overall"]
     print(f"{overall['n']} scenarios -> {args.out}  ADE {overall['ade_m']} m  FDE {overall['fde_m']} m  "

@@ -75,13 +75,18 @@ def _centre(xy_front: np.ndarray, angle_deg: np.ndarray, length: np.ndarray) -> 
     return centre, yaw
 
 
+def prepare_network(scenario: Scenario):
+    """The scenario's SUMO network (built once, then taken from the cache)."""
+    tls_connectors = scenario.traffic_lights.lane_ids if scenario.traffic_lights is not None else ()
+    return convert(scenario.lane_graph, scenario.lefthand, tls_connectors)
+
+
 def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = None) -> tuple[dict, SimulationHistory]:
     """Run one scenario closed-loop; returns the result record and the history. Writes the SUMO bundle if asked."""
     wall0 = time.perf_counter()
     source = parse_source(config.params)
-    tls_connectors = scenario.traffic_lights.lane_ids if scenario.traffic_lights is not None else ()
     conv0 = time.perf_counter()
-    network = convert(scenario.lane_graph, scenario.lefthand, tls_connectors)
+    network = prepare_network(scenario)
     conversion_s = time.perf_counter() - conv0
     routes = plan_routes(scenario, network)
     agents = scenario.agents
@@ -164,7 +169,8 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
             for agent_id in replayed:
                 if agent_id in alive and agent_id not in placed_now:
                     state = filled[rows[agent_id], i]
-                    sim.place(agent_id, *state[:3], agents.length[rows[agent_id]], state[3])
+                    plan = routes.agents[agent_id]
+                    sim.place(agent_id, *state[:3], plan.length, state[3], plan.lane_hints[i])
                     placed_now[agent_id] = state[:2]
             if lights is not None and network.tls_links:
                 sim.set_traffic_lights(dict(zip(lights.lane_ids, lights.states[i].tolist(), strict=True)))

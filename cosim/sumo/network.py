@@ -124,6 +124,77 @@ def _resample(points: np.ndarray, n: int) -> np.ndarray:
     return np.column_stack([np.interp(u, s, points[:, 0]), np.interp(u, s, points[:, 1])])
 
 
+def _cross_section(group: list[Lane], pick: int, nxt: int) -> tuple[np.ndarray, np.ndarray]:
+    """(2, 2) corners of an edge's end, in counter-clockwise order around the node it touches, and the unit vector
+    from the edge into the node.
+
+    The corners lie on the line through the lanes' end points, half a lane width beyond the outermost ones. Going
+    counter-clockwise around a node one passes an incoming edge from its left to its right side and an outgoing
+    edge from its right to its left side.
+    """
+    outer, inner = group[0], group[-1]
+    tangent = outer.centerline[pick] - outer.centerline[nxt]  # pointing into the node
+    if len(group) > 1:
+        across = inner.centerline[pick] - outer.centerline[pick]
+    else:
+        across = np.array([-tangent[1], tangent[0]])
+    u = across / max(float(np.linalg.norm(across)), 1e-9)
+    a, b = outer.centerline[pick] - u * outer.width / 2, inner.centerline[pick] + u * inner.width / 2
+    incoming = pick == -1
+    direction = tangent if incoming else -tangent  # driving direction at this end
+    a_is_right = direction[0] * (a - b)[1] - direction[1] * (a - b)[0] < 0
+    right, left = (a, b) if a_is_right else (b, a)
+    into_node = tangent / max(float(np.linalg.norm(tangent)), 1e-9)
+    return np.array([left, right] if incoming else [right, left]), into_node
+
+
+def _node_shape(ends: list[tuple[np.ndarray, np.ndarray]]) -> str:
+    """A junction polygon whose border runs along every edge end's cross-section.
+
+    netconvert cuts or extends each lane to the junction border; with the border on the source lane ends it does
+    neither (without a shape it moves lane ends of curved or uneven edges by a centimetre or more).
+    """
+    from shapely.geometry import Polygon
+
+    sections = [corners for corners, _ in ends]
+    if len(ends) == 1:  # a dead end: a thin strip beyond the cross-section
+        (a, b), into_node = ends[0]
+        sections = [np.array([a, b]), np.array([b + 0.1 * into_node, a + 0.1 * into_node])]
+    mids = np.array([s.mean(axis=0) for s in sections])
+    centre = mids.mean(axis=0)
+    order = np.argsort(np.arctan2(mids[:, 1] - centre[1], mids[:, 0] - centre[0]))
+    ring = np.concatenate([sections[i] for i in order])
+    keep = np.r_[True, np.linalg.norm(np.diff(ring, axis=0), axis=1) > 1e-3]
+    ring = ring[keep]
+    polygon = Polygon(ring)
+    if len(ring) < 3 or not polygon.is_valid or polygon.area < 1e-4:
+        return ""
+    return f' shape="{_fmt_shape(ring)}"'
+
+
+def _edge_shape(group: list[Lane]) -> np.ndarray:
+    """Mean centerline whose end segments are perpendicular to the line through the lanes' end points.
+
+    netconvert cuts the lanes of an edge square to the edge shape's first and last segments; ending the edge square
+    to the source lanes' own end points keeps them where the source has them (otherwise a curved edge's ends
+    move by a centimetre or more).
+    """
+    n_pts = max(len(lane.centerline) for lane in group)
+    mean = np.mean([_resample(lane.centerline, n_pts) for lane in group], axis=0)
+    if len(group) < 2:
+        return mean
+    stub = min(0.05, 0.25 * float(np.linalg.norm(mean[-1] - mean[0])))
+
+    def square(pick: int, neighbour: int) -> np.ndarray:
+        across = group[-1].centerline[pick] - group[0].centerline[pick]
+        normal = np.array([across[1], -across[0]]) / max(float(np.linalg.norm(across)), 1e-9)
+        if np.dot(normal, mean[neighbour] - mean[pick]) < 0:  # point into the edge
+            normal = -normal
+        return mean[pick] + stub * normal
+
+    return np.vstack([mean[0], square(0, 1), mean[1:-1], square(-1, -2), mean[-1]])
+
+
 class _UnionFind:
     def __init__(self) -> None:
         self.parent: dict = {}
@@ -224,10 +295,12 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
                 links.append((lane, target, chain))
 
     endpoints: dict = {}
+    corners: dict = {}
     for gi, group in enumerate(groups):
-        for side, pick in (("s", 0), ("e", -1)):
+        for side, pick, nxt in (("s", 0, 1), ("e", -1, -2)):
             root = uf.find((side, gi))
             endpoints.setdefault(root, []).extend(lane.centerline[pick] for lane in group)
+            corners.setdefault(root, []).append(_cross_section(group, pick, nxt))
     node_id = {root: f"n{i}" for i, root in enumerate(endpoints)}
     signalised_nodes = {uf.find(("e", group_of_lane[lane.id]))
                         for lane, _, chain in links if set(chain) & tls_connectors}
@@ -236,13 +309,13 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
     for root, pts in endpoints.items():
         x, y = np.mean(pts, axis=0)
         kind = "traffic_light" if root in signalised_nodes else "priority"
-        nodes.append(f'  <node id="{node_id[root]}" x="{x:.4f}" y="{y:.4f}" type="{kind}"/>')
+        shape = _node_shape(corners[root])
+        nodes.append(f'  <node id="{node_id[root]}" x="{x:.4f}" y="{y:.4f}" type="{kind}"{shape}/>')
     nodes.append("</nodes>")
 
     edges = ["<edges>"]
     for gi, group in enumerate(groups):
-        n_pts = max(len(lane.centerline) for lane in group)
-        mean_shape = np.mean([_resample(lane.centerline, n_pts) for lane in group], axis=0)
+        mean_shape = _edge_shape(group)
         edges.append(
             f'  <edge id="{edge_of_group[gi]}" from="{node_id[uf.find(("s", gi))]}" '
             f'to="{node_id[uf.find(("e", gi))]}" numLanes="{len(group)}" spreadType="center" '

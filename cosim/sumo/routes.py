@@ -171,6 +171,7 @@ class VehiclePlan:
     length: float
     width: float
     kind: str  # "ego", "vehicle", "pedestrian", "bicycle", "static"
+    lane_hints: tuple[str, ...] = ()  # per scenario step: SUMO lane of the logged front bumper ("" if unknown)
 
 
 def _sumo_edges(network: SumoNetwork, graph: LaneGraph, lanes: list[str]) -> list[str]:
@@ -207,10 +208,28 @@ def extend_route(network: SumoNetwork, edges: list[str], min_extra_m: float = RO
     return out
 
 
+def _sumo_lane_at(network: SumoNetwork, graph: LaneGraph, lane_id: str, arc: float) -> str:
+    """The SUMO lane holding arc position ``arc`` of source lane ``lane_id`` (connectors may span several)."""
+    lanes = network.source_to_sumo[lane_id]
+    if len(lanes) == 1:
+        return lanes[0]
+    bounds = np.cumsum([network.lane_length[v] for v in lanes])
+    frac = arc / max(graph.by_id[lane_id].length, 1e-9) * bounds[-1]
+    return lanes[min(int(np.searchsorted(bounds, frac)), len(lanes) - 1)]
+
+
 def plan_vehicle(network: SumoNetwork, graph: LaneGraph, index: LaneIndex, tracks: Tracks, row: int,
                  kind: str, lanes_hint: list[str] | None = None) -> VehiclePlan | None:
-    """Route and departure of track ``row``; None if its path cannot be matched to the network."""
-    match = match_track(index, tracks.x[row], tracks.y[row], tracks.yaw[row], tracks.valid[row])
+    """Route and departure of track ``row``; None if its path cannot be matched to the network.
+
+    The front bumper is matched (SUMO's reference point), so departure positions and per-step lane hints refer to
+    the lane SUMO will put the vehicle on.
+    """
+    length = float(tracks.length[row])
+    yaw = tracks.yaw[row]
+    front_x = tracks.x[row] + 0.5 * length * np.cos(yaw)
+    front_y = tracks.y[row] + 0.5 * length * np.sin(yaw)
+    match = match_track(index, front_x, front_y, yaw, tracks.valid[row])
     if match is None:
         return None
     lanes = lanes_hint or lane_sequence(graph, index, match)
@@ -220,21 +239,22 @@ def plan_vehicle(network: SumoNetwork, graph: LaneGraph, index: LaneIndex, track
     if not edges:
         return None
     edges = extend_route(network, edges)
+    hints = [""] * tracks.valid.shape[1]
+    for step, lane, arc in zip(match.steps, match.lane, match.arc, strict=True):
+        hints[step] = _sumo_lane_at(network, graph, index.lane_ids[lane], arc)
     first = int(match.steps[0])
     lane_id = index.lane_ids[match.lane[0]]
-    length = float(tracks.length[row])
     sumo_lane = network.source_to_sumo[lane_id][0]
     if graph.by_id[lane_id].is_connector:  # departs inside a junction: placed there by moveToXY
-        sumo_lane = network.source_to_sumo[graph.by_id[lane_id].predecessors[0]][0] \
-            if graph.by_id[lane_id].predecessors else sumo_lane
-        pos = network.lane_length.get(sumo_lane, 0.0)
+        pred = graph.by_id[lane_id].predecessors
+        sumo_lane = network.source_to_sumo[pred[0]][0] if pred else sumo_lane
+        pos = network.lane_length[sumo_lane]
     else:
-        geometric = graph.by_id[lane_id].length
-        pos = (match.arc[0] + length / 2) * network.lane_length[sumo_lane] / max(geometric, 1e-9)
-    pos = float(min(max(pos, 0.0), network.lane_length.get(sumo_lane, pos)))
+        pos = match.arc[0] * network.lane_length[sumo_lane] / max(graph.by_id[lane_id].length, 1e-9)
+    pos = float(min(max(pos, 0.0), network.lane_length[sumo_lane]))
     speed = float(np.hypot(tracks.vx[row, first], tracks.vy[row, first]))
     return VehiclePlan(tracks.ids[row], tuple(edges), first, SumoNetwork.index_of(sumo_lane), pos, speed,
-                       length, float(tracks.width[row]), kind)
+                       length, float(tracks.width[row]), kind, tuple(hints))
 
 
 @dataclass(frozen=True)

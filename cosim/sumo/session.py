@@ -44,10 +44,12 @@ class SumoSession:
         import libsumo
 
         self.sumo = libsumo
+        # collision.mingap-factor 0: a collision is physical contact, not a gap below minGap (SUMO's default)
         args = ["sumo", "-n", str(self.network.net_path), "-a", str(self.types_file),
                 "--step-length", str(self.step_length), "--time-to-teleport", "-1", "--collision.action", "warn",
-                "--collision.check-junctions", "true", "--seed", str(int(self.seed)), "--no-step-log", "true",
-                "--no-warnings", "true", "--duration-log.disable", "true", "--insertion-checks", "none"]
+                "--collision.check-junctions", "true", "--collision.mingap-factor", "0",
+                "--seed", str(int(self.seed)), "--no-step-log", "true", "--no-warnings", "true",
+                "--duration-log.disable", "true", "--insertion-checks", "none"]
         try:
             libsumo.start(args)
         except libsumo.TraCIException as err:
@@ -75,15 +77,21 @@ class SumoSession:
         if not driven_by_sumo:
             vehicle.setSpeedMode(plan.id, _SPEED_MODE_EXACT)
             vehicle.setLaneChangeMode(plan.id, 0)
-        self.place(plan.id, x, y, yaw, plan.length, plan.depart_speed)
+        self.place(plan.id, x, y, yaw, plan.length, plan.depart_speed, plan.lane_hints[plan.depart_step])
         if driven_by_sumo:
             vehicle.setSpeed(plan.id, -1)  # hand over to IDM once placed
 
-    def place(self, veh_id: str, x: float, y: float, yaw: float, length: float, speed: float) -> None:
-        """Put a vehicle's box centre at (x, y) with heading yaw and speed, effective in the coming step."""
+    def place(self, veh_id: str, x: float, y: float, yaw: float, length: float, speed: float,
+              lane_hint: str = "") -> None:
+        """Put a vehicle's box centre at (x, y) with heading yaw and speed, effective in the coming step.
+
+        lane_hint: the SUMO lane the front bumper is on, where known; it resolves overlapping lanes (the starts of
+        the internal lanes of a junction), which would otherwise put vehicles on foe lanes and report collisions.
+        """
         xf = x + 0.5 * length * math.cos(yaw)
         yf = y + 0.5 * length * math.sin(yaw)
-        self.sumo.vehicle.moveToXY(veh_id, "", -1, xf, yf, heading_to_sumo_angle(yaw), 2)
+        edge, index = (SumoNetwork.edge_of(lane_hint), SumoNetwork.index_of(lane_hint)) if lane_hint else ("", -1)
+        self.sumo.vehicle.moveToXY(veh_id, edge, index, xf, yf, heading_to_sumo_angle(yaw), 2)
         self.sumo.vehicle.setSpeed(veh_id, max(speed, 0.0))
 
     def remove(self, veh_id: str) -> None:
