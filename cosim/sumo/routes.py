@@ -17,18 +17,25 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from cosim.agents.params import IDMParams
+from cosim.errors import CosimError
 from cosim.scenario.model import LaneGraph, Scenario, Tracks
 from cosim.sumo.network import SumoNetwork
 
 HEADING_WEIGHT_M_PER_RAD = 3.0
 MAX_MATCH_DISTANCE_M = 4.0
 ROUTE_EXTENSION_M = 150.0
-_STAY, _NEXT, _SIDE, _FAR = 0.0, 0.5, 1.5, 25.0
+_STAY, _NEXT, _SIDE = 0.0, 0.5, 1.5
+MAX_TRANSITION = 25.0
+MAX_CANDIDATES = 24
 
 
 @dataclass(frozen=True)
 class LaneIndex:
-    """All lane segments of a lane graph as flat arrays (S segments) for vectorised projection."""
+    """All lane segments of a lane graph as flat arrays (S segments, stored lane by lane) for vectorised projection.
+
+    transitions: per lane index, the Viterbi cost of moving to each lane reachable in one step (sparse, so that maps
+    with thousands of lanes stay small); staying costs 0 and every other move MAX_TRANSITION.
+    """
 
     lane_ids: tuple[str, ...]
     seg_lane: np.ndarray  # (S,) int index into lane_ids
@@ -36,7 +43,9 @@ class LaneIndex:
     seg_vec: np.ndarray  # (S, 2)
     seg_s0: np.ndarray  # (S,) arc length of the segment start within its lane
     seg_heading: np.ndarray  # (S,)
-    transition: np.ndarray  # (L, L) Viterbi transition cost
+    seg_lo: np.ndarray  # (S, 2) bounding-box corners of each segment
+    seg_hi: np.ndarray  # (S, 2)
+    transitions: tuple[dict[int, float], ...]
 
     @staticmethod
     def build(graph: LaneGraph) -> LaneIndex:
@@ -44,6 +53,7 @@ class LaneIndex:
         ids = tuple(lane.id for lane in lanes)
         pos = {lane_id: i for i, lane_id in enumerate(ids)}
         starts, vecs, s0s, owner = [], [], [], []
+        transitions = []
         for i, lane in enumerate(lanes):
             pts = lane.centerline
             vec = np.diff(pts, axis=0)
@@ -52,40 +62,49 @@ class LaneIndex:
             vecs.append(vec)
             s0s.append(np.concatenate([[0.0], np.cumsum(seg_len)[:-1]]))
             owner.append(np.full(len(vec), i))
-        n = len(lanes)
-        trans = np.full((n, n), _FAR)
-        np.fill_diagonal(trans, _STAY)
-        for i, lane in enumerate(lanes):
+            moves: dict[int, float] = {}
             for succ in lane.successors:
-                trans[i, pos[succ]] = _NEXT
-                for succ2 in graph.by_id[succ].successors:  # a connector may be crossed within one step
-                    trans[i, pos[succ2]] = min(trans[i, pos[succ2]], 2 * _NEXT)
+                for succ2 in graph.by_id[succ].successors:  # a short connector may be crossed within one step
+                    moves[pos[succ2]] = 2 * _NEXT
+                moves[pos[succ]] = _NEXT
             for side in (lane.left, lane.right):
                 if side is not None:
-                    trans[i, pos[side]] = _SIDE
-        vec = np.concatenate(vecs)
-        return LaneIndex(ids, np.concatenate(owner), np.concatenate(starts), vec, np.concatenate(s0s),
-                         np.arctan2(vec[:, 1], vec[:, 0]), trans)
+                    moves[pos[side]] = _SIDE
+            moves[i] = _STAY
+            transitions.append(moves)
+        start, vec = np.concatenate(starts), np.concatenate(vecs)
+        return LaneIndex(ids, np.concatenate(owner), start, vec, np.concatenate(s0s),
+                         np.arctan2(vec[:, 1], vec[:, 0]), np.minimum(start, start + vec),
+                         np.maximum(start, start + vec), tuple(transitions))
 
-    def project(self, xy: np.ndarray, yaw: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per point and lane: (K, L) cost, (K, L) distance, (K, L) arc position of the nearest centerline point."""
-        rel = xy[:, None, :] - self.seg_start[None]
-        sq = np.maximum((self.seg_vec ** 2).sum(axis=1), 1e-12)
-        t = np.clip((rel * self.seg_vec[None]).sum(axis=2) / sq, 0.0, 1.0)
-        foot = self.seg_start[None] + t[..., None] * self.seg_vec[None]
-        dist = np.linalg.norm(xy[:, None, :] - foot, axis=2)
-        cost = dist.copy()
-        if yaw is not None:
-            dh = np.abs((yaw[:, None] - self.seg_heading[None] + np.pi) % (2 * np.pi) - np.pi)
-            cost += HEADING_WEIGHT_M_PER_RAD * dh
-        arc = self.seg_s0[None] + t * np.sqrt(sq)[None]
+    def project(self, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Lanes near the points and, per point and such lane, the match cost, distance and arc position.
+
+        Returns lanes (L,) lane indices, cost, dist, arc (K, L). Only segments whose bounding box lies within
+        MAX_MATCH_DISTANCE_M of the points' bounding box are considered.
+        """
+        margin = MAX_MATCH_DISTANCE_M + 1.0
+        near = np.all((self.seg_hi >= xy.min(axis=0) - margin) & (self.seg_lo <= xy.max(axis=0) + margin), axis=1)
+        seg = np.flatnonzero(near)
+        if len(seg) == 0:
+            empty = np.zeros((len(xy), 0))
+            return np.zeros(0, dtype=np.int64), empty, empty, empty
+        start, vec, owner = self.seg_start[seg], self.seg_vec[seg], self.seg_lane[seg]
+        rel = xy[:, None, :] - start[None]
+        sq = np.maximum((vec ** 2).sum(axis=1), 1e-12)
+        t = np.clip((rel * vec[None]).sum(axis=2) / sq, 0.0, 1.0)
+        dist = np.linalg.norm(rel - t[..., None] * vec[None], axis=2)
+        dh = np.abs((yaw[:, None] - self.seg_heading[seg][None] + np.pi) % (2 * np.pi) - np.pi)
+        cost = dist + HEADING_WEIGHT_M_PER_RAD * dh
+        arc = self.seg_s0[seg][None] + t * np.sqrt(sq)[None]
         # segments are stored lane by lane, so per-lane minima are reductions over contiguous column blocks
-        first = np.flatnonzero(np.r_[True, self.seg_lane[1:] != self.seg_lane[:-1]])
+        first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
         best_cost = np.minimum.reduceat(cost, first, axis=1)
-        at_min = cost == best_cost[:, self.seg_lane]
+        column = np.cumsum(np.r_[True, owner[1:] != owner[:-1]]) - 1
+        at_min = cost == best_cost[:, column]
         best_dist = np.minimum.reduceat(np.where(at_min, dist, np.inf), first, axis=1)
         best_arc = np.minimum.reduceat(np.where(at_min, arc, np.inf), first, axis=1)
-        return best_cost, best_dist, best_arc
+        return owner[first], best_cost, best_dist, best_arc
 
 
 @dataclass(frozen=True)
@@ -98,27 +117,64 @@ class LaneMatch:
     dist: np.ndarray  # (K,)
 
 
-def match_track(index: LaneIndex, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, valid: np.ndarray) -> LaneMatch | None:
-    """Viterbi lane matching of one track; None when most valid points are far from every lane."""
-    steps = np.flatnonzero(valid)
-    if len(steps) == 0:
-        return None
-    xy = np.column_stack([x[steps], y[steps]])
-    cost, dist, arc = index.project(xy, yaw[steps])
-    if np.mean(dist.min(axis=1) > MAX_MATCH_DISTANCE_M) > 0.5:
-        return None
-    acc = cost[0].copy()
-    back = np.zeros(cost.shape, dtype=np.int64)
-    for k in range(1, len(steps)):
-        total = acc[:, None] + index.transition
-        back[k] = np.argmin(total, axis=0)
-        acc = total[back[k], np.arange(total.shape[1])] + cost[k]
-    path = np.zeros(len(steps), dtype=np.int64)
-    path[-1] = int(np.argmin(acc))
-    for k in range(len(steps) - 1, 0, -1):
-        path[k - 1] = back[k, path[k]]
-    rows = np.arange(len(steps))
-    return LaneMatch(steps, path, arc[rows, path], dist[rows, path])
+def match_tracks(index: LaneIndex, tracks: Tracks, fronts: bool = True) -> list[LaneMatch | None]:
+    """Viterbi lane matching of every track at once; None for a track whose points are mostly far from every lane.
+
+    fronts: match the front-bumper points (SUMO's reference point) rather than the box centres. The Viterbi
+    recursion runs over steps with all tracks batched, each over its own MAX_CANDIDATES nearest lanes.
+    """
+    n = tracks.num
+    per_track = []
+    for row in range(n):
+        steps = np.flatnonzero(tracks.valid[row])
+        if len(steps) == 0:
+            per_track.append(None)
+            continue
+        yaw = tracks.yaw[row, steps]
+        half = 0.5 * tracks.length[row] if fronts else 0.0
+        xy = np.column_stack([tracks.x[row, steps] + half * np.cos(yaw), tracks.y[row, steps] + half * np.sin(yaw)])
+        lanes, cost, dist, arc = index.project(xy, yaw)
+        if len(lanes) == 0 or np.mean(dist.min(axis=1) > MAX_MATCH_DISTANCE_M) > 0.5:
+            per_track.append(None)
+            continue
+        keep = np.argsort(cost.min(axis=0), kind="stable")[:MAX_CANDIDATES]
+        per_track.append((steps, lanes[keep], cost[:, keep], dist[:, keep], arc[:, keep]))
+    live = [i for i, item in enumerate(per_track) if item is not None]
+    results: list[LaneMatch | None] = [None] * n
+    if not live:
+        return results
+    k_max = max(len(per_track[i][0]) for i in live)
+    m = max(len(per_track[i][1]) for i in live)
+    emission = np.zeros((len(live), k_max, m))
+    trans = np.full((len(live), m, m), MAX_TRANSITION)
+    length = np.array([len(per_track[i][0]) for i in live])
+    for j, i in enumerate(live):
+        steps, lanes, cost, _, _ = per_track[i]
+        emission[j, :len(steps), :len(lanes)] = cost
+        emission[j, :, len(lanes):] = np.inf  # padding lanes are never chosen
+        local = {lane: c for c, lane in enumerate(lanes.tolist())}
+        for a, lane in enumerate(lanes.tolist()):
+            for target, value in index.transitions[lane].items():
+                if target in local:
+                    trans[j, a, local[target]] = value
+    stay = np.full((m, m), np.inf)
+    np.fill_diagonal(stay, 0.0)
+    acc = emission[:, 0].copy()
+    back = np.zeros((k_max, len(live), m), dtype=np.int64)
+    for k in range(1, k_max):
+        total = acc[:, :, None] + np.where((k < length)[:, None, None], trans, stay)  # tracks past their end stay
+        back[k] = np.argmin(total, axis=1)
+        acc = np.take_along_axis(total, back[k][:, None, :], axis=1)[:, 0] + emission[:, k]
+    path = np.zeros((len(live), k_max), dtype=np.int64)
+    path[:, -1] = np.argmin(acc, axis=1)
+    for k in range(k_max - 1, 0, -1):
+        path[:, k - 1] = np.take_along_axis(back[k], path[:, k][:, None], axis=1)[:, 0]
+    for j, i in enumerate(live):
+        steps, lanes, _, dist, arc = per_track[i]
+        chosen = path[j, :len(steps)]
+        rows = np.arange(len(steps))
+        results[i] = LaneMatch(steps, lanes[chosen], arc[rows, chosen], dist[rows, chosen])
+    return results
 
 
 def _shortest_lane_path(graph: LaneGraph, start: str, goal: str, limit: int = 12) -> list[str] | None:
@@ -219,17 +275,11 @@ def _sumo_lane_at(network: SumoNetwork, graph: LaneGraph, lane_id: str, arc: flo
 
 
 def plan_vehicle(network: SumoNetwork, graph: LaneGraph, index: LaneIndex, tracks: Tracks, row: int,
-                 kind: str, lanes_hint: list[str] | None = None) -> VehiclePlan | None:
-    """Route and departure of track ``row``; None if its path cannot be matched to the network.
+                 match: LaneMatch | None, kind: str, lanes_hint: list[str] | None = None) -> VehiclePlan | None:
+    """Route and departure of track ``row`` from its front-bumper lane match; None if it has no usable match.
 
-    The front bumper is matched (SUMO's reference point), so departure positions and per-step lane hints refer to
-    the lane SUMO will put the vehicle on.
+    Departure positions and per-step lane hints refer to the lane SUMO will put the vehicle's front bumper on.
     """
-    length = float(tracks.length[row])
-    yaw = tracks.yaw[row]
-    front_x = tracks.x[row] + 0.5 * length * np.cos(yaw)
-    front_y = tracks.y[row] + 0.5 * length * np.sin(yaw)
-    match = match_track(index, front_x, front_y, yaw, tracks.valid[row])
     if match is None:
         return None
     lanes = lanes_hint or lane_sequence(graph, index, match)
@@ -254,7 +304,7 @@ def plan_vehicle(network: SumoNetwork, graph: LaneGraph, index: LaneIndex, track
     pos = float(min(max(pos, 0.0), network.lane_length[sumo_lane]))
     speed = float(np.hypot(tracks.vx[row, first], tracks.vy[row, first]))
     return VehiclePlan(tracks.ids[row], tuple(edges), first, SumoNetwork.index_of(sumo_lane), pos, speed,
-                       length, float(tracks.width[row]), kind, tuple(hints))
+                       float(tracks.length[row]), float(tracks.width[row]), kind, tuple(hints))
 
 
 @dataclass(frozen=True)
@@ -267,17 +317,18 @@ class RoutePlan:
 
 
 def plan_routes(scenario: Scenario, network: SumoNetwork) -> RoutePlan:
+    """Routes and departures of the ego and every agent; agents that cannot be matched are listed as unmatched."""
     graph = scenario.lane_graph
     index = LaneIndex.build(graph)
     route_hint = list(scenario.route) if scenario.route else None
-    ego = plan_vehicle(network, graph, index, scenario.ego, 0, "ego", route_hint)
+    (ego_match,) = match_tracks(index, scenario.ego)
+    ego = plan_vehicle(network, graph, index, scenario.ego, 0, ego_match, "ego", route_hint)
     if ego is None:
-        from cosim.errors import CosimError
-
         raise CosimError("the ego's path does not match the lane graph", scenario.id)
     agents, unmatched = {}, []
+    matches = match_tracks(index, scenario.agents)
     for row, (agent_id, kind) in enumerate(zip(scenario.agents.ids, scenario.agents.types, strict=True)):
-        plan = plan_vehicle(network, graph, index, scenario.agents, row, kind)
+        plan = plan_vehicle(network, graph, index, scenario.agents, row, matches[row], kind)
         if plan is None:
             unmatched.append(agent_id)
         else:
