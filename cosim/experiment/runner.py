@@ -21,6 +21,7 @@ import numpy as np
 from cosim.agents.params import parse_source
 from cosim.errors import CosimError
 from cosim.experiment.history import SimulationHistory
+from cosim.fileio import atomic_folder, atomic_write_text
 from cosim.planning import PLANNERS, Observation, make_planner
 from cosim.scenario import load
 from cosim.scenario.model import Scenario, Tracks
@@ -78,7 +79,7 @@ def _centre(xy_front: np.ndarray, angle_deg: np.ndarray, length: np.ndarray) -> 
 def prepare_network(scenario: Scenario):
     """The scenario's SUMO network (built once, then taken from the cache)."""
     tls_connectors = scenario.traffic_lights.lane_ids if scenario.traffic_lights is not None else ()
-    return convert(scenario.lane_graph, scenario.lefthand, tls_connectors)
+    return convert(scenario.lane_graph, scenario.lefthand, tls_connectors, where=f"scenario {scenario.id}")
 
 
 def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = None) -> tuple[dict, SimulationHistory]:
@@ -272,20 +273,11 @@ def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
     """Run one scenario folder and write ``out_root/<id>/`` (result.json, history.npz, network, routes) atomically."""
     scenario = load(scenario_dir)
     out_root = Path(out_root)
-    out_root.mkdir(parents=True, exist_ok=True)
-    final = out_root / scenario.id
-    tmp = Path(tempfile.mkdtemp(prefix=f".{scenario.id}.", dir=out_root))
-    try:
+    with atomic_folder(out_root / scenario.id) as tmp:
         result, history = simulate(scenario, config, bundle_dir=tmp)
         result["files"] = {"history": "history.npz", "network": "network.net.xml", "routes": "routes.rou.xml"}
         history.save(tmp / "history.npz")
         (tmp / "result.json").write_text(json.dumps(result, indent=1))
-        if final.exists():
-            shutil.rmtree(final)
-        tmp.rename(final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return result
 
 
@@ -312,9 +304,7 @@ def run_many(scenario_dirs, config: RunConfig, out_root: str | Path, workers: in
                 bar.update()
     bar.close()
     summary = summarize(results, config)
-    tmp = Path(out_root) / ".summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1))
-    tmp.replace(Path(out_root) / "summary.json")
+    atomic_write_text(Path(out_root) / "summary.json", json.dumps(summary, indent=1))
     return results, summary
 
 

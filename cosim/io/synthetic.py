@@ -221,30 +221,21 @@ def build_city_set(out: Path, seed: int = 2026, logs_per_layout: int = 3, layout
     the same content. The set is built in a temporary folder and swapped in at the end.
     """
     import json
-    import shutil
 
     from tqdm import tqdm
 
+    from cosim.fileio import atomic_folder
     from cosim.scenario import save
     from cosim.sumo.layouts import LAYOUTS
 
     layouts = tuple(layouts or LAYOUTS)
     jobs = [(city, layout, k) for city in CITY_PROFILES for layout in layouts for k in range(logs_per_layout)]
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     truth: dict = {"seed": seed, "cities": {c: p.to_dict() for c, p in CITY_PROFILES.items()}, "logs": {}}
-    try:
+    with atomic_folder(Path(out)) as tmp:
         for index, (city, layout, k) in enumerate(tqdm(jobs, desc="synthetic logs", disable=not progress)):
             scenario_id = f"{city}-{layout}-{k:02d}"
             scenario = generate_log(city, layout, seed * 1000 + index, scenario_id, config)
             save(scenario, tmp / city / scenario_id)
             truth["logs"][scenario_id] = scenario.metadata["truth"]["log"]
         (tmp / "ground_truth.json").write_text(json.dumps(truth, indent=1))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return truth

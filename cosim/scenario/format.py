@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from cosim.errors import CosimError
+from cosim.fileio import atomic_folder
 from cosim.scenario.model import (
     AGENT_TYPES,
     Lane,
@@ -186,17 +185,9 @@ def save(scenario: Scenario, folder: str | Path) -> Path:
     if scenario.traffic_lights is not None:
         arrays["tl_states"] = scenario.traffic_lights.states
 
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    try:
+    with atomic_folder(folder) as tmp:
         (tmp / JSON_NAME).write_text(json.dumps(doc, indent=1, allow_nan=False))
         np.savez_compressed(tmp / ARRAYS_NAME, **arrays)
-        if folder.exists():
-            shutil.rmtree(folder)
-        tmp.rename(folder)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return folder
 
 

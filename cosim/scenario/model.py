@@ -132,8 +132,3 @@ class Scenario:
     @property
     def num_steps(self) -> int:
         return int(self.ego.x.shape[1])
-
-    @property
-    def times(self) -> np.ndarray:
-        """(T,) time of each step in seconds from the scenario start."""
-        return np.arange(self.num_steps) * self.dt

@@ -7,13 +7,12 @@ connections and turn directions then mirror exactly, so the same plain XML serve
 from __future__ import annotations
 
 import hashlib
-import shutil
-import tempfile
 from pathlib import Path
 
 from defusedxml import ElementTree
 
 from cosim.errors import CosimError
+from cosim.fileio import atomic_folder
 from cosim.sumo.network import cache_root, run_netconvert
 
 LAYOUTS = ("straight3", "onramp", "intersection", "arterial")
@@ -56,20 +55,11 @@ def build_layout(name: str, lefthand: bool = False, source_dir: Path | None = No
     net = folder / f"{name}.net.xml"
     if net.is_file():
         return net
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    try:
+    with atomic_folder(folder, keep_existing=True) as tmp:
         args = []
         for kind, flag in (("nod", "-n"), ("edg", "-e"), ("con", "-x")):
             if kind in texts:
                 (tmp / f"{name}.{kind}.xml").write_bytes(texts[kind])
                 args += [flag, str(tmp / f"{name}.{kind}.xml")]
         run_netconvert([*args, "-o", str(tmp / net.name), *flags], parts["edg"])
-        try:
-            tmp.rename(folder)
-        except OSError:
-            shutil.rmtree(tmp, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return net

@@ -15,9 +15,7 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import subprocess
-import tempfile
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -26,6 +24,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from cosim.errors import CosimError
+from cosim.fileio import atomic_folder
 from cosim.scenario.model import Lane, LaneGraph
 
 NETCONVERT_FLAGS = (
@@ -351,7 +350,7 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
 
 
 # --------------------------------------------------------------------------------------------------- convert
-def _map_from_net(plan: _Plan, graph: LaneGraph, net_path: Path, lefthand: bool) -> SumoNetwork:
+def _map_from_net(plan: _Plan, graph: LaneGraph, net_path: Path, lefthand: bool, where) -> SumoNetwork:
     import sumolib
 
     net = sumolib.net.readNet(str(net_path), withInternal=True)
@@ -361,7 +360,7 @@ def _map_from_net(plan: _Plan, graph: LaneGraph, net_path: Path, lefthand: bool)
     for source_id, sumo_id in plan.lane_of_source.items():
         lane = net.getLane(sumo_id)
         if lane.getParam("origId") != source_id:
-            raise CosimError(f"netconvert renumbered lane {sumo_id} (expected source lane {source_id})", net_path)
+            raise CosimError(f"netconvert renumbered lane {sumo_id} (expected source lane {source_id})", where)
         sumo_to_source[sumo_id] = source_id
         source_to_sumo[source_id] = [sumo_id]
         lane_length[sumo_id] = lane.getLength()
@@ -372,7 +371,7 @@ def _map_from_net(plan: _Plan, graph: LaneGraph, net_path: Path, lefthand: bool)
             continue
         conn = next((c for c in net.getLane(src).getOutgoing() if c.getToLane().getID() == dst), None)
         if conn is None:
-            raise CosimError(f"netconvert dropped the connection {src} -> {dst}", net_path)
+            raise CosimError(f"netconvert dropped the connection {src} -> {dst}", where)
         vias, via = [], conn.getViaLaneID()
         while via and via.startswith(":"):
             vias.append(via)
@@ -393,8 +392,9 @@ def _map_from_net(plan: _Plan, graph: LaneGraph, net_path: Path, lefthand: bool)
                        lane_length, {k: tuple(sorted(v)) for k, v in tls_links.items()})
 
 
-def convert(graph: LaneGraph, lefthand: bool = False, tls_connectors=(), cache: Path | None = None) -> SumoNetwork:
-    """Build (or fetch from the cache) the SUMO network of ``graph``."""
+def convert(graph: LaneGraph, lefthand: bool = False, tls_connectors=(), cache: Path | None = None,
+            where: str | Path = "lane graph") -> SumoNetwork:
+    """Build (or fetch from the cache) the SUMO network of ``graph``; errors name ``where`` (the scenario)."""
     plan = plan_plain_xml(graph, lefthand, frozenset(tls_connectors))
     flags = [*NETCONVERT_FLAGS, "--lefthand", "true" if lefthand else "false"]
     digest = hashlib.sha256("\0".join([plan.nodes_xml, plan.edges_xml, plan.connections_xml, *flags,
@@ -402,23 +402,13 @@ def convert(graph: LaneGraph, lefthand: bool = False, tls_connectors=(), cache: 
     folder = (cache or cache_root() / "networks") / digest
     if (folder / _MAP_NAME).is_file():
         return SumoNetwork.load_map(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{digest}.", dir=folder.parent))
-    try:
+    with atomic_folder(folder, keep_existing=True) as tmp:  # another process may build the same network
         for name, text in (("plain.nod.xml", plan.nodes_xml), ("plain.edg.xml", plan.edges_xml),
                            ("plain.con.xml", plan.connections_xml)):
             (tmp / name).write_text(f'<?xml version="1.0" encoding="UTF-8"?>\n{text}\n')
         run_netconvert(["-n", str(tmp / "plain.nod.xml"), "-e", str(tmp / "plain.edg.xml"),
-                        "-x", str(tmp / "plain.con.xml"), "-o", str(tmp / _NET_NAME), *flags], tmp / "plain.edg.xml")
-        network = _map_from_net(plan, graph, tmp / _NET_NAME, lefthand)
-        network.save_map(tmp)
-        try:
-            tmp.rename(folder)
-        except OSError:  # another process built the same network first
-            shutil.rmtree(tmp, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+                        "-x", str(tmp / "plain.con.xml"), "-o", str(tmp / _NET_NAME), *flags], where)
+        _map_from_net(plan, graph, tmp / _NET_NAME, lefthand, where).save_map(tmp)
     return SumoNetwork.load_map(folder)
 
 

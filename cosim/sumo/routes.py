@@ -18,6 +18,7 @@ import numpy as np
 
 from cosim.agents.params import IDMParams
 from cosim.errors import CosimError
+from cosim.fileio import atomic_write_text
 from cosim.scenario.model import LaneGraph, Scenario, Tracks
 from cosim.sumo.network import SumoNetwork
 
@@ -371,16 +372,10 @@ def vtypes_xml(plan: RoutePlan, params: dict[str, IDMParams]) -> list[str]:
     return out
 
 
-def _write(path: Path, lines: list[str]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-
-
 def write_types_file(path: Path, plan: RoutePlan, params: dict[str, IDMParams]) -> None:
     """The vTypes of a run as a SUMO additional file (what the session loads)."""
-    _write(path, ['<?xml version="1.0" encoding="UTF-8"?>', "<additional>",
-                  *("  " + v for v in vtypes_xml(plan, params)), "</additional>"])
+    atomic_write_text(path, "\n".join(['<?xml version="1.0" encoding="UTF-8"?>', "<additional>",
+                                        *("  " + v for v in vtypes_xml(plan, params)), "</additional>\n"]))
 
 
 def write_route_file(path: Path, plan: RoutePlan, params: dict[str, IDMParams], dt: float) -> None:
@@ -391,8 +386,8 @@ def write_route_file(path: Path, plan: RoutePlan, params: dict[str, IDMParams], 
             f'  <vehicle id={quoteattr(veh.id)} type={quoteattr(vtype_id(veh))} depart="{veh.depart_step * dt:.2f}" '
             f'departLane="{veh.depart_lane}" departPos="{veh.depart_pos:.3f}" '
             f'departSpeed="{veh.depart_speed:.3f}"><route edges="{" ".join(veh.edges)}"/></vehicle>')
-    lines.append("</routes>")
-    _write(path, lines)
+    lines.append("</routes>\n")
+    atomic_write_text(path, "\n".join(lines))
 
 
 def heading_to_sumo_angle(yaw: float) -> float:

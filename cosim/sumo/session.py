@@ -113,9 +113,6 @@ class SumoSession:
     def step(self) -> None:
         self.sumo.simulationStep()
 
-    def time(self) -> float:
-        return self.sumo.simulation.getTime()
-
     def states(self) -> VehicleStates:
         vehicle = self.sumo.vehicle
         ids = vehicle.getIDList()
@@ -138,6 +135,3 @@ class SumoSession:
 
     def arrived(self) -> tuple[str, ...]:
         return tuple(self.sumo.simulation.getArrivedIDList())
-
-    def pending(self) -> tuple[str, ...]:
-        return tuple(self.sumo.simulation.getPendingVehicles())
