@@ -33,7 +33,18 @@ def _add_run(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="SUMO random seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="processes, one libsumo simulation each (default 1)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--corrected-metrics", action="store_true",
+                   help="score with nuPlan's quirks fixed (default: reproduce nuPlan exactly, for parity)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_evaluate(sub) -> None:
+    p = sub.add_parser("evaluate", help="the closed-loop score table of a run folder",
+                       description="nuPlan-style table of a run folder: CLS (NR-CLS for --agents log runs, R-CLS "
+                                   "for --agents idm) and every metric, x100, with the number of scenarios per row.")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a folder written by cosim run")
+    p.add_argument("--by", choices=("city", "type"), default=None, help="one row per city or scenario type")
+    p.add_argument("--format", choices=("md", "csv", "json"), default="md", help="output format (default md)")
 
 
 def _add_demo(sub) -> None:
@@ -50,7 +61,8 @@ def _cmd_run(args) -> int:
     from cosim.experiment.runner import RunConfig, prepare_network, run_many
     from cosim.scenario import find_scenarios, load
 
-    config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed)
+    config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed,
+                       corrected_metrics=args.corrected_metrics)
     config.check()
     if args.workers < 1:
         raise CosimError(f"--workers must be at least 1, got {args.workers}")
@@ -64,8 +76,30 @@ def _cmd_run(args) -> int:
         prepare_network(scenario)
     _, summary = run_many(folders, config, args.out, workers=args.workers, progress=not args.quiet)
     overall = summary["overall"]
-    print(f"{overall['n']} scenarios -> {args.out}  ADE {overall['ade_m']} m  FDE {overall['fde_m']} m  "
-          f"collisions {overall['collisions']}  teleports {overall['teleports']}")
+    kind = "NR-CLS" if args.agents == "log" else "R-CLS"
+    print(f"{overall['n']} scenarios -> {args.out}  {kind} {overall['cls']}  ADE {overall['ade_m']} m  "
+          f"FDE {overall['fde_m']} m  collisions {overall['collisions']}  teleports {overall['teleports']}")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    import json
+
+    from cosim.metrics import evaluate, format_table
+
+    if not args.run_dir.is_dir():
+        raise CosimError("no such run folder", args.run_dir)
+    results = []
+    for path in sorted(args.run_dir.glob("*/result.json")):
+        try:
+            results.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as err:
+            raise CosimError(f"corrupt result file: {err}", path) from None
+        if "metrics" not in results[-1]:
+            raise CosimError("result has no metrics (written by an older cosim?)", path)
+    if not results:
+        raise CosimError("no results found (no */result.json)", args.run_dir)
+    print(format_table(evaluate(results, args.by), args.format, args.by))
     return 0
 
 
@@ -93,10 +127,11 @@ def main(argv: list[str] | None = None) -> int:
                                                                "motion planning with adaptive world models.")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
+    _add_evaluate(sub)
     _add_demo(sub)
     args = parser.parse_args(argv)
     try:
-        return {"run": _cmd_run, "demo": _cmd_demo}[args.command](args)
+        return {"run": _cmd_run, "evaluate": _cmd_evaluate, "demo": _cmd_demo}[args.command](args)
     except CosimError as err:
         print(f"cosim: error: {err}", file=sys.stderr)
         return 2

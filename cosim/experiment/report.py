@@ -10,8 +10,9 @@ def _fmt(value, digits: int = 3) -> str:
 
 
 def demo_table(summaries: dict[tuple[str, str], dict]) -> str:
-    """One row per city and agent set-up: validity counts and realism (ADE/FDE of simulated agents, metres)."""
-    head = ("| city | agents | params | n | ADE m | FDE m | collisions | teleports | insertion fail. | "
+    """One row per city and agent set-up: the closed-loop score (NR-CLS for log agents, R-CLS for IDM agents, 0-100),
+    validity counts and realism (ADE/FDE of simulated agents, metres)."""
+    head = ("| city | agents | params | n | CLS | ADE m | FDE m | collisions | teleports | insertion fail. | "
             "emerg. brakes | unmatched | max place. err m | sim ms/step |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     cities = sorted({c for s in summaries.values() for c in s["cities"]})
@@ -20,8 +21,11 @@ def demo_table(summaries: dict[tuple[str, str], dict]) -> str:
             b = summary["overall"] if city == "overall" else summary["cities"].get(city)
             if b is None:
                 continue
-            lines.append(f"| {city} | {agents} | {params} | {b['n']} | {_fmt(b['ade_m'])} | {_fmt(b['fde_m'])} | "
+            lines.append(f"| {city} | {agents} | {params} | {b['n']} | {_fmt(b['cls'], 2)} | {_fmt(b['ade_m'])} | "
+                         f"{_fmt(b['fde_m'])} | "
                          f"{b['collisions']} | {b['teleports']} | {b['insertion_failures']} | "
                          f"{b['emergency_brakes']} | {b['unmatched_agents']} | {_fmt(b['max_placement_error_m'], 4)} |"
                          f" {_fmt(b['sim_ms_per_step'])} |")
+    lines.append("\nCLS: nuPlan's closed-loop score of the log-replay ego, NR-CLS with log agents and R-CLS with IDM "
+                 "agents (x100).")
     return "\n".join(lines)

@@ -22,6 +22,7 @@ from cosim.agents.params import parse_source
 from cosim.errors import CosimError
 from cosim.experiment.history import SimulationHistory
 from cosim.fileio import atomic_folder, atomic_write_text
+from cosim.metrics import MetricOptions, compute_metrics
 from cosim.planning import PLANNERS, Observation, make_planner
 from cosim.scenario import load
 from cosim.scenario.model import Scenario, Tracks
@@ -41,6 +42,7 @@ class RunConfig:
     agents: str = "log"
     params: str = "default"
     seed: int = 0
+    corrected_metrics: bool = False  # nuPlan's quirks fixed (see cosim.metrics.closed_loop)
 
     def check(self) -> None:
         if self.agents not in AGENT_MODES:
@@ -102,6 +104,16 @@ def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = No
             shutil.copyfile(network.net_path, bundle_dir / "network.net.xml")
             write_route_file(bundle_dir / "routes.rou.xml", routes, params, scenario.dt)
         result, history = _closed_loop(scenario, config, network, routes, params, types_file, planner)
+    m0 = time.perf_counter()
+    metrics = compute_metrics(scenario, history, config.agents, MetricOptions(not config.corrected_metrics))
+    details = metrics.pop("details")
+    sumo_ego = sorted({c["victim"] if c["collider"] == "ego" else c["collider"]
+                       for c in result["validity"]["collisions"] if "ego" in (c["collider"], c["victim"])})
+    details["sumo_ego_collisions"] = sumo_ego
+    details["collision_sources_agree"] = sumo_ego == sorted({c["id"] for c in details["collisions"]})
+    result["metrics"] = metrics
+    result["metric_details"] = details
+    result["timing"]["metrics_ms"] = round((time.perf_counter() - m0) * 1e3, 3)
     result["timing"]["wall_s"] = round(time.perf_counter() - wall0, 4)
     result["timing"]["conversion_s"] = round(conversion_s, 4)
     return result, history
@@ -317,6 +329,7 @@ def summarize(results: list[dict], config: RunConfig) -> dict:
         v = [r["validity"] for r in items]
         return {
             "n": len(items),
+            "cls": round(100 * float(np.mean([r["metrics"]["score"] for r in items])), 2) if items else None,
             "ade_m": round(float(np.mean(ades)), 4) if ades else None,
             "fde_m": round(float(np.mean(fdes)), 4) if fdes else None,
             "collisions": sum(len(x["collisions"]) for x in v), "teleports": sum(x["teleports"] for x in v),

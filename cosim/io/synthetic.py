@@ -22,6 +22,7 @@ from cosim.scenario.model import TL_GREEN, TL_RED, TL_UNKNOWN, TL_YELLOW, Scenar
 from cosim.sumo.layouts import build_layout
 from cosim.sumo.network import lane_graph_from_net
 from cosim.sumo.routes import idm_vtype_xml
+from cosim.sumo.session import LANE_CHANGE_ARGS
 
 #: The paper's Table I: optimised city IDM parameters (v0, s0, T, a, b).
 CITY_PROFILES: dict[str, IDMParams] = {
@@ -102,7 +103,8 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
         types_file.write_text(_types_xml(vehicles))
         libsumo.start(["sumo", "-n", str(net_path), "-a", str(types_file), "--step-length", str(config.dt),
                        "--seed", str(seed), "--no-step-log", "true", "--no-warnings", "true",
-                       "--time-to-teleport", "-1", "--collision.action", "warn", "--duration-log.disable", "true"])
+                       "--time-to-teleport", "-1", "--collision.action", "warn", "--duration-log.disable", "true",
+                       *LANE_CHANGE_ARGS])
     try:
         for veh_id, edges, depart, _p, _length, _width in vehicles:
             libsumo.route.add(f"r_{veh_id}", list(edges))

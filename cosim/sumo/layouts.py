@@ -17,7 +17,8 @@ from cosim.sumo.network import cache_root, run_netconvert
 
 LAYOUTS = ("straight3", "onramp", "intersection", "arterial")
 LAYOUT_FLAGS = ("--offset.disable-normalization", "true", "--precision", "3", "--no-turnarounds", "true",
-                "--tls.cycle.time", "40", "--no-warnings", "true")
+                "--tls.cycle.time", "40", "--junctions.corner-detail", "20", "--junctions.limit-turn-speed", "2.5",
+                "--no-warnings", "true")
 
 
 def networks_dir() -> Path:

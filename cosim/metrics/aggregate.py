@@ -1,0 +1,51 @@
+"""CLS over many scenarios: nuPlan's aggregation and the tables of ``cosim evaluate``."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import numpy as np
+
+from cosim.metrics.closed_loop import METRIC_NAMES
+
+
+def _block(results: list[dict]) -> dict:
+    """n, score and per-metric means, on the 0-100 scale (score = mean of the scenario scores, as nuPlan's final
+    row; nuPlan's type rows sum the metric columns, here every column is a mean)."""
+    out = {"n": len(results), "score": round(100 * float(np.mean([r["metrics"]["score"] for r in results])), 2)}
+    for name in METRIC_NAMES:
+        out[name] = round(100 * float(np.mean([r["metrics"][name] for r in results])), 2)
+    return out
+
+
+def evaluate(results: list[dict], by: str | None = None) -> dict:
+    """``{"overall": {...}, "groups": {NAME: {...}}}`` grouped by ``city`` or scenario ``type`` (or not at all)."""
+    scored = [r for r in results if "metrics" in r]
+    doc = {"overall": _block(scored) if scored else {"n": 0}, "groups": {}}
+    if by:
+        key = "city" if by == "city" else "scenario_type"
+        for name in sorted({r[key] for r in scored}):
+            doc["groups"][name] = _block([r for r in scored if r[key] == name])
+    return doc
+
+
+def format_table(doc: dict, fmt: str, by: str | None) -> str:
+    columns = ["n", "score", *METRIC_NAMES]
+    rows = [(name, block) for name, block in doc["groups"].items()] + [("overall", doc["overall"])]
+    label = by or "group"
+    if fmt == "json":
+        return json.dumps(doc, indent=1)
+    if fmt == "csv":
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        writer.writerow([label, *columns])
+        for name, block in rows:
+            writer.writerow([name, *(block.get(c, "") for c in columns)])
+        return buf.getvalue().rstrip("\n")
+    head = "| " + " | ".join([label, *columns]) + " |"
+    lines = [head, "|" + "---|" * (len(columns) + 1)]
+    for name, block in rows:
+        lines.append("| " + " | ".join([name, *(str(block.get(c, "")) for c in columns)]) + " |")
+    return "\n".join(lines)

@@ -1,0 +1,145 @@
+"""The map layers nuPlan's metrics query, built from a Scenario's lane graph.
+
+nuPlan reads lanes, lane connectors, roadblocks (lane groups), roadblock connectors, intersections and the drivable
+area from its GeoPackage. A lane graph has lanes with centerlines and widths, so:
+
+* lane and connector polygons: the centerline buffered by half the width with flat ends;
+* roadblock: a chain of lateral neighbours (one SUMO edge); roadblock connector: the connectors joining the same
+  pair of roadblocks;
+* intersections: the connected regions covered by connector polygons;
+* drivable area: the union of all lane and connector polygons and the scenario's own drivable-area polygons.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, Polygon
+from shapely.ops import unary_union
+
+from cosim.scenario.model import LaneGraph
+
+
+@dataclass(frozen=True)
+class MapLane:
+    """A lane or lane connector as the metrics see it."""
+
+    index: int
+    id: str
+    is_connector: bool
+    polygon: Polygon
+    baseline: LineString
+    speed_limit: float
+    roadblock: str
+    incoming: tuple[int, ...]
+    outgoing: tuple[int, ...]
+
+
+class MetricMap:
+    """Lanes, roadblocks, intersections and drivable area of one lane graph, with vectorised point queries."""
+
+    def __init__(self, graph: LaneGraph) -> None:
+        lanes = graph.lanes
+        pos = {lane.id: i for i, lane in enumerate(lanes)}
+        roadblock = _roadblocks(graph)
+        self.lanes: tuple[MapLane, ...] = tuple(
+            MapLane(
+                index=i, id=lane.id, is_connector=lane.is_connector,
+                polygon=LineString(lane.centerline).buffer(lane.width / 2, cap_style="flat"),
+                baseline=LineString(lane.centerline), speed_limit=lane.speed_limit, roadblock=roadblock[lane.id],
+                incoming=tuple(pos[p] for p in lane.predecessors), outgoing=tuple(pos[s] for s in lane.successors))
+            for i, lane in enumerate(lanes))
+        self._polygons = np.array([lane.polygon for lane in self.lanes], dtype=object)
+        self._tree = shapely.STRtree(self._polygons)
+        self._is_connector = np.array([lane.is_connector for lane in self.lanes], dtype=bool)
+        groups: dict[str, list[Polygon]] = {}
+        for lane in self.lanes:
+            groups.setdefault(lane.roadblock, []).append(lane.polygon)
+        self.roadblock_polygons = {rb: unary_union(polys) for rb, polys in groups.items()}
+        for poly in self.roadblock_polygons.values():
+            shapely.prepare(poly)
+        connectors = [lane.polygon for lane in self.lanes if lane.is_connector]
+        merged = unary_union(connectors) if connectors else Polygon()
+        self.intersections = shapely.get_parts(merged) if not merged.is_empty else np.array([], dtype=object)
+        self.drivable = unary_union([*self._polygons, *(Polygon(p) for p in graph.drivable_areas)])
+        shapely.prepare(self.drivable)
+        self._intersection_union = merged
+        shapely.prepare(self._intersection_union)
+
+    # ------------------------------------------------------------------------------------------- queries
+    def hits(self, xy: np.ndarray) -> list[frozenset[int]]:
+        """For each of the (K, 2) points, every lane or connector whose polygon contains it (one tree query)."""
+        point_idx, lane_idx = self._tree.query(shapely.points(xy), predicate="within")
+        found: list[set[int]] = [set() for _ in range(len(xy))]
+        for p, lane in zip(point_idx.tolist(), lane_idx.tolist(), strict=True):
+            found[p].add(lane)
+        return [frozenset(f) for f in found]
+
+    def containing(self, xy: np.ndarray, hits: list[frozenset[int]]) -> list[tuple[int, ...]]:
+        """As nuPlan's ``get_current_route_objects``: one lane containing the point (the nearest centerline where
+        lanes overlap), else every lane connector containing it, else nothing."""
+        out = []
+        for p, found in enumerate(hits):
+            lanes = [i for i in found if not self._is_connector[i]]
+            if len(lanes) > 1:
+                point = shapely.points(xy[p])
+                lanes = [min(lanes, key=lambda i: self.lanes[i].baseline.distance(point))]
+            out.append((lanes[0],) if lanes else tuple(sorted(found)))
+        return out
+
+    def roadblocks_containing(self, xy: np.ndarray) -> list[frozenset[str]]:
+        """For each of the (K, 2) points, the roadblocks (and roadblock connectors) whose polygon contains it."""
+        names = list(self.roadblock_polygons)
+        inside = shapely.contains_xy(np.array([self.roadblock_polygons[n] for n in names], dtype=object)[:, None],
+                                     xy[None, :, 0], xy[None, :, 1])
+        return [frozenset(names[r] for r in np.flatnonzero(inside[:, k])) for k in range(len(xy))]
+
+    def in_drivable_area(self, xy: np.ndarray) -> np.ndarray:
+        """(K,) whether each point lies in the drivable area."""
+        return shapely.contains_xy(self.drivable, xy[..., 0], xy[..., 1])
+
+    def distance_to_drivable(self, xy: np.ndarray) -> np.ndarray:
+        return shapely.distance(self.drivable, shapely.points(xy))
+
+    def in_intersection(self, xy: np.ndarray) -> np.ndarray:
+        """(K,) whether each point lies in an intersection (connector) polygon."""
+        if self._intersection_union.is_empty:
+            return np.zeros(len(xy), dtype=bool)
+        return shapely.contains_xy(self._intersection_union, xy[..., 0], xy[..., 1])
+
+    def arc_length(self, lane: int, xy: np.ndarray) -> np.ndarray:
+        """Arc length of the projections of (K, 2) points onto a lane's baseline."""
+        return shapely.line_locate_point(self.lanes[lane].baseline, shapely.points(xy))
+
+    @cached_property
+    def lane_count(self) -> int:
+        return len(self.lanes)
+
+
+def _roadblocks(graph: LaneGraph) -> dict[str, str]:
+    """Roadblock id per lane: lateral-neighbour chains for lanes; (from, to) roadblock pairs for connectors."""
+    parent: dict[str, str] = {}
+
+    def find(a: str) -> str:
+        parent.setdefault(a, a)
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for lane in graph.lanes:
+        find(lane.id)
+        if not lane.is_connector:
+            for nb in (lane.left, lane.right):
+                if nb is not None and not graph.by_id[nb].is_connector:
+                    parent[find(lane.id)] = find(nb)
+    out = {lane.id: f"rb:{find(lane.id)}" for lane in graph.lanes if not lane.is_connector}
+    for lane in graph.lanes:
+        if lane.is_connector:
+            src = sorted({out.get(p, p) for p in lane.predecessors})
+            dst = sorted({out.get(s, s) for s in lane.successors})
+            out[lane.id] = f"rbc:{','.join(src)}>{','.join(dst)}"
+    return out
