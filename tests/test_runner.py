@@ -139,3 +139,37 @@ def test_save_roundtrip_of_generated_scenario_runs(tmp_path):
     folder = save(s, tmp_path / "hand")
     result = run_scenario(folder, RunConfig(agents="idm", params="default"), tmp_path / "out")
     assert result["realism"]["n_agents"] == 1
+
+
+def test_cli_evaluate_tables(tmp_path, shipped_subset):
+    out = tmp_path / "r"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "run", *map(str, shipped_subset[:4]), "--out", str(out),
+                           "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "NR-CLS" in proc.stdout
+    results = [json.loads(p.read_text()) for p in sorted(out.glob("*/result.json"))]
+    scores = [r["metrics"]["score"] for r in results]
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "evaluate", str(out), "--by", "city", "--format",
+                           "json"], capture_output=True, text=True)
+    doc = json.loads(proc.stdout)
+    assert doc["overall"]["n"] == 4 and doc["overall"]["score"] == pytest.approx(100 * np.mean(scores), abs=0.01)
+    assert sum(g["n"] for g in doc["groups"].values()) == 4
+    csv_out = subprocess.run([sys.executable, "-m", "cosim.cli", "evaluate", str(out), "--format", "csv"],
+                             capture_output=True, text=True).stdout.splitlines()
+    assert csv_out[0].startswith("group,n,score,no_ego_at_fault_collisions") and csv_out[-1].startswith("overall,4,")
+    md = subprocess.run([sys.executable, "-m", "cosim.cli", "evaluate", str(out), "--by", "type"],
+                        capture_output=True, text=True).stdout
+    assert md.startswith("| type | n | score |") and "| overall | 4 |" in md
+    bad = subprocess.run([sys.executable, "-m", "cosim.cli", "evaluate", str(tmp_path / "nothing")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_corrected_metrics_switch_is_recorded(tmp_path, shipped_subset):
+    result = run_scenario(shipped_subset[0], RunConfig(corrected_metrics=True), tmp_path)
+    assert result["metric_details"]["variant"] == "corrected"
+    assert result["metric_details"]["collision_sources_agree"]
+    assert set(result["metrics"]) == {"no_ego_at_fault_collisions", "drivable_area_compliance",
+                                      "driving_direction_compliance", "ego_is_making_progress",
+                                      "ego_progress_along_expert_route", "time_to_collision_within_bound",
+                                      "speed_limit_compliance", "ego_is_comfortable", "score"}

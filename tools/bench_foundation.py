@@ -7,7 +7,10 @@ Each figure comes with a baseline measured in the same process, on the same inpu
 * a 20-s, 50-agent IDM run with a cached network (``simulate``): vs. a bare libsumo loop that starts the same network,
   inserts the same vehicles and steps 200 times;
 * conversion of a lane graph (cold cache): vs. netconvert alone on the same plain XML.
-Targets (issue 2): <= 1 ms/step at 100 agents incl. read-back, <= 0.3 s for the 20-s run, <= 0.3 s conversion.
+* all closed-loop metrics of a 15-s, 50-agent run: vs. the SUMO simulation of that run (so the ratio is what scoring
+  adds to a run).
+Targets: <= 1 ms/step at 100 agents incl. read-back, <= 0.3 s for the 20-s run, <= 0.3 s conversion (issue 2);
+<= 20 ms for the metrics of a 15-s scenario with 50 agents (issue 4).
 """
 
 from __future__ import annotations
@@ -126,6 +129,22 @@ def bench_run(repeats: int) -> tuple[float, float]:
     return statistics.median(ours), statistics.median(bare)
 
 
+def bench_metrics(repeats: int) -> tuple[float, float]:
+    """Median ms: (compute_metrics on a 15-s 50-agent history, the SUMO part of that run)."""
+    from cosim.metrics import MetricMap, compute_metrics
+
+    scenario = _run_scenario(50, 150)
+    result, history = simulate(scenario, RunConfig(agents="idm", params="v0=12,s0=2,T=1.2,a=1.2,b=2.0"))
+    metric_map = MetricMap(scenario.lane_graph)
+    compute_metrics(scenario, history, "idm", metric_map=metric_map)
+    ours = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        compute_metrics(scenario, history, "idm", metric_map=MetricMap(scenario.lane_graph))
+        ours.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(ours), result["timing"]["sim_ms_per_step"] * scenario.num_steps
+
+
 def bench_conversion(repeats: int) -> tuple[float, float, int]:
     """Median seconds with a cold cache: (cosim convert, netconvert alone on the same plain XML), lane count."""
     graph = lane_graph_from_net(build_layout("intersection"))
@@ -163,6 +182,9 @@ def main() -> int:
     ours, bare = bench_run(args.repeats)
     print(f"| 20-s run, 50 IDM agents, cached net (s) | {ours:.3f} | {bare:.3f} (bare libsumo loop) | "
           f"{ours / bare:.2f} | <= 0.3 s |")
+    ours, sim_ms = bench_metrics(args.repeats)
+    print(f"| all metrics, 15-s scenario, 50 agents (ms) | {ours:.1f} | {sim_ms:.1f} (its SUMO simulation) | "
+          f"{ours / sim_ms:.2f} | <= 20 ms |")
     ours, bare, lanes = bench_conversion(args.repeats)
     print(f"| conversion, intersection ({lanes} lanes), cold cache (s) | {ours:.3f} | {bare:.3f} (netconvert "
           f"alone) | {ours / bare:.2f} | <= 0.3 s |")
