@@ -79,7 +79,7 @@ CASES = {
                               "unknown parameter source"),
     "truth without truth": (lambda tmp: _good(tmp).parent, ["--agents", "idm", "--params", "truth"],
                             "needs ground-truth"),
-    "unknown planner": (lambda tmp: _good(tmp).parent, ["--planner", "pdm-closed"], "not supported yet"),
+    "unknown planner": (lambda tmp: _good(tmp).parent, ["--planner", "adaptive-city"], "not supported yet"),
     "netconvert failure": (lambda tmp: _netconvert_failure(tmp).parent, [], "netconvert failed"),
 }
 

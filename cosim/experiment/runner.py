@@ -23,7 +23,7 @@ from cosim.errors import CosimError
 from cosim.experiment.history import SimulationHistory
 from cosim.fileio import atomic_folder, atomic_write_text
 from cosim.metrics import MetricOptions, compute_metrics
-from cosim.planning import PLANNERS, Observation, make_planner
+from cosim.planning import PLANNERS, EgoController, Observation, VehicleGeometry, make_planner
 from cosim.scenario import load
 from cosim.scenario.model import Scenario, Tracks
 from cosim.sumo.network import convert
@@ -97,13 +97,18 @@ def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = No
     driven = sorted(a for a in routes.agents if config.agents == "idm" and agents.types[rows[a]] == "vehicle")
     params = source.params_for(scenario, driven)
     planner = make_planner(config.planner, scenario)
+    controller = None
+    if config.planner != "log-replay":  # planned egos move as nuPlan's two-stage controller moves them
+        ego0 = scenario.ego
+        controller = EgoController(VehicleGeometry.scaled(float(ego0.length[0]), float(ego0.width[0])),
+                                   np.array([ego0.x[0, 0], ego0.y[0, 0], ego0.yaw[0, 0], ego0.speed[0, 0]]))
     with tempfile.TemporaryDirectory(prefix="cosim-run-") as tmp:
         types_file = Path(tmp) / "vtypes.add.xml"
         write_types_file(types_file, routes, params)
         if bundle_dir is not None:
             shutil.copyfile(network.net_path, bundle_dir / "network.net.xml")
             write_route_file(bundle_dir / "routes.rou.xml", routes, params, scenario.dt)
-        result, history = _closed_loop(scenario, config, network, routes, params, types_file, planner)
+        result, history = _closed_loop(scenario, config, network, routes, params, types_file, planner, controller)
     m0 = time.perf_counter()
     metrics = compute_metrics(scenario, history, config.agents, MetricOptions(not config.corrected_metrics))
     details = metrics.pop("details")
@@ -119,7 +124,8 @@ def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = No
     return result, history
 
 
-def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params, types_file: Path, planner):
+def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params, types_file: Path, planner,
+                 controller):
     """The step loop (see the module docstring); returns the result record without wall/conversion times."""
     agents = scenario.agents
     rows = agents.index
@@ -157,7 +163,10 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
                 trajectory = planner.plan(obs)
                 planner_ms.append((time.perf_counter() - p0) * 1e3)
                 plans[i - 1, :len(trajectory.states)] = trajectory.states[:horizon]
-                target = _state_at(trajectory, i * dt)
+                if controller is None:
+                    target = _state_at(trajectory, i * dt)
+                else:
+                    target = controller.step(_resample(trajectory, (i - 1) * dt, horizon))
             s0 = time.perf_counter()
             placed_now.clear()
             if i == 0:
@@ -226,10 +235,16 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
             "unmatched_agents": list(routes.unmatched),
         },
         "timing": {"steps": steps, "sim_ms_per_step": round(sim_s / max(steps, 1) * 1e3, 4),
-                   "planner_ms_median": round(float(np.median(planner_ms)), 4) if planner_ms else 0.0},
+                   "planner_ms_median": round(float(np.median(planner_ms)), 4) if planner_ms else 0.0,
+                   "planner_ms_p95": round(float(np.percentile(planner_ms, 95)), 4) if planner_ms else 0.0},
         "realism": realism(agents, agent_states[simulated_rows], present[simulated_rows], simulated_rows),
     }
     return result, history
+
+
+def _resample(trajectory, t0: float, count: int) -> np.ndarray:
+    """(count, 4) trajectory states at t0 + k * dt of the scenario step, held at the last state past its end."""
+    return np.array([_state_at(trajectory, t0 + k * trajectory.dt) for k in range(count)])
 
 
 def _state_at(trajectory, t: float) -> np.ndarray:
@@ -252,7 +267,8 @@ def _observation(step, dt, ego_hist, agent_states, present, agents: Tracks, ligh
     here = np.flatnonzero(present[:, step])
     tl = {} if lights is None else dict(zip(lights.lane_ids, lights.states[step].tolist(), strict=True))
     return Observation(step, step * dt, ego_hist[lo:step + 1].copy(), tuple(agents.ids[r] for r in here),
-                       agent_states[here, step].copy(), np.column_stack([agents.length[here], agents.width[here]]), tl)
+                       tuple(agents.types[r] for r in here), agent_states[here, step].copy(),
+                       np.column_stack([agents.length[here], agents.width[here]]), tl)
 
 
 def _emergency_brakes(states: np.ndarray, present: np.ndarray, dt: float, ids) -> list[dict]:

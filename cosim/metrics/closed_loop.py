@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -294,11 +295,21 @@ def time_to_collision(ego, ego_length, ego_width, rear_axle, agents: Observed, f
 
 
 # --------------------------------------------------------------------------------------------------- comfort
+@lru_cache(maxsize=64)
+def savgol_matrix(n: int, window: int, poly: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
+    """(n, n) matrix M with M @ x == savgol_filter(x, window, poly, deriv, delta, mode="interp") for length-n x.
+
+    The filter is linear in x, so one application to the identity gives it; cached because every scenario and every
+    PDM call filters signals of the same few lengths.
+    """
+    return savgol_filter(np.eye(n), window, poly, deriv=deriv, delta=delta, mode="interp", axis=0)
+
+
 def _savgol(x: np.ndarray, window: int, poly: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
     window = min(window, len(x))
     if window <= poly:
         return np.round(np.gradient(x, delta) if deriv else x, 8)
-    return np.round(savgol_filter(x, window, poly, deriv=deriv, delta=delta, mode="interp"), 8)
+    return np.round(savgol_matrix(len(x), window, poly, deriv, float(delta)) @ x, 8)
 
 
 def _backward_difference(x: np.ndarray, dt: float) -> np.ndarray:

@@ -78,6 +78,14 @@ class MetricMap:
             found[p].add(lane)
         return [frozenset(f) for f in found]
 
+    def hit_matrix(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lanes (L,), inside (K, L) bool): the lanes containing any of the (K, 2) points, densely per point."""
+        point_idx, lane_idx = self._tree.query(shapely.points(xy), predicate="within")
+        lanes, column = np.unique(lane_idx, return_inverse=True)
+        inside = np.zeros((len(xy), len(lanes)), dtype=bool)
+        inside[point_idx, column] = True
+        return lanes, inside
+
     def containing(self, xy: np.ndarray, hits: list[frozenset[int]]) -> list[tuple[int, ...]]:
         """As nuPlan's ``get_current_route_objects``: one lane containing the point (the nearest centerline where
         lanes overlap), else every lane connector containing it, else nothing."""

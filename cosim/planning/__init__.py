@@ -2,17 +2,30 @@
 
 from cosim.errors import CosimError
 from cosim.planning.base import Observation, Planner, PlannerInit, Trajectory
+from cosim.planning.control import EgoController, VehicleGeometry
 from cosim.planning.log_replay import LogReplayPlanner
 from cosim.scenario.model import Scenario
 
-PLANNERS = ("log-replay",)
+PLANNERS = ("log-replay", "idm", "pdm-closed")
 
 
 def make_planner(name: str, scenario: Scenario) -> Planner:
-    """The planner called ``name`` for one scenario."""
+    """The planner called ``name`` for one scenario. Only log replay (the expert) reads the scenario's log; the
+    others get the map, route, goal and step (a PlannerInit) and then observations."""
     if name == "log-replay":
         return LogReplayPlanner(scenario)
+    init = PlannerInit(scenario.lane_graph, scenario.route, scenario.goal, scenario.dt)
+    geometry = VehicleGeometry.scaled(float(scenario.ego.length[0]), float(scenario.ego.width[0]))
+    if name == "idm":
+        from cosim.planning.idm_planner import IDMPlanner
+
+        return IDMPlanner(init, geometry)
+    if name == "pdm-closed":
+        from cosim.planning.pdm import PDMClosedPlanner
+
+        return PDMClosedPlanner(init, geometry)
     raise CosimError(f"planner {name!r} is not supported yet (available: {', '.join(PLANNERS)})")
 
 
-__all__ = ["PLANNERS", "LogReplayPlanner", "Observation", "Planner", "PlannerInit", "Trajectory", "make_planner"]
+__all__ = ["PLANNERS", "EgoController", "LogReplayPlanner", "Observation", "Planner", "PlannerInit", "Trajectory",
+           "VehicleGeometry", "make_planner"]

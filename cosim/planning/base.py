@@ -29,7 +29,8 @@ class Observation:
     """What a planner sees at one step.
 
     ego_history: (H, 4) x, y, yaw, speed of the ego box centre, oldest first, the current state last (H <= 21).
-    agent_ids (M,), agent_states (M, 4) x, y, yaw, speed, agent_sizes (M, 2) length, width: agents now present.
+    agent_ids (M,), agent_kinds (M,), agent_states (M, 4) x, y, yaw, speed, agent_sizes (M, 2) length, width: the
+    agents present now.
     traffic_lights: source connector id -> TL_* code at this step.
     """
 
@@ -37,6 +38,7 @@ class Observation:
     time: float
     ego_history: np.ndarray
     agent_ids: tuple[str, ...]
+    agent_kinds: tuple[str, ...]
     agent_states: np.ndarray
     agent_sizes: np.ndarray
     traffic_lights: dict[str, int]

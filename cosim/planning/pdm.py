@@ -1,0 +1,386 @@
+"""PDM-Closed (tuplan_garage) as array operations: proposals x time x agents.
+
+Follows specs/nuplan_closed_loop.md section 3: a centerline from the route, 15 proposals (centerline and +-1 m
+offsets x 5 IDM target speeds), IDM unrolling behind the lead agent found in each proposal's corridor, simulation of
+every proposal through nuPlan's LQR tracker and bicycle model, PDM's scorer, the emergency brake, and the best
+proposal's IDM unrolling extended to 8 s as the output. Agents are forecast at constant velocity; the forecast is
+sampled every 0.2 s as PDM's occupancy maps are. Documented simplifications: agent boxes stand in for polygons
+(exact for boxes), the corridor test and lead distance use the box's extent across and along the path, and a red
+light is a stop-line box at the start of its connector (PDM uses the connector polygon, whose nearest point is the
+same).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.metrics.closed_loop import COMFORT_BOUNDS, savgol_matrix
+from cosim.metrics.geometry import box_corners, boxes_intersect, obb_intersect, segment_as_box
+from cosim.metrics.map import MetricMap
+from cosim.planning.base import Observation, PlannerInit, Trajectory
+from cosim.planning.centerline import Path, centerline, route_lanes
+from cosim.planning.control import TrackerParams, VehicleGeometry, simulate_batch
+from cosim.scenario.model import TL_RED
+
+
+@dataclass(frozen=True)
+class PDMParams:
+    speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+    lateral_offsets: tuple[float, ...] = (0.0, -1.0, 1.0)
+    fallback_speed: float = 15.0
+    s0: float = 1.0
+    headway: float = 1.5
+    accel: float = 1.5
+    decel: float = 3.0
+    exponent: float = 10.0
+    proposal_steps: int = 40
+    output_steps: int = 80
+    dt: float = 0.1
+    map_radius: float = 50.0
+    max_vehicles: int = 50
+    max_pedestrians: int = 25
+    max_bicycles: int = 10
+    max_static: int = 50
+    brake_time: float = 2.0
+    brake_max_speed: float = 5.0
+    leader_every: int = 2  # PDM looks for the lead agent on even steps only (step 1 reads an empty leader)
+
+
+@dataclass(frozen=True)
+class Forecast:
+    """Agents seen by the planner, forecast at constant velocity. x, y, yaw: (N, F) at t = 0.1 k, k < F."""
+
+    ids: tuple[str, ...]
+    kinds: tuple[str, ...]  # vehicle / pedestrian / bicycle / static / red_light
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray  # (N,)
+    length: np.ndarray  # (N,)
+    width: np.ndarray  # (N,)
+
+    def at(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Occupancy-map sampling: step k (0.1 s units) reads the forecast at 0.2 * (k // 2) s."""
+        idx = np.minimum((np.asarray(k) // 2) * 2, self.x.shape[1] - 1)
+        return self.x[:, idx], self.y[:, idx]
+
+
+def make_forecast(obs: Observation, ego_center: np.ndarray, p: PDMParams, ignore: set[str],
+                  red_lights: list[tuple[str, np.ndarray, float, float]], steps: int) -> Forecast:
+    """Nearest agents by class within the map radius, translated along their heading at their speed."""
+    limits = {"vehicle": p.max_vehicles, "pedestrian": p.max_pedestrians, "bicycle": p.max_bicycles,
+              "static": p.max_static}
+    states = obs.agent_states
+    dist = np.hypot(states[:, 0] - ego_center[0], states[:, 1] - ego_center[1]) if len(states) else np.zeros(0)
+    keep = []
+    for kind, limit in limits.items():
+        rows = [i for i in np.argsort(dist, kind="stable") if obs.agent_kinds[i] == kind and dist[i] <= p.map_radius
+                and obs.agent_ids[i] not in ignore]
+        keep.extend(rows[:limit])
+    keep = sorted(keep)
+    t = np.arange(steps) * p.dt
+    speed = np.where([obs.agent_kinds[i] == "static" for i in keep], 0.0, states[keep, 3]) if keep else np.zeros(0)
+    yaw = states[keep, 2] if keep else np.zeros(0)
+    x = (states[keep, 0][:, None] if keep else np.zeros((0, 1))) + (speed * np.cos(yaw))[:, None] * t[None]
+    y = (states[keep, 1][:, None] if keep else np.zeros((0, 1))) + (speed * np.sin(yaw))[:, None] * t[None]
+    ids = [obs.agent_ids[i] for i in keep]
+    kinds = [obs.agent_kinds[i] for i in keep]
+    lengths = list(obs.agent_sizes[keep, 0]) if keep else []
+    widths = list(obs.agent_sizes[keep, 1]) if keep else []
+    yaws = [np.full(steps, h) for h in yaw]
+    xs, ys = list(x), list(y)
+    for token, pose, length, width in red_lights:
+        ids.append(token)
+        kinds.append("red_light")
+        xs.append(np.full(steps, pose[0]))
+        ys.append(np.full(steps, pose[1]))
+        yaws.append(np.full(steps, pose[2]))
+        lengths.append(length)
+        widths.append(width)
+    n = len(ids)
+    return Forecast(tuple(ids), tuple(kinds), np.array(xs).reshape(n, steps), np.array(ys).reshape(n, steps),
+                    np.array(yaws).reshape(n, steps), np.r_[speed, np.zeros(len(red_lights))],
+                    np.array(lengths, dtype=float), np.array(widths, dtype=float))
+
+
+def idm_step(v, gap, v_lead, v0, p: PDMParams):
+    """PDM's batch IDM: exponent 10, acceleration clipped to [-decel, accel]."""
+    s_star = p.s0 + v * p.headway + v * (v - v_lead) / (2 * math.sqrt(p.accel * p.decel))
+    a = p.accel * (1 - (v / v0) ** p.exponent - (s_star / gap) ** 2)
+    return np.clip(a, -p.decel, p.accel)
+
+
+def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.ndarray, v_start: float,
+           forecast: Forecast, geometry: VehicleGeometry, steps: int, p: PDMParams) -> tuple[np.ndarray, np.ndarray]:
+    """IDM unrolling of every proposal along its path behind its lead agent: progress and speed (J, steps + 1)."""
+    j_count = len(path_of)
+    front = geometry.length / 2 + geometry.rear_axle_to_center  # rear axle -> front bumper
+    horizon = min(steps, forecast.x.shape[1] - 1)
+    # agent projections on each path at every forecast step: arc, lateral offset, relative heading
+    proj = []
+    for i, path in enumerate(paths):
+        if forecast.x.size:
+            s, d, h = path.project(np.stack([forecast.x, forecast.y], axis=-1))
+        else:
+            s = d = h = np.zeros((0, forecast.x.shape[1]))
+        rel = forecast.yaw - h
+        along = 0.5 * (np.abs(np.cos(rel)) * forecast.length[:, None] + np.abs(np.sin(rel)) * forecast.width[:, None])
+        across = 0.5 * (np.abs(np.sin(rel)) * forecast.length[:, None] + np.abs(np.cos(rel)) * forecast.width[:, None])
+        corridor = (np.abs(d) <= geometry.width / 2 + across) & (s >= s_start[i] - along) & \
+            (s <= s_start[i] + v0.max() * 8.0 + along)
+        proj.append((s, along, corridor, forecast.speed[:, None] * np.cos(rel)))
+    progress = np.zeros((j_count, steps + 1))
+    speed = np.zeros((j_count, steps + 1))
+    progress[:, 0] = s_start[path_of]
+    speed[:, 0] = v_start
+    # the leader as PDM stores it: absolute progress, speed, rear length; updated on even steps only, so step 1
+    # reads the zero-initialised entry (PDM's quirk: the gap clamps to s0 and the first step brakes)
+    lead_progress = np.zeros(j_count)
+    lead_v = np.zeros(j_count)
+    lead_rear = np.zeros(j_count)
+    lengths = np.array([path.length for path in paths])[path_of]
+    moving = np.array([kind not in ("static", "red_light") for kind in forecast.kinds], dtype=bool)
+    n_agents = forecast.x.shape[0]
+    if n_agents:  # per proposal: (J, N, F) arc, half length along the path, corridor flag, speed along the path
+        arc = np.stack([proj[i][0] for i in path_of])
+        along = np.stack([proj[i][1] for i in path_of])
+        corridor = np.stack([proj[i][2] for i in path_of])
+        v_along = np.stack([np.where(moving[:, None], proj[i][3], 0.0) for i in path_of])
+    rows = np.arange(j_count)
+    for k in range(1, steps + 1):
+        if k % p.leader_every == 0:
+            fi = (min(k, horizon) // 2) * 2
+            lead_progress, lead_v, lead_rear = lengths.copy(), np.zeros(j_count), np.full(j_count, geometry.length / 2)
+            if n_agents:
+                prev = progress[:, k - 1][:, None]
+                ahead = corridor[:, :, fi] & (arc[:, :, fi] > prev)
+                gap = np.where(ahead, np.maximum(arc[:, :, fi] - along[:, :, fi] - (prev + front), 0.0), np.inf)
+                best = np.argmin(gap, axis=1)
+                d = gap[rows, best]
+                found = np.isfinite(d)
+                lead_progress = np.where(found, progress[:, k - 1] + d, lead_progress)
+                lead_v = np.where(found, v_along[rows, best, fi], 0.0)
+                lead_rear = np.where(found, 0.0, lead_rear)
+        gap = np.maximum(lead_progress - progress[:, k - 1] - lead_rear, p.s0)
+        a = idm_step(speed[:, k - 1], gap, lead_v, v0, p)
+        progress[:, k] = progress[:, k - 1] + p.dt * speed[:, k - 1]
+        speed[:, k] = speed[:, k - 1] + p.dt * a
+    return progress, speed
+
+
+class PDMClosedPlanner:
+    """tuplan_garage's PDM-Closed on the cosim planner contract."""
+
+    name = "pdm-closed"
+
+    def __init__(self, init: PlannerInit, geometry: VehicleGeometry, params: PDMParams | None = None,
+                 tracker: TrackerParams | None = None) -> None:
+        self.init = init
+        self.geometry = geometry
+        self.params = params or PDMParams()
+        self.tracker = tracker or TrackerParams()
+        self.map = MetricMap(init.lane_graph)
+        self.blocks, self.on_route = route_lanes(self.map, init.route)
+        self.paths: list[Path] | None = None
+        self.centerline_lanes: list[int] = []
+        self.collided: set[str] = set()
+        self.last_scores: np.ndarray | None = None
+
+    # ------------------------------------------------------------------------------------------- pieces
+    def _rear_axle_state(self, obs: Observation) -> np.ndarray:
+        center = obs.ego_history[-1]
+        rear = self.geometry.center_to_rear(center[:3])
+        accel = (obs.ego_history[-1, 3] - obs.ego_history[-2, 3]) / self.init.dt if len(obs.ego_history) > 1 else 0.
+        return np.array([rear[0], rear[1], rear[2], center[3], accel, 0.0, 0.0])
+
+    def _speed_limit(self, rear: np.ndarray) -> float:
+        hits = self.map.hits(rear[None, :2])[0] & set(self.centerline_lanes)
+        lanes = sorted(hits) or self.centerline_lanes[:1]
+        limit = self.map.lanes[lanes[0]].speed_limit if lanes else 0.0
+        return limit if limit > 0 else self.params.fallback_speed
+
+    def _red_lights(self, obs: Observation) -> list[tuple[str, np.ndarray, float, float]]:
+        out = []
+        ids = {lane.id: lane.index for lane in self.map.lanes}
+        for lane_id, state in obs.traffic_lights.items():
+            if state != TL_RED or ids.get(lane_id) not in self.centerline_lanes:
+                continue
+            lane = self.map.lanes[ids[lane_id]]
+            coords = np.asarray(lane.baseline.coords)
+            heading = math.atan2(coords[1, 1] - coords[0, 1], coords[1, 0] - coords[0, 0])
+            width = self.init.lane_graph.by_id[lane_id].width
+            out.append((f"red_light_{lane_id}", np.array([coords[0, 0], coords[0, 1], heading]), 0.5, width))
+        return out
+
+    def plan(self, obs: Observation) -> Trajectory:
+        p, g = self.params, self.geometry
+        state = self._rear_axle_state(obs)
+        if self.paths is None:  # PDM-Closed builds its paths once
+            center, self.centerline_lanes = centerline(self.init.lane_graph, self.map, self.init.route, state[:2],
+                                                       state[2])
+            self.paths = [center if off == 0 else center.offset(off) for off in p.lateral_offsets]
+        paths = self.paths
+        ego_center = obs.ego_history[-1]
+        forecast = make_forecast(obs, ego_center, p, self.collided, self._red_lights(obs), p.output_steps + 1)
+        ego_box = box_corners(*ego_center[:3], g.length, g.width)
+        if forecast.x.size:  # agents touching the ego now are ignored from here on (PDM's collided memory)
+            now = boxes_intersect(ego_box[None], box_corners(forecast.x[:, 0], forecast.y[:, 0], forecast.yaw[:, 0],
+                                                             forecast.length, forecast.width))
+            self.collided |= {forecast.ids[i] for i in np.flatnonzero(now) if forecast.kinds[i] != "red_light"}
+        limit = self._speed_limit(state)
+        n_speed = len(p.speed_fractions)
+        path_of = np.repeat(np.arange(len(paths)), n_speed)
+        v0 = np.tile(np.array(p.speed_fractions) * limit, len(paths))
+        s_start = np.array([float(path.project(state[:2])[0]) for path in paths])
+        progress, speed = unroll(paths, path_of, v0, s_start, float(state[3]), forecast, g, p.output_steps, p)
+        poses = np.stack([paths[i].interpolate(progress[j]) for j, i in enumerate(path_of)])  # (J, 81, 3) rear axle
+        sim = self._simulate(state, poses[:, : p.proposal_steps + 1])
+        scores, fault_step = self._score(sim, forecast, paths[0])
+        self.last_scores = scores
+        best = int(np.argmax(scores))
+        if fault_step[best] * p.dt <= p.brake_time and state[3] <= p.brake_max_speed:
+            return self._emergency_brake(obs)
+        centers = g.rear_to_center(np.column_stack([poses[best], speed[best]]))
+        return Trajectory(obs.time, p.dt, centers)
+
+    def _simulate(self, state: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """(J, 41, 7) states of the tracker + bicycle model following each proposal from the real ego state."""
+        return simulate_batch(state, poses, self.geometry, self.tracker)
+
+    def _score(self, sim: np.ndarray, forecast: Forecast, center_path: Path) -> tuple[np.ndarray, np.ndarray]:
+        """PDM's proposal scores (J,) and each proposal's earliest at-fault collision step (inf if none)."""
+        g = self.geometry
+        j_count, n = sim.shape[:2]
+        centers = g.rear_to_center(sim[..., :3])
+        corners = box_corners(centers[..., 0], centers[..., 1], centers[..., 2], g.length, g.width)  # (J, n, 4, 2)
+        lanes, inside = self.map.hit_matrix(np.concatenate([corners.reshape(-1, 2), centers[..., :2].reshape(-1, 2)]))
+        corner_in = inside[: j_count * n * 4].reshape(j_count, n, 4, -1)  # (J, n, 4, L)
+        center_in = inside[j_count * n * 4:].reshape(j_count, n, -1)
+        non_drivable = ~corner_in.any(axis=3).all(axis=2)
+        multiple = (corner_in.any(axis=2).sum(axis=2) > 1) & ~corner_in.all(axis=2).any(axis=2)
+        on_route = np.isin(lanes, list(self.on_route))
+        oncoming = ~(center_in & on_route).any(axis=2)
+        in_intersection = self.map.in_intersection(sim[..., :2].reshape(-1, 2)).reshape(j_count, n)
+        relaxed = multiple | non_drivable | in_intersection
+        speed, heading = sim[..., 3], sim[..., 2]
+        steps = np.arange(n)
+        agent_x, agent_y = forecast.at(steps)  # (N, n)
+        real = np.array([kind != "red_light" for kind in forecast.kinds], dtype=bool)
+        multiplier = np.ones(j_count)
+        fault_step = np.full(j_count, np.inf)
+        ignored = np.zeros((j_count, len(forecast.ids)), dtype=bool)
+        if len(forecast.ids):
+            hit = obb_intersect(centers[:, None, :, 0], centers[:, None, :, 1], centers[:, None, :, 2], g.length,
+                                g.width, agent_x[None], agent_y[None], forecast.yaw[None, :, :n],
+                                forecast.length[None, :, None], forecast.width[None, :, None]) & real[None, :, None]
+            for j, a in zip(*np.nonzero(hit.any(axis=2)), strict=True):
+                k = int(np.argmax(hit[j, a]))
+                kind = forecast.kinds[a]
+                centroid = np.array([agent_x[a, k], agent_y[a, k]])
+                vec = centroid - sim[j, k, :2]
+                ang = abs((math.atan2(vec[1], vec[0]) - heading[j, k] + np.pi) % (2 * np.pi) - np.pi)
+                if speed[j, k] <= 0.05:
+                    at_fault = False
+                elif kind == "static" or forecast.speed[a] <= 0.05:
+                    at_fault = True
+                elif ang > math.radians(150):
+                    at_fault = False
+                elif boxes_intersect(segment_as_box(corners[j, k, 0], corners[j, k, 3]),
+                                     box_corners(agent_x[a, k], agent_y[a, k], forecast.yaw[a, k], forecast.length[a],
+                                                 forecast.width[a])):
+                    at_fault = True
+                else:
+                    at_fault = bool(multiple[j, k] or non_drivable[j, k])
+                if at_fault:
+                    multiplier[j] = min(multiplier[j], 0.5 if kind == "static" else 0.0)
+                    fault_step[j] = min(fault_step[j], k)
+                else:
+                    ignored[j, a] = True
+        multiplier *= np.where(non_drivable.any(axis=1), 0.0, 1.0)
+        # driving direction: distance travelled by the centre while against traffic, in runs of the flag
+        travelled = np.r_[np.zeros((j_count, 1)).T, np.linalg.norm(np.diff(centers[..., :2], axis=1), axis=2).T].T
+        against = np.where(oncoming, travelled, 0.0)
+        worst = np.zeros(j_count)
+        for j in range(j_count):
+            change = np.flatnonzero(np.diff(oncoming[j].astype(int))) + 1
+            worst[j] = max((run.sum() for run in np.split(against[j], change)), default=0.0)
+        multiplier *= np.where(worst < 2.0, 1.0, np.where(worst < 6.0, 0.5, 0.0))
+        # progress along the centerline, normalised by the best proposal
+        s_start, _, _ = center_path.project(centers[:, 0, :2])
+        s_end, _, _ = center_path.project(centers[:, -1, :2])
+        raw = np.maximum(0.0, s_end - s_start) * multiplier
+        progress = raw / raw.max() if raw.max() > 0.1 else np.where(multiplier > 0, 1.0, 0.0)
+        ttc = self._ttc(sim, centers, forecast, relaxed, ignored, real)
+        comfort = self._comfort(sim)
+        scores = multiplier * (5 * progress + 5 * ttc + 2 * comfort) / 12
+        return scores, fault_step
+
+    def _ttc(self, sim, centers, forecast: Forecast, relaxed, ignored, real) -> np.ndarray:
+        """1 unless a look-ahead of 0, 0.3, 0.6 or 0.9 s meets an agent ahead (or not behind, when off-lane)."""
+        g = self.geometry
+        j_count, n = sim.shape[:2]
+        ok = np.ones(j_count)
+        if not len(forecast.ids):
+            return ok
+        deltas = np.array([0, 3, 6, 9])
+        k = np.arange(n)[:, None] + deltas[None]  # (n, 4)
+        ax, ay = forecast.at(k.ravel())
+        ax, ay = ax.reshape(-1, n, 4), ay.reshape(-1, n, 4)  # (N, n, 4)
+        ayaw = forecast.yaw[:, np.minimum(k, forecast.yaw.shape[1] - 1)]
+        shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
+        ex = centers[..., 0:1] + shift * np.cos(centers[..., 2:3])
+        ey = centers[..., 1:2] + shift * np.sin(centers[..., 2:3])
+        hit = obb_intersect(ex[:, None], ey[:, None], centers[:, None, :, 2:3], g.length, g.width, ax[None], ay[None],
+                            ayaw[None], forecast.length[None, :, None, None], forecast.width[None, :, None, None])
+        hit &= (real[None, :, None, None] & ~ignored[:, :, None, None] & (sim[:, None, :, 3:4] >= 0.005))
+        vec_x, vec_y = ax[None] - sim[:, None, :, 0:1], ay[None] - sim[:, None, :, 1:2]
+        ang = np.abs((np.arctan2(vec_y, vec_x) - sim[:, None, :, 2:3] + np.pi) % (2 * np.pi) - np.pi)
+        counts = (ang < math.radians(30)) | (relaxed[:, None, :, None] & (ang <= math.radians(150)))
+        flat = hit.reshape(j_count, hit.shape[1], -1)
+        first = np.argmax(flat, axis=2)
+        has = flat.any(axis=2)
+        counted = np.take_along_axis(counts.reshape(flat.shape), first[..., None], axis=2)[..., 0]
+        ok[(has & counted).any(axis=1)] = 0.0
+        return ok
+
+    def _comfort(self, sim: np.ndarray) -> np.ndarray:
+        """nuPlan's six bounds on each proposal's simulated states with PDM's filter windows (lateral = 0)."""
+        dt = self.params.dt
+        n = sim.shape[1]
+        accel = sim[..., 4]
+        yaw = np.unwrap(sim[..., 2], axis=1)
+
+        def filt(x, window, poly, deriv=0):
+            return x @ savgol_matrix(n, min(window, n), poly, deriv, dt if deriv else 1.0).T
+
+        lon = filt(accel, 41, 2)
+        smooth = filt(accel, 8, 2)
+        jerk = filt(np.abs(smooth), 41, 2, 1)
+        lon_jerk = filt(smooth, 41, 2, 1)
+        yaw_rate = filt(yaw, 5, 2, 1)
+        yaw_acc = filt(yaw, 5, 3, 2)
+        signals = {"lon_acceleration": lon, "lat_acceleration": np.zeros_like(lon), "jerk": jerk,
+                   "lon_jerk": lon_jerk, "yaw_rate": yaw_rate, "yaw_acceleration": yaw_acc}
+        ok = np.ones(sim.shape[0], dtype=bool)
+        for name, x in signals.items():
+            lo, hi = COMFORT_BOUNDS[name]
+            ok &= np.all((x > lo) & (x < hi), axis=1)
+        return ok.astype(float)
+
+    def _emergency_brake(self, obs: Observation) -> Trajectory:
+        """A straight line ahead of the centre whose speed forces hard braking (PDM's emergency brake)."""
+        center = obs.ego_history[-1]
+        v = center[3]
+        a_x = (obs.ego_history[-1, 3] - obs.ego_history[-2, 3]) / self.init.dt if len(obs.ego_history) > 1 else 0.
+        lo, hi = COMFORT_BOUNDS["lon_acceleration"]
+        if v > 0.2:
+            c = 1.1 * (v + float(np.clip(-10 * v, lo, hi)))
+        else:
+            c = float(np.clip(-4 * v - a_x, lo, hi))
+        t = np.arange(self.params.output_steps + 1) * self.params.dt
+        xy = center[:2] + np.outer(c * t, [math.cos(center[2]), math.sin(center[2])])
+        return Trajectory(obs.time, self.params.dt,
+                          np.column_stack([xy, np.full(len(t), center[2]), np.full(len(t), max(c, 0.0))]))
