@@ -11,6 +11,9 @@ from pathlib import Path
 from cosim.errors import CosimError
 
 DEMO_CONFIGS = (("log", "default"), ("idm", "truth"), ("idm", "default"))
+#: The planner comparison of the demo runs on the first log of every city and layout (PDM-Closed costs ~1 s/log).
+DEMO_PLANNERS = ("log-replay", "idm", "pdm-closed")
+DEMO_PLANNER_LOGS = "-00"
 
 
 def _shipped_scenarios() -> Path:
@@ -51,7 +54,9 @@ def _add_demo(sub) -> None:
     p = sub.add_parser("demo", help="the main job: the shipped synthetic cities under three agent set-ups",
                        description="Run the shipped synthetic-city logs with the log-replay ego under --agents log, "
                                    "--agents idm --params truth and --agents idm --params default, and print a "
-                                   "per-city table of validity and realism.")
+                                   "per-city table of scores, validity and realism; then compare the log-replay, "
+                                   "IDM and PDM-Closed planners in NR-CLS and R-CLS (IDM agents with their true "
+                                   "parameters) on the first log of every city and layout.")
     p.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default 2)")
     p.add_argument("--scenarios", type=Path, default=None, help="scenario folder (default: the shipped set)")
@@ -104,7 +109,7 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from cosim.experiment.report import demo_table
+    from cosim.experiment.report import demo_table, planner_table
     from cosim.experiment.runner import RunConfig, run_many
     from cosim.scenario import find_scenarios
 
@@ -117,6 +122,15 @@ def _cmd_demo(args) -> int:
             _, summaries[(agents, params)] = run_many(folders, config, root / f"{agents}-{params}",
                                                       workers=args.workers)
         print(demo_table(summaries))
+        subset = [f for f in folders if f.name.endswith(DEMO_PLANNER_LOGS)]
+        planners = {}
+        for planner in DEMO_PLANNERS:
+            for agents, params in (("log", "default"), ("idm", "truth")):
+                config = RunConfig(planner=planner, agents=agents, params=params)
+                _, planners[(planner, agents)] = run_many(subset, config, root / f"{planner}-{agents}-{params}",
+                                                          workers=args.workers)
+        print(f"\nPlanners on {len(subset)} logs (NR-CLS: log agents; R-CLS: IDM agents with true parameters):\n")
+        print(planner_table(planners))
         if args.out:
             print(f"\nruns kept in {args.out}")
     return 0

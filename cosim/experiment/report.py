@@ -29,3 +29,23 @@ def demo_table(summaries: dict[tuple[str, str], dict]) -> str:
     lines.append("\nCLS: nuPlan's closed-loop score of the log-replay ego, NR-CLS with log agents and R-CLS with IDM "
                  "agents (x100).")
     return "\n".join(lines)
+
+
+def planner_table(summaries: dict[tuple[str, str], dict]) -> str:
+    """NR-CLS and R-CLS (x100) per city and planner; keys are (planner, agents) with agents log or idm."""
+    planners = list(dict.fromkeys(planner for planner, _ in summaries))
+    cities = sorted({c for s in summaries.values() for c in s["cities"]})
+    head = "| city | n | " + " | ".join(f"{p} NR-CLS | {p} R-CLS" for p in planners) + " |"
+    lines = [head, "|" + "---|" * (2 + 2 * len(planners))]
+    for city in [*cities, "overall"]:
+        cells = []
+        n = None
+        for planner in planners:
+            for agents in ("log", "idm"):
+                summary = summaries.get((planner, agents))
+                block = None if summary is None else (summary["overall"] if city == "overall"
+                                                      else summary["cities"].get(city))
+                n = n or (block or {}).get("n")
+                cells.append(_fmt(None if block is None else block["cls"], 2))
+        lines.append(f"| {city} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 X, Y, YAW, V, A, DELTA, DELTA_RATE = range(7)
 
@@ -113,92 +114,109 @@ def fit_profiles(poses: np.ndarray, p: TrackerParams) -> tuple[np.ndarray, np.nd
 @lru_cache(maxsize=4)
 def _horizon_weights(h: int, dt: float) -> np.ndarray:
     """(5, H) weights over horizon steps i turning a curvature row into the sums of the lateral model (see
-    _commands): sum kappa_i, sum k_i kappa_i, and the pair sums over i < j of kappa_i, kappa_i (k_i + k_j) and
-    kappa_i k_i k_j, with k_i = i dt."""
+    _rollout): sum kappa_i, sum k_i kappa_i, and over pairs i < j: kappa_i, kappa_i (k_i + k_j), kappa_i k_i k_j,
+    with k_i = i dt."""
     k = np.arange(h) * dt
     later = np.array([k[i + 1:].sum() for i in range(h)])
     count = h - 1 - np.arange(h)
     return np.stack([np.ones(h), k, count, count * k + later, k * later])
 
 
-def _commands(s: np.ndarray, ref: np.ndarray, v_ref: np.ndarray, curv: np.ndarray, geometry: VehicleGeometry,
-              p: TrackerParams) -> tuple[np.ndarray, np.ndarray]:
-    """nuPlan's LQR commands (acceleration, steering rate) for (B, 7) states against (B, 3) reference poses.
-
-    The lateral error model x = [lateral error, heading error, steering] rolled over the horizon at speeds
-    v_k = v0 + k dt a has unit upper-triangular step matrices, so the 10-step map is a polynomial in (v0, a) whose
-    coefficients are sums over the horizon: curv (5, B) holds the curvature-dependent ones (_horizon_weights).
-    """
-    h, dt, wb = p.horizon, p.dt, geometry.wheel_base
-    s_k, s_kk, p1, p2, p3, p4 = _pair_sums(h, dt)
-    dx, dy = s[:, X] - ref[:, 0], s[:, Y] - ref[:, 1]
-    lateral = -dx * np.sin(ref[:, 2]) + dy * np.cos(ref[:, 2])
-    heading_err = _wrap(s[:, YAW] - ref[:, 2])
-    v0, steer = s[:, V], s[:, DELTA]
-    b_lon = h * dt
-    accel = -(b_lon * p.q_longitudinal / (b_lon * p.q_longitudinal * b_lon + p.r_longitudinal)) * (v0 - v_ref)
-    sum_c = dt * (h * v0 + accel * s_k)
-    sum_c2 = dt ** 2 * (h * v0 ** 2 + 2 * v0 * accel * s_k + accel ** 2 * s_kk)
-    a01, a12, a02 = sum_c, sum_c / wb, (sum_c ** 2 - sum_c2) / (2 * wb)
-    b0 = dt ** 2 / wb * (v0 ** 2 * p1 + v0 * accel * (p2 + p3) + accel ** 2 * p4)
-    b1, b2 = dt / wb * (v0 * s_k + accel * s_kk), h * dt
-    g1 = -dt * (v0 * curv[0] + accel * curv[1])
-    g0 = -dt ** 2 * (v0 ** 2 * curv[2] + v0 * accel * curv[3] + accel ** 2 * curv[4])
-    e0 = lateral + a01 * heading_err + a02 * steer + g0
-    e1 = _wrap(heading_err + a12 * steer + g1)
-    e2 = _wrap(steer)
-    q0, q1, q2 = p.q_lateral
-    rate = -(b0 * q0 * e0 + b1 * q1 * e1 + b2 * q2 * e2) / (q0 * b0 ** 2 + q1 * b1 ** 2 + q2 * b2 ** 2 + p.r_lateral)
-    stopping = (v_ref <= p.stopping_velocity) & (v0 <= p.stopping_velocity)
-    accel = np.where(stopping, -p.stopping_gain * (v0 - v_ref), accel)
-    rate = np.where(stopping, 0.0, rate)
-    return accel, rate
-
-
 @lru_cache(maxsize=4)
-def _pair_sums(h: int, dt: float) -> tuple[float, ...]:
+def _pair_sums(h: int, dt: float) -> np.ndarray:
     """Sums over the horizon (k_i = i dt) of k_i and k_i^2, and over pairs i < j of k_i, k_i k_j, k_i^2, k_i^2 k_j."""
     k = np.arange(h) * dt
     i, j = np.triu_indices(h, 1)
-    return (float(k.sum()), float((k ** 2).sum()), float(k[i].sum()), float((k[i] * k[j]).sum()),
-            float((k[i] ** 2).sum()), float((k[i] ** 2 * k[j]).sum()))
+    return np.array([k.sum(), (k ** 2).sum(), k[i].sum(), (k[i] * k[j]).sum(), (k[i] ** 2).sum(),
+                     (k[i] ** 2 * k[j]).sum()])
 
 
 def _reference(poses: np.ndarray, profiles, p: TrackerParams, steps: np.ndarray):
-    """Reference pose, velocity and curvature sums for each of ``steps`` (PDM and nuPlan index them alike)."""
+    """Reference pose (B, S, 3), velocity (B, S) and curvature sums (B, S, 5) for each of ``steps``."""
     velocity, curvature = profiles
     last = velocity.shape[1] - 1
-    v_ref = velocity[:, np.minimum(steps + p.horizon, last)]  # (B, S)
+    v_ref = velocity[:, np.minimum(steps + p.horizon, last)]
     kappa = curvature[:, np.minimum(steps[:, None] + np.arange(p.horizon)[None], last)]  # (B, S, H)
-    curv = np.einsum("bsh,wh->wbs", kappa, _horizon_weights(p.horizon, p.dt))  # (5, B, S)
-    ref = poses[:, np.minimum(steps, poses.shape[1] - 1)]  # (B, S, 3)
-    return ref, v_ref, curv
+    curv = kappa @ _horizon_weights(p.horizon, p.dt).T
+    ref = poses[:, np.minimum(steps, poses.shape[1] - 1)]
+    return np.ascontiguousarray(ref), np.ascontiguousarray(v_ref), np.ascontiguousarray(curv)
 
 
-def track(state: np.ndarray, ref_poses: np.ndarray, geometry: VehicleGeometry, p: TrackerParams) -> np.ndarray:
-    """(B, 2) acceleration and steering-rate commands for (B, 7) states tracking (B, K, 3) rear-axle reference
-    poses whose first pose is at the current time."""
-    ref, v_ref, curv = _reference(ref_poses, fit_profiles(ref_poses, p), p, np.array([0]))
-    accel, rate = _commands(state, ref[:, 0], v_ref[:, 0], curv[:, :, 0], geometry, p)
-    return np.column_stack([accel, rate])
+@njit(cache=True)
+def _wrap_scalar(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def propagate(state: np.ndarray, command: np.ndarray, geometry: VehicleGeometry, p: TrackerParams) -> np.ndarray:
-    """One forward-Euler step of nuPlan's kinematic bicycle model with first-order actuator lags."""
-    dt = p.dt
-    accel = state[:, A] + dt / (dt + p.accel_time_constant) * (command[:, 0] - state[:, A])
-    ideal_delta = state[:, DELTA] + dt * command[:, 1]
-    lagged_delta = state[:, DELTA] + dt / (dt + p.steering_time_constant) * (ideal_delta - state[:, DELTA])
-    rate = (lagged_delta - state[:, DELTA]) / dt
-    out = state.copy()
-    out[:, X] += state[:, V] * np.cos(state[:, YAW]) * dt
-    out[:, Y] += state[:, V] * np.sin(state[:, YAW]) * dt
-    out[:, YAW] = _wrap(state[:, YAW] + state[:, V] * np.tan(state[:, DELTA]) / geometry.wheel_base * dt)
-    out[:, V] = state[:, V] + accel * dt
-    out[:, A] = accel
-    out[:, DELTA] = np.clip(state[:, DELTA] + rate * dt, -p.max_steering, p.max_steering)
-    out[:, DELTA_RATE] = rate
+@njit(cache=True)
+def _rollout(state, ref, v_ref, curv, sums, constants):
+    """(B, S + 1, 7): S steps of nuPlan's LQR tracker + kinematic bicycle from each (7,) row of ``state``.
+
+    Step i tracks reference pose ref[b, i] with velocity v_ref[b, i] and curvature sums curv[b, i]. The lateral
+    error model x = [lateral error, heading error, steering] rolled over the horizon at v_k = v0 + k dt a has unit
+    upper-triangular step matrices, so its 10-step map is a polynomial in (v0, a) with the horizon sums ``sums``
+    (_pair_sums) and, for the curvature terms, ``curv`` (_horizon_weights).
+    """
+    (h, dt, wb, q_lon, r_lon, q0, q1, q2, r_lat, stop_v, stop_gain, tau_a, tau_d, max_steer) = constants
+    s_k, s_kk, p1, p2, p3, p4 = sums[0], sums[1], sums[2], sums[3], sums[4], sums[5]
+    b_lon = h * dt
+    gain_lon = b_lon * q_lon / (b_lon * q_lon * b_lon + r_lon)
+    nb, ns = ref.shape[0], ref.shape[1]
+    out = np.zeros((nb, ns + 1, 7))
+    for b in range(nb):
+        x, y, yaw, v, a, delta, rate = state[b]
+        out[b, 0] = state[b]
+        for i in range(ns):
+            rx, ry, ryaw = ref[b, i, 0], ref[b, i, 1], ref[b, i, 2]
+            lateral = -(x - rx) * np.sin(ryaw) + (y - ry) * np.cos(ryaw)
+            heading_err = _wrap_scalar(yaw - ryaw)
+            accel_cmd = -gain_lon * (v - v_ref[b, i])
+            sum_c = dt * (h * v + accel_cmd * s_k)
+            sum_c2 = dt * dt * (h * v * v + 2 * v * accel_cmd * s_k + accel_cmd * accel_cmd * s_kk)
+            b0 = dt * dt / wb * (v * v * p1 + v * accel_cmd * (p2 + p3) + accel_cmd * accel_cmd * p4)
+            b1 = dt / wb * (v * s_k + accel_cmd * s_kk)
+            b2 = h * dt
+            g1 = -dt * (v * curv[b, i, 0] + accel_cmd * curv[b, i, 1])
+            g0 = -dt * dt * (v * v * curv[b, i, 2] + v * accel_cmd * curv[b, i, 3] + accel_cmd * accel_cmd *
+                             curv[b, i, 4])
+            e0 = lateral + sum_c * heading_err + (sum_c * sum_c - sum_c2) / (2 * wb) * delta + g0
+            e1 = _wrap_scalar(heading_err + sum_c / wb * delta + g1)
+            e2 = _wrap_scalar(delta)
+            rate_cmd = -(b0 * q0 * e0 + b1 * q1 * e1 + b2 * q2 * e2) / (q0 * b0 * b0 + q1 * b1 * b1 + q2 * b2 * b2
+                                                                         + r_lat)
+            if v_ref[b, i] <= stop_v and v <= stop_v:
+                accel_cmd = -stop_gain * (v - v_ref[b, i])
+                rate_cmd = 0.0
+            # kinematic bicycle with first-order lags; x, y and yaw move with the old speed and steering
+            new_a = a + dt / (dt + tau_a) * (accel_cmd - a)
+            lagged = delta + dt / (dt + tau_d) * (dt * rate_cmd)
+            rate = (lagged - delta) / dt
+            x, y = x + v * np.cos(yaw) * dt, y + v * np.sin(yaw) * dt
+            yaw = _wrap_scalar(yaw + v * np.tan(delta) / wb * dt)
+            v = v + new_a * dt
+            a = new_a
+            delta = min(max(delta + rate * dt, -max_steer), max_steer)
+            out[b, i + 1, 0], out[b, i + 1, 1], out[b, i + 1, 2] = x, y, yaw
+            out[b, i + 1, 3], out[b, i + 1, 4], out[b, i + 1, 5], out[b, i + 1, 6] = v, a, delta, rate
     return out
+
+
+def _constants(geometry: VehicleGeometry, p: TrackerParams) -> np.ndarray:
+    return np.array([p.horizon, p.dt, geometry.wheel_base, p.q_longitudinal, p.r_longitudinal, *p.q_lateral,
+                     p.r_lateral, p.stopping_velocity, p.stopping_gain, p.accel_time_constant,
+                     p.steering_time_constant, p.max_steering], dtype=np.float64)
+
+
+def simulate_batch(state: np.ndarray, poses: np.ndarray, geometry: VehicleGeometry, p: TrackerParams) -> np.ndarray:
+    """(B, K, 7) states of tracker + bicycle model following (B, K, 3) rear-axle pose sequences from ``state``
+    ((7,) shared, or (B, 7)).
+
+    As PDM's simulator: the profiles are fitted once on the poses and the reference at step k is pose k, the
+    velocity profile at k + horizon and the curvature profile over k .. k + horizon - 1.
+    """
+    b, n_poses, _ = poses.shape
+    ref, v_ref, curv = _reference(poses, fit_profiles(poses, p), p, np.arange(n_poses - 1))
+    start = np.ascontiguousarray(np.broadcast_to(state, (b, 7)), dtype=np.float64)
+    return _rollout(start, ref, v_ref, curv, _pair_sums(p.horizon, p.dt), _constants(geometry, p))
 
 
 class EgoController:
@@ -214,24 +232,8 @@ class EgoController:
     def step(self, trajectory_centers: np.ndarray) -> np.ndarray:
         """Track a (K, 4) centre trajectory starting now; returns the new centre state (x, y, yaw, speed)."""
         ref = self.geometry.center_to_rear(np.asarray(trajectory_centers, dtype=np.float64)[None, :, :3])
-        command = track(self.state, ref, self.geometry, self.params)
-        self.state = propagate(self.state, command, self.geometry, self.params)
+        reference = _reference(ref, fit_profiles(ref, self.params), self.params, np.array([0]))
+        self.state = _rollout(self.state, *reference, _pair_sums(self.params.horizon, self.params.dt),
+                              _constants(self.geometry, self.params))[:, 1]
         center = self.geometry.rear_to_center(self.state[0, :3])
         return np.array([center[0], center[1], center[2], self.state[0, V]])
-
-
-def simulate_batch(state: np.ndarray, poses: np.ndarray, geometry: VehicleGeometry, p: TrackerParams) -> np.ndarray:
-    """(B, K, 7) states of tracker + bicycle model following (B, K, 3) rear-axle pose sequences from (7,) ``state``.
-
-    As PDM's simulator: the profiles are fitted once on the poses and the reference at step k is pose k, the
-    velocity profile at k + horizon and the curvature profile over k .. k + horizon - 1; everything that does not
-    depend on the simulated state is computed for all steps before the loop.
-    """
-    b, n_poses, _ = poses.shape
-    ref, v_ref, curv = _reference(poses, fit_profiles(poses, p), p, np.arange(n_poses - 1))
-    out = np.zeros((b, n_poses, 7))
-    out[:, 0] = state
-    for i in range(n_poses - 1):
-        accel, rate = _commands(out[:, i], ref[:, i], v_ref[:, i], curv[:, :, i], geometry, p)
-        out[:, i + 1] = propagate(out[:, i], np.column_stack([accel, rate]), geometry, p)
-    return out

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from cosim.metrics.closed_loop import COMFORT_BOUNDS, savgol_matrix
 from cosim.metrics.geometry import box_corners, boxes_intersect, obb_intersect, segment_as_box
@@ -106,13 +107,6 @@ def make_forecast(obs: Observation, ego_center: np.ndarray, p: PDMParams, ignore
                     np.array(lengths, dtype=float), np.array(widths, dtype=float))
 
 
-def idm_step(v, gap, v_lead, v0, p: PDMParams):
-    """PDM's batch IDM: exponent 10, acceleration clipped to [-decel, accel]."""
-    s_star = p.s0 + v * p.headway + v * (v - v_lead) / (2 * math.sqrt(p.accel * p.decel))
-    a = p.accel * (1 - (v / v0) ** p.exponent - (s_star / gap) ** 2)
-    return np.clip(a, -p.decel, p.accel)
-
-
 def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.ndarray, v_start: float,
            forecast: Forecast, geometry: VehicleGeometry, steps: int, p: PDMParams) -> tuple[np.ndarray, np.ndarray]:
     """IDM unrolling of every proposal along its path behind its lead agent: progress and speed (J, steps + 1)."""
@@ -132,42 +126,60 @@ def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.n
         corridor = (np.abs(d) <= geometry.width / 2 + across) & (s >= s_start[i] - along) & \
             (s <= s_start[i] + v0.max() * 8.0 + along)
         proj.append((s, along, corridor, forecast.speed[:, None] * np.cos(rel)))
-    progress = np.zeros((j_count, steps + 1))
-    speed = np.zeros((j_count, steps + 1))
-    progress[:, 0] = s_start[path_of]
-    speed[:, 0] = v_start
-    # the leader as PDM stores it: absolute progress, speed, rear length; updated on even steps only, so step 1
-    # reads the zero-initialised entry (PDM's quirk: the gap clamps to s0 and the first step brakes)
-    lead_progress = np.zeros(j_count)
-    lead_v = np.zeros(j_count)
-    lead_rear = np.zeros(j_count)
     lengths = np.array([path.length for path in paths])[path_of]
     moving = np.array([kind not in ("static", "red_light") for kind in forecast.kinds], dtype=bool)
-    n_agents = forecast.x.shape[0]
+    n_agents, f_count = forecast.x.shape
     if n_agents:  # per proposal: (J, N, F) arc, half length along the path, corridor flag, speed along the path
         arc = np.stack([proj[i][0] for i in path_of])
         along = np.stack([proj[i][1] for i in path_of])
         corridor = np.stack([proj[i][2] for i in path_of])
         v_along = np.stack([np.where(moving[:, None], proj[i][3], 0.0) for i in path_of])
-    rows = np.arange(j_count)
-    for k in range(1, steps + 1):
-        if k % p.leader_every == 0:
-            fi = (min(k, horizon) // 2) * 2
-            lead_progress, lead_v, lead_rear = lengths.copy(), np.zeros(j_count), np.full(j_count, geometry.length / 2)
-            if n_agents:
-                prev = progress[:, k - 1][:, None]
-                ahead = corridor[:, :, fi] & (arc[:, :, fi] > prev)
-                gap = np.where(ahead, np.maximum(arc[:, :, fi] - along[:, :, fi] - (prev + front), 0.0), np.inf)
-                best = np.argmin(gap, axis=1)
-                d = gap[rows, best]
-                found = np.isfinite(d)
-                lead_progress = np.where(found, progress[:, k - 1] + d, lead_progress)
-                lead_v = np.where(found, v_along[rows, best, fi], 0.0)
-                lead_rear = np.where(found, 0.0, lead_rear)
-        gap = np.maximum(lead_progress - progress[:, k - 1] - lead_rear, p.s0)
-        a = idm_step(speed[:, k - 1], gap, lead_v, v0, p)
-        progress[:, k] = progress[:, k - 1] + p.dt * speed[:, k - 1]
-        speed[:, k] = speed[:, k - 1] + p.dt * a
+    else:
+        arc = along = v_along = np.zeros((j_count, 0, f_count))
+        corridor = np.zeros((j_count, 0, f_count), dtype=bool)
+    idm = np.array([p.s0, p.headway, p.accel, p.decel, p.exponent, p.dt, front, geometry.length / 2,
+                    p.leader_every, horizon])
+    return _idm_unroll(s_start[path_of].astype(np.float64), float(v_start), v0.astype(np.float64), lengths, arc,
+                       along, corridor, v_along, idm, steps)
+
+
+@njit(cache=True)
+def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, idm, steps):
+    """The IDM unrolling loop: (J, steps + 1) progress and speed.
+
+    The leader is stored as PDM stores it (absolute progress, speed, rear length) and searched on every
+    ``leader_every``-th step only: with PDM's 2, step 1 reads the zero-initialised entry (PDM's quirk: the gap
+    clamps to s0 and the first step brakes). The leader is the nearest corridor agent ahead of the proposal; none
+    means the end of the path with half the ego's length as rear length.
+    """
+    s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon = idm
+    j_count, n_agents = arc.shape[0], arc.shape[1]
+    progress = np.zeros((j_count, steps + 1))
+    speed = np.zeros((j_count, steps + 1))
+    root = 2.0 * np.sqrt(a_max * b_max)
+    for j in range(j_count):
+        progress[j, 0] = progress0[j]
+        speed[j, 0] = v_start
+        lead_progress, lead_v, lead_rear = 0.0, 0.0, 0.0
+        for k in range(1, steps + 1):
+            prev = progress[j, k - 1]
+            if k % int(leader_every) == 0:
+                fi = (min(k, int(horizon)) // 2) * 2
+                lead_progress, lead_v, lead_rear = lengths[j], 0.0, half_length
+                best = np.inf
+                for n in range(n_agents):
+                    if corridor[j, n, fi] and arc[j, n, fi] > prev:
+                        d = max(arc[j, n, fi] - along[j, n, fi] - (prev + front), 0.0)
+                        if d < best:
+                            best = d
+                            lead_progress, lead_v, lead_rear = prev + d, v_along[j, n, fi], 0.0
+            v = speed[j, k - 1]
+            gap = max(lead_progress - prev - lead_rear, s0)
+            s_star = s0 + v * headway + v * (v - lead_v) / root
+            a = a_max * (1.0 - (v / v0[j]) ** exponent - (s_star / gap) ** 2)
+            a = min(max(a, -b_max), a_max)
+            progress[j, k] = prev + dt * v
+            speed[j, k] = v + dt * a
     return progress, speed
 
 
