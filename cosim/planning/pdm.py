@@ -113,14 +113,16 @@ def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.n
     j_count = len(path_of)
     front = geometry.length / 2 + geometry.rear_axle_to_center  # rear axle -> front bumper
     horizon = min(steps, forecast.x.shape[1] - 1)
-    # agent projections on each path at every forecast step: arc, lateral offset, relative heading
+    # agent projections on each path at the occupancy-map times (every second step): arc, lateral offset, heading
+    even = slice(0, None, 2)
+    fx, fy, fyaw = forecast.x[:, even], forecast.y[:, even], forecast.yaw[:, even]
     proj = []
     for i, path in enumerate(paths):
         if forecast.x.size:
-            s, d, h = path.project(np.stack([forecast.x, forecast.y], axis=-1))
+            s, d, h = path.project(np.stack([fx, fy], axis=-1))
         else:
-            s = d = h = np.zeros((0, forecast.x.shape[1]))
-        rel = forecast.yaw - h
+            s = d = h = np.zeros((0, fx.shape[1]))
+        rel = fyaw - h
         along = 0.5 * (np.abs(np.cos(rel)) * forecast.length[:, None] + np.abs(np.sin(rel)) * forecast.width[:, None])
         across = 0.5 * (np.abs(np.sin(rel)) * forecast.length[:, None] + np.abs(np.cos(rel)) * forecast.width[:, None])
         corridor = (np.abs(d) <= geometry.width / 2 + across) & (s >= s_start[i] - along) & \
@@ -128,7 +130,7 @@ def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.n
         proj.append((s, along, corridor, forecast.speed[:, None] * np.cos(rel)))
     lengths = np.array([path.length for path in paths])[path_of]
     moving = np.array([kind not in ("static", "red_light") for kind in forecast.kinds], dtype=bool)
-    n_agents, f_count = forecast.x.shape
+    n_agents, f_count = fx.shape
     if n_agents:  # per proposal: (J, N, F) arc, half length along the path, corridor flag, speed along the path
         arc = np.stack([proj[i][0] for i in path_of])
         along = np.stack([proj[i][1] for i in path_of])
@@ -164,7 +166,7 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
         for k in range(1, steps + 1):
             prev = progress[j, k - 1]
             if k % int(leader_every) == 0:
-                fi = (min(k, int(horizon)) // 2) * 2
+                fi = min(k, int(horizon)) // 2  # the occupancy map of step k (maps every 0.2 s)
                 lead_progress, lead_v, lead_rear = lengths[j], 0.0, half_length
                 best = np.inf
                 for n in range(n_agents):
@@ -181,6 +183,21 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
             progress[j, k] = prev + dt * v
             speed[j, k] = v + dt * a
     return progress, speed
+
+
+def _masked_obb(mask, geometry: VehicleGeometry, ex, ey, eyaw, ax, ay, ayaw, length, width) -> np.ndarray:
+    """Ego-box vs agent-box overlap where ``mask`` (broadcast with the arguments) allows it and the two centres are
+    within reach of each other (the sum of half diagonals); the exact box test runs on those pairs only."""
+    shape = np.broadcast_shapes(np.shape(mask), *(np.shape(v) for v in (ex, ey, eyaw, ax, ay, ayaw, length, width)))
+    reach = 0.5 * math.hypot(geometry.length, geometry.width) + 0.5 * np.hypot(length, width)
+    dx, dy = np.subtract(ex, ax), np.subtract(ey, ay)
+    near = np.broadcast_to(mask, shape) & (dx * dx + dy * dy <= reach * reach)
+    idx = np.nonzero(near)
+    out = np.zeros(shape, dtype=bool)
+    if len(idx[0]):
+        pick = [np.broadcast_to(v, shape)[idx] for v in (ex, ey, eyaw, ax, ay, ayaw, length, width)]
+        out[idx] = obb_intersect(*pick[:3], geometry.length, geometry.width, *pick[3:])
+    return out
 
 
 class PDMClosedPlanner:
@@ -227,6 +244,12 @@ class PDMClosedPlanner:
             out.append((f"red_light_{lane_id}", np.array([coords[0, 0], coords[0, 1], heading]), 0.5, width))
         return out
 
+    def proposal_targets(self, speed_limit: float) -> tuple[np.ndarray, np.ndarray]:
+        """Path index and IDM target speed of each proposal: index = lateral * 5 + longitudinal, as in PDM."""
+        p = self.params
+        path_of = np.repeat(np.arange(len(p.lateral_offsets)), len(p.speed_fractions))
+        return path_of, np.tile(np.array(p.speed_fractions) * speed_limit, len(p.lateral_offsets))
+
     def plan(self, obs: Observation) -> Trajectory:
         p, g = self.params, self.geometry
         state = self._rear_axle_state(obs)
@@ -242,10 +265,7 @@ class PDMClosedPlanner:
             now = boxes_intersect(ego_box[None], box_corners(forecast.x[:, 0], forecast.y[:, 0], forecast.yaw[:, 0],
                                                              forecast.length, forecast.width))
             self.collided |= {forecast.ids[i] for i in np.flatnonzero(now) if forecast.kinds[i] != "red_light"}
-        limit = self._speed_limit(state)
-        n_speed = len(p.speed_fractions)
-        path_of = np.repeat(np.arange(len(paths)), n_speed)
-        v0 = np.tile(np.array(p.speed_fractions) * limit, len(paths))
+        path_of, v0 = self.proposal_targets(self._speed_limit(state))
         s_start = np.array([float(path.project(state[:2])[0]) for path in paths])
         progress, speed = unroll(paths, path_of, v0, s_start, float(state[3]), forecast, g, p.output_steps, p)
         poses = np.stack([paths[i].interpolate(progress[j]) for j, i in enumerate(path_of)])  # (J, 81, 3) rear axle
@@ -285,32 +305,24 @@ class PDMClosedPlanner:
         fault_step = np.full(j_count, np.inf)
         ignored = np.zeros((j_count, len(forecast.ids)), dtype=bool)
         if len(forecast.ids):
-            hit = obb_intersect(centers[:, None, :, 0], centers[:, None, :, 1], centers[:, None, :, 2], g.length,
-                                g.width, agent_x[None], agent_y[None], forecast.yaw[None, :, :n],
-                                forecast.length[None, :, None], forecast.width[None, :, None]) & real[None, :, None]
-            for j, a in zip(*np.nonzero(hit.any(axis=2)), strict=True):
-                k = int(np.argmax(hit[j, a]))
-                kind = forecast.kinds[a]
-                centroid = np.array([agent_x[a, k], agent_y[a, k]])
-                vec = centroid - sim[j, k, :2]
-                ang = abs((math.atan2(vec[1], vec[0]) - heading[j, k] + np.pi) % (2 * np.pi) - np.pi)
-                if speed[j, k] <= 0.05:
-                    at_fault = False
-                elif kind == "static" or forecast.speed[a] <= 0.05:
-                    at_fault = True
-                elif ang > math.radians(150):
-                    at_fault = False
-                elif boxes_intersect(segment_as_box(corners[j, k, 0], corners[j, k, 3]),
-                                     box_corners(agent_x[a, k], agent_y[a, k], forecast.yaw[a, k], forecast.length[a],
-                                                 forecast.width[a])):
-                    at_fault = True
-                else:
-                    at_fault = bool(multiple[j, k] or non_drivable[j, k])
-                if at_fault:
-                    multiplier[j] = min(multiplier[j], 0.5 if kind == "static" else 0.0)
-                    fault_step[j] = min(fault_step[j], k)
-                else:
-                    ignored[j, a] = True
+            hit = _masked_obb(real[None, :, None], g, centers[:, None, :, 0], centers[:, None, :, 1],
+                              centers[:, None, :, 2], agent_x[None], agent_y[None], forecast.yaw[None, :, :n],
+                              forecast.length[None, :, None], forecast.width[None, :, None])
+            # every (proposal, agent) pair that touches, classified at its first contact with nuPlan's rules
+            jj, aa = np.nonzero(hit.any(axis=2))
+            kk = np.argmax(hit[jj, aa], axis=1)
+            static = np.array([kind == "static" for kind in forecast.kinds], dtype=bool)[aa]
+            cx, cy = agent_x[aa, kk], agent_y[aa, kk]
+            ang = np.abs((np.arctan2(cy - sim[jj, kk, 1], cx - sim[jj, kk, 0]) - heading[jj, kk] + np.pi)
+                         % (2 * np.pi) - np.pi)
+            front = boxes_intersect(segment_as_box(corners[jj, kk, 0], corners[jj, kk, 3]),
+                                    box_corners(cx, cy, forecast.yaw[aa, kk], forecast.length[aa], forecast.width[aa]))
+            stopped_track = static | (forecast.speed[aa] <= 0.05)
+            lateral_fault = multiple[jj, kk] | non_drivable[jj, kk]
+            at_fault = (speed[jj, kk] > 0.05) & (stopped_track | ((ang <= math.radians(150)) & (front | lateral_fault)))
+            np.minimum.at(multiplier, jj[at_fault], np.where(static[at_fault], 0.5, 0.0))
+            np.minimum.at(fault_step, jj[at_fault], kk[at_fault].astype(float))
+            ignored[jj[~at_fault], aa[~at_fault]] = True
         multiplier *= np.where(non_drivable.any(axis=1), 0.0, 1.0)
         # driving direction: distance travelled by the centre while against traffic, in runs of the flag
         travelled = np.r_[np.zeros((j_count, 1)).T, np.linalg.norm(np.diff(centers[..., :2], axis=1), axis=2).T].T
@@ -345,17 +357,22 @@ class PDMClosedPlanner:
         shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
         ex = centers[..., 0:1] + shift * np.cos(centers[..., 2:3])
         ey = centers[..., 1:2] + shift * np.sin(centers[..., 2:3])
-        hit = obb_intersect(ex[:, None], ey[:, None], centers[:, None, :, 2:3], g.length, g.width, ax[None], ay[None],
-                            ayaw[None], forecast.length[None, :, None, None], forecast.width[None, :, None, None])
-        hit &= (real[None, :, None, None] & ~ignored[:, :, None, None] & (sim[:, None, :, 3:4] >= 0.005))
-        vec_x, vec_y = ax[None] - sim[:, None, :, 0:1], ay[None] - sim[:, None, :, 1:2]
-        ang = np.abs((np.arctan2(vec_y, vec_x) - sim[:, None, :, 2:3] + np.pi) % (2 * np.pi) - np.pi)
-        counts = (ang < math.radians(30)) | (relaxed[:, None, :, None] & (ang <= math.radians(150)))
-        flat = hit.reshape(j_count, hit.shape[1], -1)
-        first = np.argmax(flat, axis=2)
-        has = flat.any(axis=2)
-        counted = np.take_along_axis(counts.reshape(flat.shape), first[..., None], axis=2)[..., 0]
-        ok[(has & counted).any(axis=1)] = 0.0
+        candidates = real[None, :, None, None] & ~ignored[:, :, None, None] & (sim[:, None, :, 3:4] >= 0.005)
+        hit = _masked_obb(candidates, g, ex[:, None], ey[:, None], centers[:, None, :, 2:3], ax[None], ay[None],
+                          ayaw[None], forecast.length[None, :, None, None], forecast.width[None, :, None, None])
+        # per proposal and agent only the first hit (in time, then look-ahead) matters: a hit that does not count
+        # puts the agent on the proposal's ignore list for the rest of the horizon
+        jj, aa, kk, dd = np.nonzero(hit)
+        if not len(jj):
+            return ok
+        order = np.lexsort((dd, kk, aa, jj))
+        jj, aa, kk, dd = jj[order], aa[order], kk[order], dd[order]
+        first = np.r_[True, (jj[1:] != jj[:-1]) | (aa[1:] != aa[:-1])]
+        jj, aa, kk, dd = jj[first], aa[first], kk[first], dd[first]
+        vec_x, vec_y = ax[aa, kk, dd] - sim[jj, kk, 0], ay[aa, kk, dd] - sim[jj, kk, 1]
+        ang = np.abs((np.arctan2(vec_y, vec_x) - sim[jj, kk, 2] + np.pi) % (2 * np.pi) - np.pi)
+        counts = (ang < math.radians(30)) | (relaxed[jj, kk] & (ang <= math.radians(150)))
+        ok[jj[counts]] = 0.0
         return ok
 
     def _comfort(self, sim: np.ndarray) -> np.ndarray:

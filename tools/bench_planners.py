@@ -1,0 +1,112 @@
+"""Planner benchmarks: planning-call latency with 10 / 50 / 100 agents and the wall time of a 15-s closed loop.
+
+    python tools/bench_planners.py [--calls 60]
+
+Runs on one core (BLAS and numba threads pinned to 1). Baselines in the same process: nuPlan's IDM planner on the
+same observations, and the same 15-s scenario with the log-replay ego. Targets (issue 5): PDM-Closed median
+<= 10 ms with 50 agents; a 15-s closed-loop scenario in <= 2 s.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from cosim.experiment.runner import RunConfig, simulate  # noqa: E402
+from cosim.planning import Observation, PlannerInit  # noqa: E402
+from cosim.planning.control import VehicleGeometry  # noqa: E402
+from cosim.planning.idm_planner import IDMPlanner  # noqa: E402
+from cosim.planning.pdm import PDMClosedPlanner  # noqa: E402
+from cosim.scenario import Lane, LaneGraph, Scenario, Tracks  # noqa: E402
+
+DT = 0.1
+
+
+def road(n_lanes: int = 3, length: float = 3000.0) -> LaneGraph:
+    return LaneGraph(tuple(
+        Lane(f"L{i}", np.array([[0.0, 3.2 * i], [length, 3.2 * i]]), 3.2, 15.0,
+             left=f"L{i + 1}" if i + 1 < n_lanes else None, right=f"L{i - 1}" if i > 0 else None)
+        for i in range(n_lanes)))
+
+
+def observation(n_agents: int, step: int, rng: np.random.Generator) -> Observation:
+    """The ego at x = 200 on L0 at 10 m/s; agents on the three lanes within 50 m, at 6-12 m/s."""
+    ego = np.array([200.0 + 10.0 * step * DT, 0.0, 0.0, 10.0])
+    x = ego[0] + rng.uniform(-50.0, 50.0, n_agents)
+    lane = rng.integers(0, 3, n_agents)
+    x = np.where((lane == 0) & (np.abs(x - ego[0]) < 8.0), x + 16.0, x)  # nobody inside the ego
+    states = np.column_stack([x, 3.2 * lane, np.zeros(n_agents), rng.uniform(6.0, 12.0, n_agents)])
+    return Observation(step, step * DT, np.array([ego - [1.0, 0, 0, 0], ego]), tuple(f"a{i}" for i in range(n_agents)),
+                       ("vehicle",) * n_agents, states, np.tile([4.5, 1.9], (n_agents, 1)), {})
+
+
+def latency(planner_cls, n_agents: int, calls: int) -> tuple[float, float]:
+    rng = np.random.default_rng(n_agents)
+    planner = planner_cls(PlannerInit(road(), ("L0",), None, DT), VehicleGeometry.scaled(5.176, 2.297))
+    planner.plan(observation(n_agents, 0, rng))  # paths, numba kernels
+    times = []
+    for step in range(1, calls + 1):
+        obs = observation(n_agents, step, rng)
+        t0 = time.perf_counter()
+        planner.plan(obs)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times), float(np.percentile(times, 95))
+
+
+def closed_loop_scenario(n_agents: int = 50, steps: int = 151) -> Scenario:
+    t = np.arange(steps) * DT
+    rows = []
+    for k in range(n_agents):
+        lane, slot = k % 3, k // 3
+        x = 60.0 + slot * 30.0 + (lane * 10.0) + 9.0 * t
+        rows.append((x, np.full(steps, 3.2 * lane), np.zeros(steps), np.full(steps, 9.0), np.zeros(steps)))
+    arr = [np.array([r[f] for r in rows]) for f in range(5)]
+    agents = Tracks(tuple(f"a{k}" for k in range(n_agents)), ("vehicle",) * n_agents, np.full(n_agents, 4.5),
+                    np.full(n_agents, 1.9), *arr, np.ones((n_agents, steps), dtype=bool))
+    ego_x = 45.0 + 9.0 * t
+    ego = Tracks(("ego",), ("vehicle",), np.array([5.176]), np.array([2.297]), ego_x[None], np.zeros((1, steps)),
+                 np.zeros((1, steps)), np.full((1, steps), 9.0), np.zeros((1, steps)), np.ones((1, steps), bool))
+    return Scenario("bench-15s", "bench", "BENCH", "bench", DT, road(), ego, agents, route=("L0",))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--calls", type=int, default=60, help="planning calls per figure")
+    args = parser.parse_args()
+    os.environ.setdefault("COSIM_CACHE", tempfile.mkdtemp(prefix="cosim-bench-"))
+    print(f"machine: {os.cpu_count()} cores (benchmark pinned to one), python {sys.version.split()[0]}\n")
+    print("| figure | PDM-Closed | IDM planner (same process, same observations) | ratio | target |")
+    print("|---|---|---|---|---|")
+    for n in (10, 50, 100):
+        pdm_med, pdm_p95 = latency(PDMClosedPlanner, n, args.calls)
+        idm_med, idm_p95 = latency(IDMPlanner, n, args.calls)
+        target = "median <= 10 ms" if n == 50 else ""
+        print(f"| planning call, {n} agents: median / p95 (ms) | {pdm_med:.2f} / {pdm_p95:.2f} | "
+              f"{idm_med:.2f} / {idm_p95:.2f} | {pdm_med / idm_med:.1f} | {target} |")
+    scenario = closed_loop_scenario()
+    simulate(scenario, RunConfig(planner="pdm-closed", agents="idm"))  # warm caches
+    walls = {}
+    for planner in ("pdm-closed", "log-replay"):
+        runs = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            simulate(scenario, RunConfig(planner=planner, agents="idm"))
+            runs.append(time.perf_counter() - t0)
+        walls[planner] = statistics.median(runs)
+    print(f"| 15-s closed loop, 50 IDM agents (s) | {walls['pdm-closed']:.2f} | {walls['log-replay']:.2f} "
+          f"(log-replay ego) | {walls['pdm-closed'] / walls['log-replay']:.1f} | <= 2 s |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
