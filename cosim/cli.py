@@ -110,27 +110,26 @@ def _cmd_evaluate(args) -> int:
 
 def _cmd_demo(args) -> int:
     from cosim.experiment.report import demo_table, planner_table
-    from cosim.experiment.runner import RunConfig, run_many
+    from cosim.experiment.runner import RunConfig, run_batches
     from cosim.scenario import find_scenarios
 
     folders = find_scenarios([args.scenarios or _shipped_scenarios()])
+    subset = [f for f in folders if f.name.endswith(DEMO_PLANNER_LOGS)]
     with tempfile.TemporaryDirectory(prefix="cosim-demo-") as tmp:
         root = args.out or Path(tmp)
-        summaries = {}
-        for agents, params in DEMO_CONFIGS:
-            config = RunConfig(agents=agents, params=params)
-            _, summaries[(agents, params)] = run_many(folders, config, root / f"{agents}-{params}",
-                                                      workers=args.workers)
-        print(demo_table(summaries))
-        subset = [f for f in folders if f.name.endswith(DEMO_PLANNER_LOGS)]
-        planners = {}
-        for planner in DEMO_PLANNERS:
+        batches, keys = [], []
+        for planner in DEMO_PLANNERS[::-1]:  # the slow planners first: the pool then ends evenly
             for agents, params in (("log", "default"), ("idm", "truth")):
-                config = RunConfig(planner=planner, agents=agents, params=params)
-                _, planners[(planner, agents)] = run_many(subset, config, root / f"{planner}-{agents}-{params}",
-                                                          workers=args.workers)
+                batches.append((subset, RunConfig(planner=planner, agents=agents, params=params),
+                                root / f"{planner}-{agents}-{params}"))
+                keys.append(("planners", planner, agents))
+        for agents, params in DEMO_CONFIGS:
+            batches.append((folders, RunConfig(agents=agents, params=params), root / f"{agents}-{params}"))
+            keys.append(("agents", agents, params))
+        done = dict(zip(keys, run_batches(batches, workers=args.workers, desc="demo"), strict=True))
+        print(demo_table({(a, p): done[("agents", a, p)][1] for a, p in DEMO_CONFIGS}))
         print(f"\nPlanners on {len(subset)} logs (NR-CLS: log agents; R-CLS: IDM agents with true parameters):\n")
-        print(planner_table(planners))
+        print(planner_table({(pl, a): done[("planners", pl, a)][1] for pl in DEMO_PLANNERS for a in ("log", "idm")}))
         if args.out:
             print(f"\nruns kept in {args.out}")
     return 0

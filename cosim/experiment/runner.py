@@ -85,7 +85,18 @@ def prepare_network(scenario: Scenario):
 
 
 def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = None) -> tuple[dict, SimulationHistory]:
-    """Run one scenario closed-loop; returns the result record and the history. Writes the SUMO bundle if asked."""
+    """Run one scenario closed-loop; returns the result record and the history. Writes the SUMO bundle if asked.
+
+    BLAS runs single-threaded meanwhile: the planners' matrices are small, where a second thread only adds
+    overhead, and parallel runs already use one process per core.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _simulate(scenario, config, bundle_dir)
+
+
+def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) -> tuple[dict, SimulationHistory]:
     wall0 = time.perf_counter()
     source = parse_source(config.params)
     conv0 = time.perf_counter()
@@ -309,31 +320,47 @@ def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
     return result
 
 
-def _run_job(job: tuple[str, RunConfig, str]) -> dict:
-    return run_scenario(*job)
+def _run_job(job: tuple[int, str, RunConfig, str]) -> tuple[int, dict]:
+    index, folder, config, out_root = job
+    return index, run_scenario(folder, config, out_root)
+
+
+def run_batches(batches: list[tuple[list, RunConfig, str | Path]], workers: int = 1, progress: bool = True,
+                desc: str = "run") -> list[tuple[list[dict], dict]]:
+    """Run several (scenario folders, config, output folder) batches in one pool of ``workers`` processes (one
+    libsumo each); returns (results in input order, summary) per batch and writes each batch's summary.json."""
+    from tqdm import tqdm
+
+    jobs = [(i, str(d), config, str(out)) for i, (dirs, config, out) in enumerate(batches) for d in dirs]
+    slots: list[list[tuple[str, dict]]] = [[] for _ in batches]
+    order = {(i, str(d)): k for i, (dirs, _, _) in enumerate(batches) for k, d in enumerate(dirs)}
+    bar = tqdm(total=len(jobs), desc=desc, unit="scn", disable=not progress, leave=False)
+
+    def collect(index, folder, result):
+        slots[index].append((order[(index, folder)], result))
+        bar.update()
+
+    if workers <= 1:
+        for job in jobs:
+            collect(job[0], job[1], _run_job(job)[1])
+    else:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for job, (index, result) in zip(jobs, pool.imap(_run_job, jobs), strict=True):
+                collect(index, job[1], result)
+    bar.close()
+    out = []
+    for (_, config, root), slot in zip(batches, slots, strict=True):
+        results = [r for _, r in sorted(slot, key=lambda item: item[0])]
+        summary = summarize(results, config)
+        atomic_write_text(Path(root) / "summary.json", json.dumps(summary, indent=1))
+        out.append((results, summary))
+    return out
 
 
 def run_many(scenario_dirs, config: RunConfig, out_root: str | Path, workers: int = 1, progress: bool = True):
-    """Run scenarios serially or in ``workers`` processes (one libsumo each); results in input order."""
-    from tqdm import tqdm
-
-    jobs = [(str(d), config, str(out_root)) for d in scenario_dirs]
-    bar = tqdm(total=len(jobs), desc=f"run {config.agents}/{config.params}", unit="scn", disable=not progress,
-               leave=False)
-    results = []
-    if workers <= 1:
-        for job in jobs:
-            results.append(_run_job(job))
-            bar.update()
-    else:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for result in pool.imap(_run_job, jobs):
-                results.append(result)
-                bar.update()
-    bar.close()
-    summary = summarize(results, config)
-    atomic_write_text(Path(out_root) / "summary.json", json.dumps(summary, indent=1))
-    return results, summary
+    """Run scenarios serially or in ``workers`` processes; (results in input order, summary)."""
+    return run_batches([(list(scenario_dirs), config, out_root)], workers, progress,
+                       desc=f"run {config.planner} {config.agents}/{config.params}")[0]
 
 
 def summarize(results: list[dict], config: RunConfig) -> dict:

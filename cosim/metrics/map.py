@@ -53,6 +53,7 @@ class MetricMap:
                 incoming=tuple(pos[p] for p in lane.predecessors), outgoing=tuple(pos[s] for s in lane.successors))
             for i, lane in enumerate(lanes))
         self._polygons = np.array([lane.polygon for lane in self.lanes], dtype=object)
+        shapely.prepare(self._polygons)
         self._tree = shapely.STRtree(self._polygons)
         self._is_connector = np.array([lane.is_connector for lane in self.lanes], dtype=bool)
         groups: dict[str, list[Polygon]] = {}
@@ -71,20 +72,26 @@ class MetricMap:
 
     # ------------------------------------------------------------------------------------------- queries
     def hits(self, xy: np.ndarray) -> list[frozenset[int]]:
-        """For each of the (K, 2) points, every lane or connector whose polygon contains it (one tree query)."""
-        point_idx, lane_idx = self._tree.query(shapely.points(xy), predicate="within")
-        found: list[set[int]] = [set() for _ in range(len(xy))]
-        for p, lane in zip(point_idx.tolist(), lane_idx.tolist(), strict=True):
-            found[p].add(lane)
-        return [frozenset(f) for f in found]
+        """For each of the (K, 2) points, every lane or connector whose polygon contains it."""
+        lanes, inside = self.hit_matrix(xy)
+        return [frozenset(lanes[row].tolist()) for row in inside]
 
     def hit_matrix(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lanes (L,), inside (K, L) bool): the lanes containing any of the (K, 2) points, densely per point."""
-        point_idx, lane_idx = self._tree.query(shapely.points(xy), predicate="within")
-        lanes, column = np.unique(lane_idx, return_inverse=True)
+        """(lanes (L,), inside (K, L) bool): the lanes near the (K, 2) points and which points each contains.
+
+        Lanes are picked by their bounding boxes, then tested with prepared polygons (fast even for the long,
+        finely sampled lanes of curved roads, where a tree query per point is slow).
+        """
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if not len(xy):
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=bool)
+        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        lanes = np.sort(self._tree.query(shapely.box(lo[0], lo[1], hi[0], hi[1])))
         inside = np.zeros((len(xy), len(lanes)), dtype=bool)
-        inside[point_idx, column] = True
-        return lanes, inside
+        for c, lane in enumerate(lanes):
+            inside[:, c] = shapely.contains_xy(self._polygons[lane], xy[:, 0], xy[:, 1])
+        keep = inside.any(axis=0)
+        return lanes[keep], inside[:, keep]
 
     def containing(self, xy: np.ndarray, hits: list[frozenset[int]]) -> list[tuple[int, ...]]:
         """As nuPlan's ``get_current_route_objects``: one lane containing the point (the nearest centerline where
