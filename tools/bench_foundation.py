@@ -23,24 +23,17 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from benchscenes import platoon_scenario, road
 
 from cosim.agents.params import IDMParams
 from cosim.experiment.runner import RunConfig, simulate
-from cosim.scenario import Lane, LaneGraph, Scenario, Tracks
+from cosim.scenario import Scenario
 from cosim.sumo.layouts import build_layout
 from cosim.sumo.network import NETCONVERT_FLAGS, convert, lane_graph_from_net, plan_plain_xml, run_netconvert
 from cosim.sumo.routes import RoutePlan, VehiclePlan, write_types_file
 from cosim.sumo.session import SumoSession
 
 DT = 0.1
-
-
-def straight(n_lanes: int, length: float, speed: float = 20.0) -> LaneGraph:
-    return LaneGraph(tuple(
-        Lane(f"L{i}", np.array([[0.0, 3.2 * i], [length, 3.2 * i]]), 3.2, speed,
-             left=f"L{i + 1}" if i + 1 < n_lanes else None, right=f"L{i - 1}" if i > 0 else None)
-        for i in range(n_lanes)))
 
 
 def _platoon(network, n: int, spacing: float, speed: float):
@@ -59,7 +52,7 @@ def _platoon(network, n: int, spacing: float, speed: float):
 
 def bench_steps(n: int, steps: int, repeats: int) -> tuple[float, float]:
     """Median ms per step over blocks: (step only, step + read-back of every vehicle's state)."""
-    network = convert(straight(3, 12000.0))
+    network = convert(road(3, 12000.0))
     routes, params = _platoon(network, n, 30.0, 12.0)
     with tempfile.TemporaryDirectory() as tmp:
         types = Path(tmp) / "types.add.xml"
@@ -84,20 +77,8 @@ def bench_steps(n: int, steps: int, repeats: int) -> tuple[float, float]:
 
 
 def _run_scenario(n_agents: int = 50, steps: int = 200) -> Scenario:
-    graph = straight(3, 3000.0)
-    t = np.arange(steps) * DT
-    rows = []
-    for k in range(n_agents):
-        lane, slot = k % 3, k // 3
-        x = 60.0 + slot * 35.0 + 10.0 * t
-        rows.append((x, np.full(steps, 3.2 * lane), np.zeros(steps), np.full(steps, 10.0), np.zeros(steps)))
-    arr = [np.array([r[f] for r in rows]) for f in range(5)]
-    agents = Tracks(tuple(f"a{k}" for k in range(n_agents)), ("vehicle",) * n_agents, np.full(n_agents, 4.5),
-                    np.full(n_agents, 1.8), *arr, np.ones((n_agents, steps), dtype=bool))
-    ego_x = 20.0 + 10.0 * t
-    ego = Tracks(("ego",), ("vehicle",), np.array([4.5]), np.array([1.8]), ego_x[None], np.zeros((1, steps)),
-                 np.zeros((1, steps)), np.full((1, steps), 10.0), np.zeros((1, steps)), np.ones((1, steps), bool))
-    return Scenario("bench50", "bench", "BENCH", "bench", DT, graph, ego, agents, route=("L0",))
+    return platoon_scenario(n_agents, steps, speed=10.0, spacing=35.0, stagger=0.0, ego_x0=20.0, ego_size=(4.5, 1.8),
+                            road_speed=20.0, scenario_id="bench50")
 
 
 def bench_run(repeats: int) -> tuple[float, float]:

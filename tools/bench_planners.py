@@ -21,22 +21,16 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from benchscenes import platoon_scenario, road  # noqa: E402
 
 from cosim.experiment.runner import RunConfig, simulate  # noqa: E402
 from cosim.planning import Observation, PlannerInit  # noqa: E402
 from cosim.planning.control import VehicleGeometry  # noqa: E402
 from cosim.planning.idm_planner import IDMPlanner  # noqa: E402
 from cosim.planning.pdm import PDMClosedPlanner  # noqa: E402
-from cosim.scenario import Lane, LaneGraph, Scenario, Tracks  # noqa: E402
+from cosim.scenario import Scenario  # noqa: E402
 
 DT = 0.1
-
-
-def road(n_lanes: int = 3, length: float = 3000.0) -> LaneGraph:
-    return LaneGraph(tuple(
-        Lane(f"L{i}", np.array([[0.0, 3.2 * i], [length, 3.2 * i]]), 3.2, 15.0,
-             left=f"L{i + 1}" if i + 1 < n_lanes else None, right=f"L{i - 1}" if i > 0 else None)
-        for i in range(n_lanes)))
 
 
 def observation(n_agents: int, step: int, rng: np.random.Generator) -> Observation:
@@ -52,7 +46,7 @@ def observation(n_agents: int, step: int, rng: np.random.Generator) -> Observati
 
 def latency(planner_cls, n_agents: int, calls: int) -> tuple[float, float]:
     rng = np.random.default_rng(n_agents)
-    planner = planner_cls(PlannerInit(road(), ("L0",), None, DT), VehicleGeometry.scaled(5.176, 2.297))
+    planner = planner_cls(PlannerInit(road(speed=15.0), ("L0",), None, DT), VehicleGeometry.scaled(5.176, 2.297))
     planner.plan(observation(n_agents, 0, rng))  # paths, numba kernels
     times = []
     for step in range(1, calls + 1):
@@ -63,20 +57,9 @@ def latency(planner_cls, n_agents: int, calls: int) -> tuple[float, float]:
     return statistics.median(times), float(np.percentile(times, 95))
 
 
-def closed_loop_scenario(n_agents: int = 50, steps: int = 151) -> Scenario:
-    t = np.arange(steps) * DT
-    rows = []
-    for k in range(n_agents):
-        lane, slot = k % 3, k // 3
-        x = 60.0 + slot * 30.0 + (lane * 10.0) + 9.0 * t
-        rows.append((x, np.full(steps, 3.2 * lane), np.zeros(steps), np.full(steps, 9.0), np.zeros(steps)))
-    arr = [np.array([r[f] for r in rows]) for f in range(5)]
-    agents = Tracks(tuple(f"a{k}" for k in range(n_agents)), ("vehicle",) * n_agents, np.full(n_agents, 4.5),
-                    np.full(n_agents, 1.9), *arr, np.ones((n_agents, steps), dtype=bool))
-    ego_x = 45.0 + 9.0 * t
-    ego = Tracks(("ego",), ("vehicle",), np.array([5.176]), np.array([2.297]), ego_x[None], np.zeros((1, steps)),
-                 np.zeros((1, steps)), np.full((1, steps), 9.0), np.zeros((1, steps)), np.ones((1, steps), bool))
-    return Scenario("bench-15s", "bench", "BENCH", "bench", DT, road(), ego, agents, route=("L0",))
+def closed_loop_scenario() -> Scenario:
+    return platoon_scenario(50, 151, speed=9.0, spacing=30.0, stagger=10.0, ego_x0=45.0, ego_size=(5.176, 2.297),
+                            road_speed=15.0, scenario_id="bench-15s")
 
 
 def main() -> int:
