@@ -13,7 +13,6 @@ area from its GeoPackage. A lane graph has lanes with centerlines and widths, so
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 import shapely
@@ -128,10 +127,6 @@ class MetricMap:
     def arc_length(self, lane: int, xy: np.ndarray) -> np.ndarray:
         """Arc length of the projections of (K, 2) points onto a lane's baseline."""
         return shapely.line_locate_point(self.lanes[lane].baseline, shapely.points(xy))
-
-    @cached_property
-    def lane_count(self) -> int:
-        return len(self.lanes)
 
 
 def _roadblocks(graph: LaneGraph) -> dict[str, str]:
