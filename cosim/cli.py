@@ -32,7 +32,8 @@ def _add_run(sub) -> None:
     p.add_argument("--agents", default="log", choices=("log", "idm"),
                    help="log: non-reactive replay; idm: SUMO's IDM along each agent's logged route")
     p.add_argument("--params", default="default",
-                   help="IDM parameter source: default | truth | v0=..,s0=..,T=..,a=..,b=.. (default: default)")
+                   help="IDM parameter source: default | truth | file:PARAMS.json (from cosim fit) | "
+                        "v0=..,s0=..,T=..,a=..,b=.. (default: default)")
     p.add_argument("--seed", type=int, default=0, help="SUMO random seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="processes, one libsumo simulation each (default 1)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
@@ -48,6 +49,33 @@ def _add_evaluate(sub) -> None:
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a folder written by cosim run")
     p.add_argument("--by", choices=("city", "type"), default=None, help="one row per city or scenario type")
     p.add_argument("--format", choices=("md", "csv", "json"), default="md", help="output format (default md)")
+
+
+def _add_fit(sub) -> None:
+    p = sub.add_parser("fit", help="fit IDM parameters to logs (the paper's Eq. 1)",
+                       description="Fit IDM parameters (v0, s0, T, a, b) minimising the squared position error of "
+                                   "IDM rollouts along the logged paths, per agent, per log or per city, and write "
+                                   "PARAMS.json (usable as --params file:PARAMS.json).")
+    p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario folders, or folders holding many")
+    p.add_argument("--level", choices=("agent", "log", "city"), required=True, help="what shares one parameter set")
+    p.add_argument("--out", type=Path, required=True, help="the PARAMS.json to write")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _cmd_fit(args) -> int:
+    import json
+
+    from cosim.behavior.fit import fit
+    from cosim.fileio import atomic_write_text
+    from cosim.scenario import find_scenarios, load
+
+    scenarios = [load(f) for f in find_scenarios(args.scenarios)]
+    doc = fit(scenarios, args.level, progress=not args.quiet)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out, json.dumps(doc, indent=1))
+    print(f"{len(doc['params'])} {args.level} fits of {len(scenarios)} scenarios -> {args.out} "
+          f"({doc['left_out_agents']} agents left out: stationary or never following)")
+    return 0
 
 
 def _add_demo(sub) -> None:
@@ -141,10 +169,11 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
     _add_evaluate(sub)
+    _add_fit(sub)
     _add_demo(sub)
     args = parser.parse_args(argv)
     try:
-        return {"run": _cmd_run, "evaluate": _cmd_evaluate, "demo": _cmd_demo}[args.command](args)
+        return {"run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit, "demo": _cmd_demo}[args.command](args)
     except CosimError as err:
         print(f"cosim: error: {err}", file=sys.stderr)
         return 2

@@ -4,7 +4,9 @@ A source maps (scenario, agent ids) to one :class:`IDMParams` per agent. Source 
 
 * ``default``: nuPlan's reactive-agent values (v0 = lane limit, s0 1.0 m, T 1.5 s, a 1.0 m/s^2, b 2.0 m/s^2);
 * ``truth``: the ground truth a synthetic log keeps in ``metadata["truth"]["agents"]``;
-* explicit values, ``v0=8,s0=2,T=1.2,a=1.5,b=2.5``: any subset, the rest from ``default``.
+* explicit values, ``v0=8,s0=2,T=1.2,a=1.5,b=2.5``: any subset, the rest from ``default``;
+* ``file:PARAMS.json``: a ``cosim fit`` result at city, log or agent level (keys: the city, the scenario id, or
+  ``scenario_id/agent_id``); agents the file has no entry for (left out as unidentifiable) get ``default``.
 """
 
 from __future__ import annotations
@@ -58,12 +60,22 @@ class ParamSource:
 
     name: str
     explicit: IDMParams | None = None
+    fitted: tuple[str, tuple[tuple[str, IDMParams], ...]] | None = None  # (level, (key, params)...) of a fit file
 
     def params_for(self, scenario: Scenario, agent_ids) -> dict[str, IDMParams]:
         if self.name == "default":
             return {agent_id: DEFAULT for agent_id in agent_ids}
         if self.name == "explicit":
             return {agent_id: self.explicit for agent_id in agent_ids}
+        if self.name == "file":
+            level, entries = self.fitted
+            table = dict(entries)
+            if level == "agent":
+                return {a: table.get(f"{scenario.id}/{a}", DEFAULT) for a in agent_ids}
+            key = scenario.city if level == "city" else scenario.id
+            if key not in table:
+                raise CosimError(f"the fit file has no {level} entry {key!r}", scenario.id)
+            return {agent_id: table[key] for agent_id in agent_ids}
         truth = scenario.metadata.get("truth", {}).get("agents")
         if truth is None:
             raise CosimError("--params truth needs ground-truth parameters (synthetic logs only)", scenario.id)
@@ -78,6 +90,8 @@ def parse_source(text: str) -> ParamSource:
     text = text.strip()
     if text in ("default", "truth"):
         return ParamSource(text)
+    if text.startswith("file:"):
+        return _from_file(text[len("file:"):])
     if "=" not in text:
         raise CosimError(f"unknown parameter source {text!r} (expected default, truth or v0=..,s0=..,T=..,a=..,b=..)")
     values: dict[str, float] = {}
@@ -91,3 +105,21 @@ def parse_source(text: str) -> ParamSource:
         except ValueError:
             raise CosimError(f"IDM parameter {key} is not a number: {raw!r}") from None
     return ParamSource("explicit", replace(DEFAULT, **values))
+
+
+def _from_file(path_text: str) -> ParamSource:
+    import json
+    from pathlib import Path
+
+    path = Path(path_text)
+    try:
+        doc = json.loads(path.read_text())
+        level, params = doc["level"], doc["params"]
+    except FileNotFoundError:
+        raise CosimError("no such parameter file", path) from None
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
+        raise CosimError(f"not a cosim fit file: {err}", path) from None
+    if level not in ("agent", "log", "city"):
+        raise CosimError(f"unknown fit level {level!r}", path)
+    entries = tuple(sorted((str(k), IDMParams.from_dict(v)) for k, v in params.items()))
+    return ParamSource("file", fitted=(level, entries))

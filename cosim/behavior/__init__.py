@@ -1,0 +1,1 @@
+"""Behaviour of background traffic: vectorised IDM rollouts and fits of IDM parameters to logs (paper Eq. 1)."""

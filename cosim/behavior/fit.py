@@ -1,0 +1,137 @@
+"""IDM parameters fitted to logs, the paper's Eq. 1: theta* = argmin sum of squared position errors.
+
+Three levels: ``agent`` (each agent its own theta, its leader replaying the log), ``log`` (one theta for all agents
+of a scenario, simulated together) and ``city`` (one theta for all logs of a city). The search is a full grid
+(DEFAULT_GRID: 7,350 combinations around nuPlan's defaults) followed by REFINE_ROUNDS rounds of a 3^5 grid of half
+the spacing around the best point. Agents that never move or never follow anyone are left out and counted.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.behavior.idm import PARAM_NAMES, FollowingData, following_data, rollout_errors
+from cosim.scenario.model import Scenario
+
+DEFAULT_GRID: dict[str, tuple[float, ...]] = {
+    "v0": (6.0, 8.0, 10.0, 12.0, 14.0, 16.0),
+    "s0": (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5),
+    "T": (0.3, 0.6, 0.9, 1.2, 1.5, 1.8, 2.1),
+    "a": (0.5, 1.0, 1.5, 2.0, 2.5),
+    "b": (0.5, 1.25, 2.0, 2.75, 3.5),
+}
+REFINE_ROUNDS = 2
+LEVELS = ("agent", "log", "city")
+
+
+def grid_points(grid: dict[str, tuple[float, ...]]) -> np.ndarray:
+    """(G, 5) every combination, columns in PARAM_NAMES order."""
+    return np.array(list(itertools.product(*(grid[name] for name in PARAM_NAMES))), dtype=np.float64)
+
+
+def _spacing(grid: dict[str, tuple[float, ...]]) -> np.ndarray:
+    return np.array([np.diff(grid[name]).min() if len(grid[name]) > 1 else 0.0 for name in PARAM_NAMES])
+
+
+def _refined(center: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """The 3^5 grid of +-step around center, dropping points with a non-positive parameter."""
+    offsets = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=5)))
+    points = center[None] + offsets * step[None]
+    return points[np.all(points > 0.0, axis=1)]
+
+
+@dataclass(frozen=True)
+class Fit:
+    params: np.ndarray  # (5,) in PARAM_NAMES order
+    error_m: float  # RMSE of positions over the fitted agents' valid steps
+    n_agents: int
+
+    def to_dict(self) -> dict:
+        return {**{k: round(float(v), 4) for k, v in zip(PARAM_NAMES, self.params, strict=True)},
+                "error": round(self.error_m, 4), "n_agents": self.n_agents}
+
+
+def _search(cost, grid: dict[str, tuple[float, ...]]) -> tuple[np.ndarray, float]:
+    """Grid search then refinement; cost maps (G, 5) points to (G,) summed squared errors."""
+    points = grid_points(grid)
+    values = cost(points)
+    best = int(np.argmin(values))
+    center, value = points[best], float(values[best])
+    step = _spacing(grid) / 2
+    for _ in range(REFINE_ROUNDS):
+        points = _refined(center, step)
+        values = cost(points)
+        best = int(np.argmin(values))
+        if values[best] < value:
+            center, value = points[best], float(values[best])
+        step = step / 2
+    return center, value
+
+
+def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID) -> tuple[Fit, int]:
+    """One theta for all identifiable agents of ``datas`` (log or city level); also the number left out."""
+    masks = [d.identifiable() for d in datas]
+    steps = sum(int(d.valid[m].sum()) for d, m in zip(datas, masks, strict=True))
+
+    def cost(points):
+        return sum(rollout_errors(points, d, m)[:, m].sum(axis=1) for d, m in zip(datas, masks, strict=True))
+
+    center, value = _search(cost, grid)
+    n = int(sum(m.sum() for m in masks))
+    left_out = int(sum((~m).sum() for m in masks))
+    return Fit(center, float(np.sqrt(value / max(steps, 1))), n), left_out
+
+
+def fit_agents(data: FollowingData, grid=DEFAULT_GRID) -> tuple[dict[str, Fit], int]:
+    """Each identifiable agent its own theta, its leader replaying the log."""
+    mask = data.identifiable()
+    coarse = grid_points(grid)
+    all_errors = rollout_errors(coarse, data, mask, leaders_from_log=True)  # columns are independent
+    fits = {}
+    for i in np.flatnonzero(mask):
+        only = np.zeros_like(mask)
+        only[i] = True
+        best = int(np.argmin(all_errors[:, i]))
+        center, value = coarse[best], float(all_errors[best, i])
+        step = _spacing(grid) / 2
+        for _ in range(REFINE_ROUNDS):
+            points = _refined(center, step)
+            values = rollout_errors(points, data, only, leaders_from_log=True)[:, i]
+            j = int(np.argmin(values))
+            if values[j] < value:
+                center, value = points[j], float(values[j])
+            step = step / 2
+        fits[data.ids[i]] = Fit(center, float(np.sqrt(value / max(int(data.valid[i].sum()), 1))), 1)
+    return fits, int((~mask).sum())
+
+
+def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True) -> dict:
+    """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, error, n_agents}}, ...}."""
+    from tqdm import tqdm
+
+    datas = [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress, leave=False)]
+    params: dict[str, dict] = {}
+    left_out = 0
+    if level == "agent":
+        for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit agents", disable=not progress,
+                         leave=False):
+            fits, out = fit_agents(d, grid)
+            left_out += out
+            params.update({f"{s.id}/{agent}": f.to_dict() for agent, f in fits.items()})
+    elif level == "log":
+        for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit logs", disable=not progress,
+                         leave=False):
+            f, out = fit_logs([d], grid)
+            left_out += out
+            params[s.id] = f.to_dict()
+    else:
+        cities = sorted({s.city for s in scenarios})
+        for city in tqdm(cities, desc="fit cities", disable=not progress, leave=False):
+            f, out = fit_logs([d for s, d in zip(scenarios, datas, strict=True) if s.city == city], grid)
+            left_out += out
+            params[city] = f.to_dict()
+    return {"level": level, "grid": {k: list(v) for k, v in grid.items()}, "refine_rounds": REFINE_ROUNDS,
+            "left_out_agents": left_out, "params": params}

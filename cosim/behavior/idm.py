@@ -1,0 +1,236 @@
+"""Vectorised IDM rollouts along logged paths, equal to SUMO's IDM, over parameter grids.
+
+Every agent moves along its own logged path (a 1-D arc position). Its leader at each step is taken from the log;
+in the rollout the gap to it is the logged gap corrected by how far both have drifted from their logs, so a leader
+that is itself simulated pushes back on its follower. SUMO's IDM (specs/sumo_notes.md section 3): one Euler step of
+dt, exponent 4, s* = s0 + max(0, v T + v dv / (2 sqrt(a b))), desired speed min(v0, lane limit), speeds never
+negative, and positions advanced with the new speed (SUMO's semi-implicit Euler).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from cosim.scenario.model import TL_RED, TL_YELLOW, Scenario
+from cosim.sumo.routes import LaneIndex, match_tracks
+
+#: Column order of parameter arrays.
+PARAM_NAMES = ("v0", "s0", "T", "a", "b")
+LEADER_RANGE_M = 100.0
+EXTENSION_M = 100.0
+
+
+@dataclass(frozen=True)
+class FollowingData:
+    """What the rollout needs of one log, N agents over T steps.
+
+    s_log (N, T): arc position along each agent's own path; v_log (N, T) speed; valid (N, T).
+    leader (N, T) int: row of the leader (-1: none, -2: the ego, -3: a red or yellow light's stop line),
+    gap_log (N, T): logged net gap to it (m);
+    lead_v_ego (T,) the ego's speed; limit (N, T): the speed limit of the lane the agent is on.
+    start (N,) first valid step of each agent (it is placed there at its logged state).
+    """
+
+    ids: tuple[str, ...]
+    s_log: np.ndarray
+    v_log: np.ndarray
+    valid: np.ndarray
+    leader: np.ndarray
+    gap_log: np.ndarray
+    ego_v: np.ndarray
+    limit: np.ndarray
+    start: np.ndarray
+    dt: float
+
+    def identifiable(self) -> np.ndarray:
+        """(N,) agents that move and follow someone at some valid step (the others cannot inform s0, T, b)."""
+        moving = np.where(self.valid, self.v_log, 0.0).max(axis=1) > 0.5
+        following = ((self.leader != -1) & self.valid).any(axis=1)
+        return moving & following
+
+
+def following_data(scenario: Scenario) -> FollowingData:
+    """Paths, leaders and gaps of the vehicle agents of a scenario, from its log."""
+    a = scenario.agents
+    rows = [i for i, kind in enumerate(a.types) if kind == "vehicle"]
+    n, steps = len(rows), scenario.num_steps
+    x, y, yaw = a.x[rows], a.y[rows], a.yaw[rows]
+    valid, speed, length = a.valid[rows], a.speed[rows], a.length[rows]
+    s_log = np.zeros((n, steps))
+    paths = []
+    for i in range(n):
+        pts = np.column_stack([x[i, valid[i]], y[i, valid[i]]])
+        if len(pts) == 0:
+            paths.append(None)
+            continue
+        h = yaw[i, valid[i]][-1]
+        ext = pts[-1] + EXTENSION_M * np.array([np.cos(h), np.sin(h)])
+        path = np.vstack([pts, ext])
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        arc = np.r_[0.0, np.cumsum(seg)]
+        s_log[i, valid[i]] = arc[:-1]
+        paths.append((path, arc))
+    leader = np.full((n, steps), -1, dtype=np.int64)
+    gap = np.zeros((n, steps))
+    others_x = np.vstack([x, scenario.ego.x])
+    others_y = np.vstack([y, scenario.ego.y])
+    others_valid = np.vstack([valid, scenario.ego.valid])
+    others_len = np.r_[length, scenario.ego.length]
+    for i in range(n):
+        if paths[i] is None:
+            continue
+        path, arc = paths[i]
+        seg_start, seg = path[:-1], np.diff(path, axis=0)
+        sq = np.maximum((seg ** 2).sum(axis=1), 1e-12)
+        for k in np.flatnonzero(valid[i]):
+            cand = np.flatnonzero(others_valid[:, k])
+            cand = cand[cand != i]
+            if not len(cand):
+                continue
+            pts = np.column_stack([others_x[cand, k], others_y[cand, k]])
+            rel = pts[:, None] - seg_start[None]
+            t = np.clip((rel * seg[None]).sum(axis=2) / sq, 0.0, 1.0)
+            d = np.linalg.norm(rel - t[..., None] * seg[None], axis=2)
+            j = np.argmin(d, axis=1)
+            s_other = arc[j] + t[np.arange(len(cand)), j] * np.sqrt(sq[j])
+            ahead = s_other - s_log[i, k]
+            ok = (d[np.arange(len(cand)), j] < 1.6) & (ahead > 0.0) & (ahead < LEADER_RANGE_M)
+            if ok.any():
+                best = np.flatnonzero(ok)[np.argmin(ahead[ok])]
+                other = cand[best]
+                leader[i, k] = -2 if other == n else other
+                gap[i, k] = ahead[best] - (length[i] + others_len[other]) / 2
+    _add_stop_lines(scenario, paths, s_log, valid, length, leader, gap)
+    # speed limits of the matched lanes
+    index = LaneIndex.build(scenario.lane_graph)
+    limit = np.full((n, steps), np.inf)
+    tracks_rows = a.__class__(tuple(a.ids[r] for r in rows), tuple(a.types[r] for r in rows), a.length[rows],
+                              a.width[rows], x, y, yaw, a.vx[rows], a.vy[rows], valid)
+    speed_limits = np.array([lane.speed_limit for lane in scenario.lane_graph.lanes])
+    for i, match in enumerate(match_tracks(index, tracks_rows)):
+        if match is not None:
+            limit[i, match.steps] = speed_limits[match.lane]
+    start = np.where(valid.any(axis=1), np.argmax(valid, axis=1), steps)
+    return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, scenario.ego.speed[0],
+                         limit, start, scenario.dt)
+
+
+#: SUMO caps braking at the vType's emergencyDecel (cosim's vTypes: 9 m/s^2).
+EMERGENCY_DECEL = 9.0
+
+
+def _add_stop_lines(scenario: Scenario, paths, s_log, valid, length, leader, gap) -> None:
+    """Where a signal ahead on an agent's path shows red or yellow and is nearer than its leader, the stop line
+    (the connector's start) becomes the leader: SUMO's drivers stop there, so the rollout must too."""
+    lights = scenario.traffic_lights
+    if lights is None:
+        return
+    by_id = scenario.lane_graph.by_id
+    starts = np.array([by_id[c].centerline[0] for c in lights.lane_ids])
+    stopping = (lights.states == TL_RED) | (lights.states == TL_YELLOW)  # (T, L)
+    for i, item in enumerate(paths):
+        if item is None:
+            continue
+        path, arc = item
+        seg_start, seg = path[:-1], np.diff(path, axis=0)
+        sq = np.maximum((seg ** 2).sum(axis=1), 1e-12)
+        rel = starts[:, None] - seg_start[None]
+        t = np.clip((rel * seg[None]).sum(axis=2) / sq, 0.0, 1.0)
+        d = np.linalg.norm(rel - t[..., None] * seg[None], axis=2)
+        j = np.argmin(d, axis=1)
+        on_path = d[np.arange(len(starts)), j] < 1.0
+        line = arc[j] + t[np.arange(len(starts)), j] * np.sqrt(sq[j])  # stop lines along this path
+        for k in np.flatnonzero(valid[i]):
+            ahead = line - (s_log[i, k] + length[i] / 2)
+            cand = on_path & stopping[k] & (ahead > -0.5)
+            if not cand.any():
+                continue
+            dist = float(ahead[cand].min())
+            if leader[i, k] == -1 or dist < gap[i, k]:
+                leader[i, k], gap[i, k] = -3, max(dist, 0.0)
+
+
+@njit(cache=True)
+def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, start, simulated, leaders_log, dt,
+                    trace):
+    """(G, N) summed squared position errors of every agent for every parameter row (v0, s0, T, a, b).
+
+    simulated (N,) bool: agents driven by IDM; the others (and the ego) replay their log and act only as leaders.
+    leaders_log: leaders always follow their log (so that every agent's error depends on its own row only).
+    trace: (N, T) array that receives the speeds of the first parameter row, or a (0, 0) array for none.
+    """
+    g_count, n = params.shape[0], s_log.shape[0]
+    steps = s_log.shape[1]
+    errors = np.zeros((g_count, n))
+    for g in range(g_count):
+        v0, s0, headway, a_max, b = params[g, 0], params[g, 1], params[g, 2], params[g, 3], params[g, 4]
+        root = 2.0 * np.sqrt(a_max * b)
+        s = s_log[:, 0].copy()
+        v = v_log[:, 0].copy()
+        new_s = s.copy()
+        new_v = v.copy()
+        active = np.zeros(n, dtype=np.bool_)
+        for k in range(steps):
+            for i in range(n):
+                if k == start[i]:
+                    s[i], v[i], active[i] = s_log[i, k], v_log[i, k], True
+            for i in range(n):
+                if not active[i] or k == start[i]:
+                    new_s[i], new_v[i] = s[i], v[i]
+                    continue
+                if not simulated[i]:
+                    new_s[i], new_v[i] = s_log[i, k], v_log[i, k]
+                    continue
+                # leader as logged at the previous step, corrected by both agents' drift from their logs
+                j = leader[i, k - 1]
+                vi = v[i]
+                desired = min(v0, limit[i, k - 1])
+                free = 1.0 - (vi / desired) ** 4
+                if j == -1:
+                    acc = a_max * free
+                else:
+                    if j == -3:  # stop line
+                        lead_v, lead_drift = 0.0, 0.0
+                    elif j == -2:
+                        lead_v, lead_drift = ego_v[k - 1], 0.0
+                    elif leaders_log:
+                        lead_v, lead_drift = v_log[j, k - 1], 0.0
+                    else:
+                        lead_v, lead_drift = v[j], s[j] - s_log[j, k - 1]
+                    gap = gap_log[i, k - 1] + lead_drift - (s[i] - s_log[i, k - 1])
+                    gap = max(gap, 1e-3)
+                    s_star = s0 + max(0.0, vi * headway + vi * (vi - lead_v) / root)
+                    acc = a_max * (free - (s_star / gap) ** 2)
+                new_v[i] = max(0.0, vi + max(acc, -EMERGENCY_DECEL) * dt)
+                new_s[i] = s[i] + new_v[i] * dt
+            for i in range(n):
+                s[i], v[i] = new_s[i], new_v[i]
+                if g == 0 and trace.shape[0] > 0:
+                    trace[i, k] = v[i]
+                if active[i] and valid[i, k] and simulated[i]:
+                    e = s[i] - s_log[i, k]
+                    errors[g, i] += e * e
+    return errors
+
+
+def rollout_errors(params: np.ndarray, data: FollowingData, simulated: np.ndarray,
+                   leaders_from_log: bool = False) -> np.ndarray:
+    """(G, N) squared position errors summed over valid steps, for (G, 5) parameter rows."""
+    return _run(params, data, simulated, leaders_from_log, np.zeros((0, 0)))
+
+
+def rollout_speeds(params: np.ndarray, data: FollowingData, simulated: np.ndarray,
+                   leaders_from_log: bool = False) -> np.ndarray:
+    """(N, T) simulated speeds for one (5,) parameter row."""
+    trace = np.zeros(data.s_log.shape)
+    _run(np.asarray(params, dtype=np.float64)[None], data, simulated, leaders_from_log, trace)
+    return trace
+
+
+def _run(params, data: FollowingData, simulated, leaders_from_log: bool, trace) -> np.ndarray:
+    return _rollout_errors(np.ascontiguousarray(params, dtype=np.float64), data.s_log, data.v_log, data.valid,
+                           data.leader, data.gap_log, data.ego_v, data.limit, data.start,
+                           np.ascontiguousarray(simulated, dtype=np.bool_), leaders_from_log, data.dt, trace)
