@@ -59,6 +59,8 @@ def _add_fit(sub) -> None:
     p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario folders, or folders holding many")
     p.add_argument("--level", choices=("agent", "log", "city"), required=True, help="what shares one parameter set")
     p.add_argument("--out", type=Path, required=True, help="the PARAMS.json to write")
+    p.add_argument("--window-s", type=float, default=0.0,
+                   help="restart rollouts from the log every so many seconds (default 0: the whole log, Eq. 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -69,8 +71,10 @@ def _cmd_fit(args) -> int:
     from cosim.fileio import atomic_write_text
     from cosim.scenario import find_scenarios, load
 
+    if args.window_s < 0:
+        raise CosimError(f"--window-s must not be negative, got {args.window_s}")
     scenarios = [load(f) for f in find_scenarios(args.scenarios)]
-    doc = fit(scenarios, args.level, progress=not args.quiet)
+    doc = fit(scenarios, args.level, progress=not args.quiet, window_s=args.window_s)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(doc, indent=1))
     print(f"{len(doc['params'])} {args.level} fits of {len(scenarios)} scenarios -> {args.out} "

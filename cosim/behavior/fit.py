@@ -71,13 +71,14 @@ def _search(cost, grid: dict[str, tuple[float, ...]]) -> tuple[np.ndarray, float
     return center, value
 
 
-def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID) -> tuple[Fit, int]:
+def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID, window: int = 0) -> tuple[Fit, int]:
     """One theta for all identifiable agents of ``datas`` (log or city level); also the number left out."""
     masks = [d.identifiable() for d in datas]
     steps = sum(int(d.valid[m].sum()) for d, m in zip(datas, masks, strict=True))
 
     def cost(points):
-        return sum(rollout_errors(points, d, m)[:, m].sum(axis=1) for d, m in zip(datas, masks, strict=True))
+        return sum(rollout_errors(points, d, m, window=window)[:, m].sum(axis=1)
+                   for d, m in zip(datas, masks, strict=True))
 
     center, value = _search(cost, grid)
     n = int(sum(m.sum() for m in masks))
@@ -85,11 +86,11 @@ def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID) -> tuple[Fit, int]:
     return Fit(center, float(np.sqrt(value / max(steps, 1))), n), left_out
 
 
-def fit_agents(data: FollowingData, grid=DEFAULT_GRID) -> tuple[dict[str, Fit], int]:
+def fit_agents(data: FollowingData, grid=DEFAULT_GRID, window: int = 0) -> tuple[dict[str, Fit], int]:
     """Each identifiable agent its own theta, its leader replaying the log."""
     mask = data.identifiable()
     coarse = grid_points(grid)
-    all_errors = rollout_errors(coarse, data, mask, leaders_from_log=True)  # columns are independent
+    all_errors = rollout_errors(coarse, data, mask, leaders_from_log=True, window=window)  # independent columns
     fits = {}
     for i in np.flatnonzero(mask):
         only = np.zeros_like(mask)
@@ -99,7 +100,7 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID) -> tuple[dict[str, Fit], 
         step = _spacing(grid) / 2
         for _ in range(REFINE_ROUNDS):
             points = _refined(center, step)
-            values = rollout_errors(points, data, only, leaders_from_log=True)[:, i]
+            values = rollout_errors(points, data, only, leaders_from_log=True, window=window)[:, i]
             j = int(np.argmin(values))
             if values[j] < value:
                 center, value = points[j], float(values[j])
@@ -108,30 +109,37 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID) -> tuple[dict[str, Fit], 
     return fits, int((~mask).sum())
 
 
-def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True) -> dict:
-    """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, error, n_agents}}, ...}."""
+def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True, window_s: float = 0.0
+        ) -> dict:
+    """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, error, n_agents}}, ...}.
+
+    window_s > 0 restarts every rollout from the log every window_s seconds (errors then measure car following
+    over windows instead of the drift over a whole log); 0 is Eq. 1 as the paper states it.
+    """
     from tqdm import tqdm
 
     datas = [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress, leave=False)]
+    window = round(window_s / scenarios[0].dt) if scenarios and window_s > 0 else 0
     params: dict[str, dict] = {}
     left_out = 0
     if level == "agent":
         for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit agents", disable=not progress,
                          leave=False):
-            fits, out = fit_agents(d, grid)
+            fits, out = fit_agents(d, grid, window)
             left_out += out
             params.update({f"{s.id}/{agent}": f.to_dict() for agent, f in fits.items()})
     elif level == "log":
         for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit logs", disable=not progress,
                          leave=False):
-            f, out = fit_logs([d], grid)
+            f, out = fit_logs([d], grid, window)
             left_out += out
             params[s.id] = f.to_dict()
     else:
         cities = sorted({s.city for s in scenarios})
         for city in tqdm(cities, desc="fit cities", disable=not progress, leave=False):
-            f, out = fit_logs([d for s, d in zip(scenarios, datas, strict=True) if s.city == city], grid)
+            f, out = fit_logs([d for s, d in zip(scenarios, datas, strict=True) if s.city == city], grid, window)
             left_out += out
             params[city] = f.to_dict()
     return {"level": level, "grid": {k: list(v) for k, v in grid.items()}, "refine_rounds": REFINE_ROUNDS,
+            "window_s": window_s,
             "left_out_agents": left_out, "params": params}

@@ -155,12 +155,14 @@ def _add_stop_lines(scenario: Scenario, paths, s_log, valid, length, leader, gap
 
 @njit(cache=True)
 def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, start, simulated, leaders_log, dt,
-                    trace):
+                    trace, window):
     """(G, N) summed squared position errors of every agent for every parameter row (v0, s0, T, a, b).
 
     simulated (N,) bool: agents driven by IDM; the others (and the ego) replay their log and act only as leaders.
     leaders_log: leaders always follow their log (so that every agent's error depends on its own row only).
     trace: (N, T) array that receives the speeds of the first parameter row, or a (0, 0) array for none.
+    window: every ``window`` steps the agents restart from their logged state (0: never), so that the error
+    measures car following over windows rather than the drift of a whole log.
     """
     g_count, n = params.shape[0], s_log.shape[0]
     steps = s_log.shape[1]
@@ -174,11 +176,12 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
         new_v = v.copy()
         active = np.zeros(n, dtype=np.bool_)
         for k in range(steps):
+            restart = window > 0 and k % window == 0
             for i in range(n):
-                if k == start[i]:
+                if k == start[i] or (restart and active[i] and valid[i, k]):
                     s[i], v[i], active[i] = s_log[i, k], v_log[i, k], True
             for i in range(n):
-                if not active[i] or k == start[i]:
+                if not active[i] or k == start[i] or (restart and valid[i, k]):
                     new_s[i], new_v[i] = s[i], v[i]
                     continue
                 if not simulated[i]:
@@ -217,20 +220,21 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
 
 
 def rollout_errors(params: np.ndarray, data: FollowingData, simulated: np.ndarray,
-                   leaders_from_log: bool = False) -> np.ndarray:
+                   leaders_from_log: bool = False, window: int = 0) -> np.ndarray:
     """(G, N) squared position errors summed over valid steps, for (G, 5) parameter rows."""
-    return _run(params, data, simulated, leaders_from_log, np.zeros((0, 0)))
+    return _run(params, data, simulated, leaders_from_log, np.zeros((0, 0)), window)
 
 
 def rollout_speeds(params: np.ndarray, data: FollowingData, simulated: np.ndarray,
                    leaders_from_log: bool = False) -> np.ndarray:
     """(N, T) simulated speeds for one (5,) parameter row."""
     trace = np.zeros(data.s_log.shape)
-    _run(np.asarray(params, dtype=np.float64)[None], data, simulated, leaders_from_log, trace)
+    _run(np.asarray(params, dtype=np.float64)[None], data, simulated, leaders_from_log, trace, 0)
     return trace
 
 
-def _run(params, data: FollowingData, simulated, leaders_from_log: bool, trace) -> np.ndarray:
+def _run(params, data: FollowingData, simulated, leaders_from_log: bool, trace, window: int) -> np.ndarray:
     return _rollout_errors(np.ascontiguousarray(params, dtype=np.float64), data.s_log, data.v_log, data.valid,
                            data.leader, data.gap_log, data.ego_v, data.limit, data.start,
-                           np.ascontiguousarray(simulated, dtype=np.bool_), leaders_from_log, data.dt, trace)
+                           np.ascontiguousarray(simulated, dtype=np.bool_), leaders_from_log, data.dt, trace,
+                           int(window))
