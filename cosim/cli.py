@@ -82,6 +82,41 @@ def _cmd_fit(args) -> int:
     return 0
 
 
+def _add_cluster(sub) -> None:
+    p = sub.add_parser("cluster", help="k-means++ clusters of per-log IDM parameters",
+                       description="Cluster the per-log parameters of a --level log fit (standardised, k-means++ "
+                                   "with restarts) and write the centroids in physical units and a label per log.")
+    p.add_argument("params", type=Path, metavar="PARAMS.json", help="a cosim fit --level log result")
+    p.add_argument("--k", type=int, default=16, help="number of clusters (default 16, as the paper)")
+    p.add_argument("--restarts", type=int, default=10, help="k-means++ restarts (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", type=Path, required=True, help="the CLUSTERS.json to write")
+
+
+def _cmd_cluster(args) -> int:
+    import json
+
+    import numpy as np
+
+    from cosim.behavior.cluster import cluster_fit_file
+    from cosim.fileio import atomic_write_text
+
+    try:
+        doc = json.loads(args.params.read_text())
+    except FileNotFoundError:
+        raise CosimError("no such file", args.params) from None
+    except (OSError, json.JSONDecodeError) as err:
+        raise CosimError(f"not a cosim fit file: {err}", args.params) from None
+    if not isinstance(doc, dict) or "params" not in doc:
+        raise CosimError("not a cosim fit file (no params)", args.params)
+    result = cluster_fit_file(doc, args.k, args.restarts, args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out, json.dumps(result, indent=1))
+    sizes = np.bincount(list(result["labels"].values()), minlength=args.k)
+    print(f"{len(result['labels'])} logs in {args.k} clusters (sizes {sizes.tolist()}) -> {args.out}")
+    return 0
+
+
 def _add_demo(sub) -> None:
     p = sub.add_parser("demo", help="the main job: the shipped synthetic cities under three agent set-ups",
                        description="Run the shipped synthetic-city logs with the log-replay ego under --agents log, "
@@ -174,10 +209,12 @@ def main(argv: list[str] | None = None) -> int:
     _add_run(sub)
     _add_evaluate(sub)
     _add_fit(sub)
+    _add_cluster(sub)
     _add_demo(sub)
     args = parser.parse_args(argv)
     try:
-        return {"run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit, "demo": _cmd_demo}[args.command](args)
+        return {"run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit, "cluster": _cmd_cluster,
+                "demo": _cmd_demo}[args.command](args)
     except CosimError as err:
         print(f"cosim: error: {err}", file=sys.stderr)
         return 2

@@ -63,3 +63,68 @@ def test_identifiability_filter():
     assert list(data.identifiable()) == [True, False, False]
     assert (data.leader[0] == -2).all()  # its leader is the ego
     assert data.gap_log[0, 0] == pytest.approx(30.0 - 4.5)
+
+
+def test_kmeans_recovers_well_separated_groups():
+    from cosim.behavior.cluster import kmeans
+
+    rng = np.random.default_rng(3)
+    centres = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    x = np.vstack([c + rng.normal(0.0, 0.3, (20, 2)) for c in centres])
+    labels, centroids, _ = kmeans(x, 3, restarts=5, seed=1)
+    for g in range(3):  # each true group is one cluster, and its centroid is the group's mean
+        assert len(set(labels[20 * g:20 * (g + 1)])) == 1
+        c = centroids[labels[20 * g]]
+        assert np.allclose(c, x[20 * g:20 * (g + 1)].mean(axis=0))
+    again = kmeans(x, 3, restarts=5, seed=1)
+    assert np.array_equal(labels, again[0])
+
+
+def test_cluster_document_and_its_errors():
+    from cosim.behavior.cluster import cluster_fit_file
+    from cosim.errors import CosimError
+
+    slow = {"v0": 8.0, "s0": 3.0, "T": 2.0, "a": 0.8, "b": 1.5}
+    fast = {"v0": 14.0, "s0": 1.0, "T": 0.6, "a": 2.0, "b": 3.0}
+    doc = {"level": "log", "params": {f"s{i}": dict(slow if i < 4 else fast, v0=(slow if i < 4 else fast)["v0"]
+                                                    + 0.1 * i) for i in range(8)}}
+    out = cluster_fit_file(doc, 2, seed=0)
+    slow_label = out["labels"]["s0"]
+    assert all(out["labels"][f"s{i}"] == slow_label for i in range(4))
+    assert all(out["labels"][f"s{i}"] != slow_label for i in range(4, 8))
+    assert out["centroids"][slow_label]["v0"] == pytest.approx(8.15) and out["centroids"][slow_label]["T"] == 2.0
+    with pytest.raises(CosimError, match="per-log"):
+        cluster_fit_file({**doc, "level": "city"}, 2)
+    with pytest.raises(CosimError, match="cannot make 9 clusters of 8"):
+        cluster_fit_file(doc, 9)
+
+
+def test_fit_cli_writes_a_file_that_runs_and_clusters(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from conftest import SHIPPED
+
+    logs = [str(p) for p in sorted(SHIPPED.glob("PIT/PIT-straight3-0*"))[:2]]
+    out = tmp_path / "log.json"
+    run = subprocess.run([sys.executable, "-m", "cosim.cli", "fit", *logs, "--level", "log", "--out", str(out),
+                          "--quiet"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    doc = json.loads(out.read_text())
+    assert doc["level"] == "log" and len(doc["params"]) == 2 and len(doc["grid"]["s0"]) == 7
+    for entry in doc["params"].values():
+        assert set(entry) == {"v0", "s0", "T", "a", "b", "error", "n_agents"} and entry["n_agents"] > 0
+    sim = subprocess.run([sys.executable, "-m", "cosim.cli", "run", *logs, "--agents", "idm", "--params",
+                          f"file:{out}", "--out", str(tmp_path / "runs"), "--quiet"], capture_output=True, text=True)
+    assert sim.returncode == 0, sim.stderr
+    routes = (tmp_path / "runs" / "PIT-straight3-00" / "routes.rou.xml").read_text()
+    assert f'tau="{doc["params"]["PIT-straight3-00"]["T"]}"' in routes
+    clusters = subprocess.run([sys.executable, "-m", "cosim.cli", "cluster", str(out), "--k", "2", "--out",
+                               str(tmp_path / "c.json")], capture_output=True, text=True)
+    assert clusters.returncode == 0, clusters.stderr
+    assert sorted(json.loads((tmp_path / "c.json").read_text())["labels"].values()) == [0, 1]
+    bad = subprocess.run([sys.executable, "-m", "cosim.cli", "run", *logs, "--agents", "idm", "--params",
+                          f"file:{tmp_path / 'missing.json'}", "--out", str(tmp_path / "x")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "no such parameter file" in bad.stderr

@@ -1,0 +1,53 @@
+"""K-means++ clusters of per-log IDM parameters (the paper's Log-BehaviorNet uses K = 16)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cosim.behavior.idm import PARAM_NAMES
+from cosim.errors import CosimError
+
+
+def kmeans(x: np.ndarray, k: int, restarts: int = 10, seed: int = 0, iterations: int = 100
+           ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(labels (N,), centroids (k, D), inertia) of the best of ``restarts`` k-means++ runs on (N, D) rows."""
+    if not 1 <= k <= len(x):
+        raise CosimError(f"cannot make {k} clusters of {len(x)} points")
+    rng = np.random.default_rng(seed)
+    best = None
+    for _ in range(restarts):
+        centroids = x[[rng.integers(len(x))]]
+        while len(centroids) < k:  # k-means++ seeding: next centre drawn with probability ~ squared distance
+            d2 = ((x[:, None] - centroids[None]) ** 2).sum(axis=2).min(axis=1)
+            p = d2 / d2.sum() if d2.sum() > 0 else np.full(len(x), 1.0 / len(x))
+            centroids = np.vstack([centroids, x[rng.choice(len(x), p=p)]])
+        for _ in range(iterations):
+            labels = ((x[:, None] - centroids[None]) ** 2).sum(axis=2).argmin(axis=1)
+            moved = np.array([x[labels == c].mean(axis=0) if (labels == c).any() else centroids[c]
+                              for c in range(k)])
+            if np.allclose(moved, centroids):
+                break
+            centroids = moved
+        labels = ((x[:, None] - centroids[None]) ** 2).sum(axis=2).argmin(axis=1)
+        inertia = float(((x - centroids[labels]) ** 2).sum())
+        if best is None or inertia < best[2]:
+            best = (labels, centroids, inertia)
+    return best
+
+
+def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> dict:
+    """The CLUSTERS.json document of a log-level PARAMS.json: standardised k-means++, centroids in physical units."""
+    if doc.get("level") != "log":
+        raise CosimError(f"clusters need per-log parameters (a --level log fit), not {doc.get('level')!r}")
+    keys = sorted(doc["params"])
+    x = np.array([[doc["params"][key][name] for name in PARAM_NAMES] for key in keys], dtype=np.float64)
+    mean, std = x.mean(axis=0), x.std(axis=0)
+    std = np.where(std > 0, std, 1.0)
+    labels, centroids, inertia = kmeans((x - mean) / std, k, restarts, seed)
+    physical = centroids * std + mean
+    return {
+        "k": k, "features": list(PARAM_NAMES), "mean": mean.round(6).tolist(), "std": std.round(6).tolist(),
+        "inertia": round(inertia, 6),
+        "centroids": [dict(zip(PARAM_NAMES, (round(float(v), 4) for v in c), strict=True)) for c in physical],
+        "labels": {key: int(label) for key, label in zip(keys, labels, strict=True)},
+    }
