@@ -20,6 +20,67 @@ def _shipped_scenarios() -> Path:
     return Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-cities"
 
 
+CONVERT_FORMATS = ("auto", "nuplan", "av2", "commonroad", "scenarionet")
+
+
+def _add_convert(sub) -> None:
+    p = sub.add_parser("convert", help="turn recorded logs into canonical scenarios",
+                       description="Convert log files (or folders searched recursively) into scenario folders "
+                                   "DIR/<scenario_id>/. Supported so far: CommonRoad XML (2018b, 2020a, plain or "
+                                   "gzipped); nuPlan, Argoverse 2 and ScenarioNet are not supported yet.")
+    p.add_argument("sources", nargs="+", metavar="SRC", type=Path, help="files or folders")
+    p.add_argument("--format", choices=CONVERT_FORMATS, default="auto", help="input format (default: detect)")
+    p.add_argument("--ego", default="longest",
+                   help="CommonRoad has no recorded ego: 'longest' (the vehicle present longest) or an obstacle id")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _cmd_convert(args) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from cosim.io.commonroad import convert_commonroad, is_commonroad
+    from cosim.scenario import save
+
+    if args.format not in ("auto", "commonroad"):
+        raise CosimError(f"the {args.format} importer is not supported yet (supported: commonroad)")
+    files, skipped = [], 0
+    for src in args.sources:
+        if not src.exists():
+            raise CosimError("no such file or folder", src)
+        if src.is_file():
+            if args.format == "auto" and not is_commonroad(src):
+                raise CosimError("format not recognised (supported so far: CommonRoad XML)", src)
+            files.append(src)
+            continue
+        for path in sorted(p for p in src.rglob("*") if p.name.endswith((".xml", ".xml.gz"))):
+            if args.format == "commonroad" or is_commonroad(path):
+                files.append(path)
+            else:
+                skipped += 1
+    if not files:
+        raise CosimError("no convertible files found", args.sources[0])
+    scenarios = []  # convert everything first: a bad file stops the command before anything is written
+    seconds = []
+    for path in tqdm(files, desc="convert", unit="file", disable=args.quiet, leave=False):
+        t0 = time.perf_counter()
+        scenarios.append(convert_commonroad(path, args.ego))
+        seconds.append(time.perf_counter() - t0)
+    seen, duplicates = set(), []
+    for scenario in scenarios:
+        if scenario.id in seen:
+            duplicates.append(scenario.id)
+            continue
+        seen.add(scenario.id)
+        save(scenario, args.out / scenario.id)
+    agents = sum(s.agents.num for s in scenarios if s.id in seen)
+    print(f"{len(seen)} scenarios, {agents} agents -> {args.out}  ({1e3 * sum(seconds) / len(seconds):.0f} ms per "
+          f"file; {len(duplicates)} duplicate ids kept once; {skipped} other XML files skipped)")
+    return 0
+
+
 def _add_run(sub) -> None:
     from cosim.planning import PLANNERS
 
@@ -206,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cosim", description="SUMO-backed co-simulation testbed for closed-loop "
                                                                "motion planning with adaptive world models.")
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_convert(sub)
     _add_run(sub)
     _add_evaluate(sub)
     _add_fit(sub)
@@ -213,8 +275,9 @@ def main(argv: list[str] | None = None) -> int:
     _add_demo(sub)
     args = parser.parse_args(argv)
     try:
-        return {"run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit, "cluster": _cmd_cluster,
-                "demo": _cmd_demo}[args.command](args)
+        commands = {"convert": _cmd_convert, "run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit,
+                    "cluster": _cmd_cluster, "demo": _cmd_demo}
+        return commands[args.command](args)
     except CosimError as err:
         print(f"cosim: error: {err}", file=sys.stderr)
         return 2

@@ -13,6 +13,8 @@ import multiprocessing
 import shutil
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -343,10 +345,17 @@ def run_batches(batches: list[tuple[list, RunConfig, str | Path]], workers: int 
     if workers <= 1:
         for job in jobs:
             collect(job[0], job[1], _run_job(job)[1])
-    else:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for job, (index, result) in zip(jobs, pool.imap(_run_job, jobs), strict=True):
-                collect(index, job[1], result)
+    else:  # a worker that dies (SUMO can crash) raises BrokenProcessPool here instead of hanging the pool
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_run_job, job): job for job in jobs}
+            try:
+                for future in as_completed(futures):
+                    index, result = future.result()
+                    collect(index, futures[future][1], result)
+            except BrokenProcessPool:
+                running = [futures[f][1] for f in futures if not f.done() or f.exception() is not None]
+                raise CosimError(f"a worker process crashed (SUMO died) while running one of {running[:3]}") \
+                    from None
     bar.close()
     out = []
     for (_, config, root), slot in zip(batches, slots, strict=True):

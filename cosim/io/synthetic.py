@@ -22,7 +22,6 @@ from cosim.scenario.model import TL_GREEN, TL_RED, TL_UNKNOWN, TL_YELLOW, Scenar
 from cosim.sumo.layouts import build_layout
 from cosim.sumo.network import lane_graph_from_net
 from cosim.sumo.routes import idm_vtype_xml
-from cosim.sumo.session import LANE_CHANGE_ARGS
 
 #: The paper's Table I: optimised city IDM parameters (v0, s0, T, a, b).
 CITY_PROFILES: dict[str, IDMParams] = {
@@ -33,6 +32,9 @@ CITY_PROFILES: dict[str, IDMParams] = {
     "LAS": IDMParams(10.0, 1.0, 0.5, 1.5, 0.5),
 }
 LEFTHAND_CITIES = frozenset({"SIN"})
+#: Recorded lane changes take 3 s of gradual lateral motion instead of SUMO's default jump of a lane width in one
+#: step. (Not used in cosim's own sessions: with vehicles placed by moveToXY it crashed SUMO 1.28 on real logs.)
+LANE_CHANGE_ARGS = ("--lanechange.duration", "3.0")
 
 #: Entry routes per layout: (edges, vehicles per second).
 LAYOUT_DEMAND: dict[str, list[tuple[tuple[str, ...], float]]] = {

@@ -17,8 +17,6 @@ from cosim.sumo.network import SumoNetwork
 from cosim.sumo.routes import VehiclePlan, heading_to_sumo_angle, vtype_id
 
 _TL_CHARS = {0: "G", 1: "y", 2: "r", 3: "O"}
-#: Lane changes take 3 s of gradual lateral motion instead of SUMO's default jump of a lane width in one step.
-LANE_CHANGE_ARGS = ("--lanechange.duration", "3.0")
 _SPEED_MODE_EXACT = 0  # setSpeed is obeyed without safety checks: replayed and planned vehicles go exactly there
 
 
@@ -51,7 +49,7 @@ class SumoSession:
                 "--step-length", str(self.step_length), "--time-to-teleport", "-1", "--collision.action", "warn",
                 "--collision.check-junctions", "true", "--collision.mingap-factor", "0",
                 "--seed", str(int(self.seed)), "--no-step-log", "true", "--no-warnings", "true",
-                "--duration-log.disable", "true", "--insertion-checks", "none", *LANE_CHANGE_ARGS]
+                "--duration-log.disable", "true", "--insertion-checks", "none"]
         try:
             libsumo.start(args)
         except libsumo.TraCIException as err:

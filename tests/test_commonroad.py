@@ -1,0 +1,79 @@
+"""The CommonRoad importer on the real NGSIM files in ../shared/data, and its bad-input cases."""
+
+import gzip
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.errors import CosimError
+from cosim.experiment.runner import RunConfig, simulate
+from cosim.io.commonroad import convert_commonroad
+
+DATA = Path(os.environ.get("COSIM_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+NGSIM = DATA / "commonroad_ngsim"
+needs_data = pytest.mark.skipif(not NGSIM.is_dir(), reason=f"real data not found at {NGSIM} (set COSIM_SHARED_DATA)")
+
+
+@needs_data
+@pytest.mark.parametrize("name", ["commonroad-io/USA_US101-4_1_T-1.xml", "commonroad-io/USA_Lanker-1_1_T-1.xml",
+                                  "commonroad-search-2018b/USA_US101-10_1_T-1.xml.gz"])
+def test_real_files_convert_and_replay_exactly(name):
+    s = convert_commonroad(NGSIM / name)
+    assert s.dataset == "commonroad" and s.city in ("USA_US101", "USA_Lanker")
+    assert s.ego.valid.all() and s.agents.num > 5 and s.dt == pytest.approx(0.1)
+    # lanelet centerlines lie between their bounds: every lane has a plausible width
+    widths = np.array([lane.width for lane in s.lane_graph.lanes])
+    assert ((widths > 2.0) & (widths < 8.0)).all()  # Lankershim has a 6.7-m turning lanelet
+    result, history = simulate(s, RunConfig(agents="log"))
+    assert result["validity"]["teleports"] == 0
+    assert result["validity"]["max_placement_error_m"] < 0.5
+    assert np.abs(history.ego[:, 0] - s.ego.x[0]).max() < 1e-3
+
+
+@needs_data
+def test_ego_choice():
+    path = NGSIM / "commonroad-io/USA_US101-4_1_T-1.xml"
+    longest = convert_commonroad(path)
+    other = convert_commonroad(path, ego="373")
+    assert other.metadata["ego_source_id"] == "373" and "373" not in other.agents.ids
+    assert longest.num_steps >= other.num_steps
+    with pytest.raises(CosimError, match="no obstacle with id"):
+        convert_commonroad(path, ego="nope")
+    with pytest.raises(CosimError, match="not supported yet"):
+        convert_commonroad(path, ego="none")
+
+
+def test_corrupt_and_hostile_xml(tmp_path):
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<commonRoad><lanelet id='1'><leftBound>")
+    with pytest.raises(CosimError, match="corrupt CommonRoad XML"):
+        convert_commonroad(bad)
+    bomb = tmp_path / "bomb.xml.gz"
+    with gzip.open(bomb, "wt") as fh:
+        fh.write('<?xml version="1.0"?><!DOCTYPE r [<!ENTITY a "aaaa"><!ENTITY b "&a;&a;&a;">]><commonRoad>&b;'
+                 "</commonRoad>")
+    with pytest.raises(CosimError, match="corrupt CommonRoad XML"):  # entities are refused, never expanded
+        convert_commonroad(bomb)
+    empty = tmp_path / "empty.xml"
+    empty.write_text('<commonRoad timeStepSize="0.1"></commonRoad>')
+    with pytest.raises(CosimError, match="no lanelets"):
+        convert_commonroad(empty)
+
+
+@needs_data
+def test_cli_converts_the_whole_folder(tmp_path):
+    out = tmp_path / "ngsim"
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(NGSIM), "--out", str(out), "--quiet"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    n_files = len([p for p in NGSIM.rglob("*") if p.name.endswith((".xml", ".xml.gz"))])
+    folders = [p for p in out.iterdir() if (p / "scenario.json").is_file()]
+    assert len(folders) >= n_files - 5  # a few files repeat a scenario id; they are kept once and reported
+    assert "duplicate ids kept once" in proc.stdout
+    other = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(NGSIM), "--format", "nuplan", "--out",
+                            str(tmp_path / "x")], capture_output=True, text=True)
+    assert other.returncode == 2 and "not supported yet" in other.stderr
