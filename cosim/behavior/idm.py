@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from cosim.scenario.model import TL_RED, TL_YELLOW, Scenario
+from cosim.planning.centerline import Path
+from cosim.scenario.model import TL_RED, TL_YELLOW, Scenario, Tracks
 from cosim.sumo.routes import LaneIndex, match_tracks
 
 #: Column order of parameter arrays.
@@ -69,10 +70,8 @@ def following_data(scenario: Scenario) -> FollowingData:
         h = yaw[i, valid[i]][-1]
         ext = pts[-1] + EXTENSION_M * np.array([np.cos(h), np.sin(h)])
         path = np.vstack([pts, ext])
-        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        arc = np.r_[0.0, np.cumsum(seg)]
-        s_log[i, valid[i]] = arc[:-1]
-        paths.append((path, arc))
+        s_log[i, valid[i]] = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))][:-1]
+        paths.append(Path.from_points(path))
     leader = np.full((n, steps), -1, dtype=np.int64)
     gap = np.zeros((n, steps))
     others_x = np.vstack([x, scenario.ego.x])
@@ -82,22 +81,14 @@ def following_data(scenario: Scenario) -> FollowingData:
     for i in range(n):
         if paths[i] is None:
             continue
-        path, arc = paths[i]
-        seg_start, seg = path[:-1], np.diff(path, axis=0)
-        sq = np.maximum((seg ** 2).sum(axis=1), 1e-12)
         for k in np.flatnonzero(valid[i]):
             cand = np.flatnonzero(others_valid[:, k])
             cand = cand[cand != i]
             if not len(cand):
                 continue
-            pts = np.column_stack([others_x[cand, k], others_y[cand, k]])
-            rel = pts[:, None] - seg_start[None]
-            t = np.clip((rel * seg[None]).sum(axis=2) / sq, 0.0, 1.0)
-            d = np.linalg.norm(rel - t[..., None] * seg[None], axis=2)
-            j = np.argmin(d, axis=1)
-            s_other = arc[j] + t[np.arange(len(cand)), j] * np.sqrt(sq[j])
+            s_other, lateral, _ = paths[i].project(np.column_stack([others_x[cand, k], others_y[cand, k]]))
             ahead = s_other - s_log[i, k]
-            ok = (d[np.arange(len(cand)), j] < 1.6) & (ahead > 0.0) & (ahead < LEADER_RANGE_M)
+            ok = (np.abs(lateral) < 1.6) & (ahead > 0.0) & (ahead < LEADER_RANGE_M)
             if ok.any():
                 best = np.flatnonzero(ok)[np.argmin(ahead[ok])]
                 other = cand[best]
@@ -107,8 +98,8 @@ def following_data(scenario: Scenario) -> FollowingData:
     # speed limits of the matched lanes
     index = LaneIndex.build(scenario.lane_graph)
     limit = np.full((n, steps), np.inf)
-    tracks_rows = a.__class__(tuple(a.ids[r] for r in rows), tuple(a.types[r] for r in rows), a.length[rows],
-                              a.width[rows], x, y, yaw, a.vx[rows], a.vy[rows], valid)
+    tracks_rows = Tracks(tuple(a.ids[r] for r in rows), tuple(a.types[r] for r in rows), a.length[rows],
+                         a.width[rows], x, y, yaw, a.vx[rows], a.vy[rows], valid)
     speed_limits = np.array([lane.speed_limit for lane in scenario.lane_graph.lanes])
     for i, match in enumerate(match_tracks(index, tracks_rows)):
         if match is not None:
@@ -131,18 +122,11 @@ def _add_stop_lines(scenario: Scenario, paths, s_log, valid, length, leader, gap
     by_id = scenario.lane_graph.by_id
     starts = np.array([by_id[c].centerline[0] for c in lights.lane_ids])
     stopping = (lights.states == TL_RED) | (lights.states == TL_YELLOW)  # (T, L)
-    for i, item in enumerate(paths):
-        if item is None:
+    for i, path in enumerate(paths):
+        if path is None:
             continue
-        path, arc = item
-        seg_start, seg = path[:-1], np.diff(path, axis=0)
-        sq = np.maximum((seg ** 2).sum(axis=1), 1e-12)
-        rel = starts[:, None] - seg_start[None]
-        t = np.clip((rel * seg[None]).sum(axis=2) / sq, 0.0, 1.0)
-        d = np.linalg.norm(rel - t[..., None] * seg[None], axis=2)
-        j = np.argmin(d, axis=1)
-        on_path = d[np.arange(len(starts)), j] < 1.0
-        line = arc[j] + t[np.arange(len(starts)), j] * np.sqrt(sq[j])  # stop lines along this path
+        line, lateral, _ = path.project(starts)  # stop lines along this path
+        on_path = np.abs(lateral) < 1.0
         for k in np.flatnonzero(valid[i]):
             ahead = line - (s_log[i, k] + length[i] / 2)
             cand = on_path & stopping[k] & (ahead > -0.5)

@@ -25,7 +25,7 @@ from cosim.errors import CosimError
 from cosim.experiment.history import SimulationHistory
 from cosim.fileio import atomic_folder, atomic_write_text
 from cosim.metrics import MetricOptions, compute_metrics
-from cosim.planning import PLANNERS, EgoController, Observation, VehicleGeometry, make_planner
+from cosim.planning import EgoController, Observation, VehicleGeometry, check_planner, make_planner
 from cosim.scenario import load
 from cosim.scenario.model import Scenario, Tracks
 from cosim.sumo.network import convert
@@ -50,8 +50,7 @@ class RunConfig:
         if self.agents not in AGENT_MODES:
             raise CosimError(f"unknown agent mode {self.agents!r} (expected {' or '.join(AGENT_MODES)})")
         parse_source(self.params)
-        if self.planner not in PLANNERS:
-            raise CosimError(f"planner {self.planner!r} is not supported yet (available: {', '.join(PLANNERS)})")
+        check_planner(self.planner)
 
 
 def _fill_gaps(tracks: Tracks) -> np.ndarray:

@@ -9,9 +9,16 @@ from cosim.scenario.model import Scenario
 PLANNERS = ("log-replay", "idm", "pdm-closed")
 
 
+def check_planner(name: str) -> None:
+    """A one-line error unless ``name`` is a planner cosim has."""
+    if name not in PLANNERS:
+        raise CosimError(f"planner {name!r} is not supported yet (available: {', '.join(PLANNERS)})")
+
+
 def make_planner(name: str, scenario: Scenario) -> Planner:
     """The planner called ``name`` for one scenario. Only log replay (the expert) reads the scenario's log; the
     others get the map, route, goal and step (a PlannerInit) and then observations."""
+    check_planner(name)
     if name == "log-replay":
         return LogReplayPlanner(scenario)
     init = PlannerInit(scenario.lane_graph, scenario.route, scenario.goal, scenario.dt)
@@ -20,12 +27,20 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
         from cosim.planning.idm_planner import IDMPlanner
 
         return IDMPlanner(init, geometry)
-    if name == "pdm-closed":
-        from cosim.planning.pdm import PDMClosedPlanner
+    from cosim.planning.pdm import PDMClosedPlanner
 
-        return PDMClosedPlanner(init, geometry)
-    raise CosimError(f"planner {name!r} is not supported yet (available: {', '.join(PLANNERS)})")
+    return PDMClosedPlanner(init, geometry)
 
 
-__all__ = ["PLANNERS", "EgoController", "LogReplayPlanner", "Observation", "Planner", "PlannerInit", "Trajectory",
-           "VehicleGeometry", "make_planner"]
+__all__ = [
+    "PLANNERS",
+    "EgoController",
+    "LogReplayPlanner",
+    "Observation",
+    "Planner",
+    "PlannerInit",
+    "Trajectory",
+    "VehicleGeometry",
+    "check_planner",
+    "make_planner",
+]
