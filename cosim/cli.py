@@ -31,7 +31,8 @@ def _add_convert(sub) -> None:
     p.add_argument("sources", nargs="+", metavar="SRC", type=Path, help="files or folders")
     p.add_argument("--format", choices=CONVERT_FORMATS, default="auto", help="input format (default: detect)")
     p.add_argument("--ego", default="longest",
-                   help="CommonRoad has no recorded ego: 'longest' (the vehicle present longest) or an obstacle id")
+                   help="CommonRoad has no recorded ego: 'longest' (the vehicle present longest, default), an "
+                        "obstacle id, or 'none' (an ego-less scenario: for cosim fit, not for cosim run)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cosim.behavior.fit import fit
 from cosim.errors import CosimError
 from cosim.experiment.runner import RunConfig, simulate
 from cosim.io.commonroad import convert_commonroad
+from cosim.scenario import load, save
 
 DATA = Path(os.environ.get("COSIM_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 NGSIM = DATA / "commonroad_ngsim"
@@ -43,8 +45,24 @@ def test_ego_choice():
     assert longest.num_steps >= other.num_steps
     with pytest.raises(CosimError, match="no obstacle with id"):
         convert_commonroad(path, ego="nope")
-    with pytest.raises(CosimError, match="not supported yet"):
-        convert_commonroad(path, ego="none")
+
+
+@needs_data
+def test_egoless_scenario_round_trip_fit_and_refused_run(tmp_path):
+    path = NGSIM / "commonroad-io/USA_US101-4_1_T-1.xml"
+    with_ego = convert_commonroad(path)
+    none = convert_commonroad(path, ego="none")
+    assert not none.has_ego and none.ego.num == 0
+    # every obstacle is an agent now, the chosen ego included, over all the file's steps
+    assert set(none.agents.ids) == {*with_ego.agents.ids, with_ego.metadata["ego_source_id"]}
+    assert none.num_steps == none.metadata["steps_in_file"] >= with_ego.num_steps
+    loaded = load(save(none, tmp_path / "none"))
+    assert not loaded.has_ego and loaded.agents.ids == none.agents.ids
+    np.testing.assert_array_equal(loaded.agents.x, none.agents.x)
+    doc = fit([loaded], "log", progress=False)
+    assert doc["params"][loaded.id]["n_agents"] > 0
+    with pytest.raises(CosimError, match="has no ego"):
+        simulate(loaded, RunConfig("log-replay", "log", "default"))
 
 
 def test_corrupt_and_hostile_xml(tmp_path):

@@ -105,8 +105,9 @@ def following_data(scenario: Scenario) -> FollowingData:
         if match is not None:
             limit[i, match.steps] = speed_limits[match.lane]
     start = np.where(valid.any(axis=1), np.argmax(valid, axis=1), steps)
-    return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, scenario.ego.speed[0],
-                         limit, start, scenario.dt)
+    ego_v = scenario.ego.speed[0] if scenario.has_ego else np.zeros(steps)
+    return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, ego_v, limit, start,
+                         scenario.dt)
 
 
 #: SUMO caps braking at the vType's emergencyDecel (cosim's vTypes: 9 m/s^2).

@@ -99,6 +99,9 @@ def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = No
 
 def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) -> tuple[dict, SimulationHistory]:
     wall0 = time.perf_counter()
+    if not scenario.has_ego:
+        raise CosimError("has no ego: a scene without a recorded ego can be fitted (cosim fit), not run "
+                         "closed-loop", scenario.id)
     source = parse_source(config.params)
     conv0 = time.perf_counter()
     network = prepare_network(scenario)

@@ -4,8 +4,9 @@ Lanelets become lanes: the centerline is the mean of the two bounds (resampled t
 the width the median distance between them, neighbours the same-direction adjacencies. Obstacles become tracks
 (2018b ``<obstacle>``, 2020a ``<dynamicObstacle>``/``<staticObstacle>``). These files carry no recorded ego (only a
 planning problem), so one recorded vehicle is taken as the ego (``longest`` present, or a given id) and removed from
-the agents; the scenario keeps the steps where the ego is present. Lanelets without a speed limit get
-DEFAULT_SPEED_LIMIT, or HIGHWAY_SPEED_LIMIT in scenarios tagged highway or interstate.
+the agents; the scenario keeps the steps where the ego is present. ``none`` keeps every vehicle as an agent and
+makes an ego-less scenario over the whole file (for fitting and statistics; it cannot run closed-loop). Lanelets
+without a speed limit get DEFAULT_SPEED_LIMIT, or HIGHWAY_SPEED_LIMIT in scenarios tagged highway or interstate.
 """
 
 from __future__ import annotations
@@ -19,13 +20,13 @@ from defusedxml import ElementTree
 from defusedxml.common import DefusedXmlException
 
 from cosim.errors import CosimError
+from cosim.io.common import centerline_from_bounds
 from cosim.scenario.model import Lane, LaneGraph, Scenario, Tracks
 
 DEFAULT_SPEED_LIMIT = 13.41  # 30 mph
 HIGHWAY_SPEED_LIMIT = 29.06  # 65 mph
 _VEHICLES = {"car", "truck", "bus", "motorcycle", "priorityVehicle", "taxi", "parkedVehicle"}
 _KINDS = {"bicycle": "bicycle", "pedestrian": "pedestrian"}
-_RESAMPLE = 24
 
 
 def is_commonroad(path: Path) -> bool:
@@ -59,13 +60,6 @@ def _points(elem) -> np.ndarray:
     return np.array([[float(p.findtext("x")), float(p.findtext("y"))] for p in elem.findall("point")])
 
 
-def _resample(points: np.ndarray, n: int) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.r_[0.0, np.cumsum(seg)]
-    u = np.linspace(0.0, s[-1], n)
-    return np.column_stack([np.interp(u, s, points[:, 0]), np.interp(u, s, points[:, 1])])
-
-
 def _lanes(root, path: Path, default_limit: float) -> tuple[Lane, ...]:
     raw = {}
     for lanelet in root.findall("lanelet"):
@@ -76,8 +70,7 @@ def _lanes(root, path: Path, default_limit: float) -> tuple[Lane, ...]:
         lb, rb = _points(left), _points(right)
         if len(lb) < 2 or len(rb) < 2:
             raise CosimError(f"lanelet {lid} has a bound with fewer than two points", path)
-        n = max(_RESAMPLE, len(lb), len(rb))
-        lb, rb = _resample(lb, n), _resample(rb, n)
+        centerline, width = centerline_from_bounds(lb, rb)
         limit_text = lanelet.findtext("speedLimit")
         adjacent = {}
         for side in ("adjacentLeft", "adjacentRight"):
@@ -85,7 +78,7 @@ def _lanes(root, path: Path, default_limit: float) -> tuple[Lane, ...]:
             if node is not None and node.get("drivingDir", "same") == "same":
                 adjacent[side] = node.get("ref")
         raw[lid] = {
-            "centerline": (lb + rb) / 2, "width": float(np.median(np.linalg.norm(lb - rb, axis=1))),
+            "centerline": centerline, "width": width,
             "limit": float(limit_text) if limit_text else default_limit,
             "pred": [p.get("ref") for p in lanelet.findall("predecessor")],
             "succ": [s.get("ref") for s in lanelet.findall("successor")], **adjacent,
@@ -131,7 +124,7 @@ def _obstacles(root, path: Path) -> list[tuple[str, str, float, float, list]]:
 
 
 def convert_commonroad(path: str | Path, ego: str = "longest") -> Scenario:
-    """One CommonRoad file as a Scenario. ego: ``longest`` (the vehicle present longest) or an obstacle id."""
+    """One CommonRoad file as a Scenario. ego: ``longest`` (the vehicle present longest), an obstacle id or ``none``."""
     path = Path(path)
     root = _read(path)
     if root.tag != "commonRoad":
@@ -145,21 +138,23 @@ def convert_commonroad(path: str | Path, ego: str = "longest") -> Scenario:
     if not obstacles:
         raise CosimError("no obstacles to take an ego or agents from", path)
     steps = max(s[0] for o in obstacles for s in o[4]) + 1
-    if ego == "none":
-        raise CosimError("--ego none is not supported yet: a scenario needs an ego track", path)
     vehicles = [o for o in obstacles if o[1] == "vehicle"]
+    chosen = None
     if ego == "longest":
         if not vehicles:
             raise CosimError("no recorded vehicle to take as the ego", path)
         chosen = max(vehicles, key=lambda o: (len(o[4]), -int(o[0]) if o[0].isdigit() else 0))
-    else:
+    elif ego != "none":
         chosen = next((o for o in obstacles if o[0] == ego), None)
         if chosen is None:
             raise CosimError(f"no obstacle with id {ego!r}", path)
-    times = sorted(s[0] for s in chosen[4])
-    first, last = times[0], times[-1]
-    if times != list(range(first, last + 1)):
-        raise CosimError(f"the ego {chosen[0]} has gaps in its states", path)
+    if chosen is None:
+        first, last = 0, steps - 1
+    else:
+        times = sorted(s[0] for s in chosen[4])
+        first, last = times[0], times[-1]
+        if times != list(range(first, last + 1)):
+            raise CosimError(f"the ego {chosen[0]} has gaps in its states", path)
     span = last - first + 1
 
     def arrays(obstacle_states):
@@ -171,9 +166,12 @@ def convert_commonroad(path: str | Path, ego: str = "longest") -> Scenario:
                 valid[t - first] = True
         return arr, valid
 
-    ego_arr, _ = arrays(chosen[4])
-    ego_track = Tracks(("ego",), ("vehicle",), np.array([chosen[2]]), np.array([chosen[3]]),
-                       *(ego_arr[i][None] for i in range(5)), np.ones((1, span), dtype=bool))
+    if chosen is None:
+        ego_track = Tracks.empty(span)
+    else:
+        ego_arr, _ = arrays(chosen[4])
+        ego_track = Tracks(("ego",), ("vehicle",), np.array([chosen[2]]), np.array([chosen[3]]),
+                           *(ego_arr[i][None] for i in range(5)), np.ones((1, span), dtype=bool))
     others = [o for o in obstacles if o is not chosen]
     rows, valids, kept = [], [], []
     for o in others:
@@ -193,4 +191,5 @@ def convert_commonroad(path: str | Path, ego: str = "longest") -> Scenario:
     return Scenario(id=benchmark, dataset="commonroad", city=location, scenario_type="commonroad",
                     dt=dt, lane_graph=LaneGraph(lanes), ego=ego_track, agents=agents, lefthand=False,
                     metadata={"source_file": path.name, "commonroad_version": root.get("commonRoadVersion"),
-                              "ego_source_id": chosen[0], "first_step": first, "steps_in_file": steps})
+                              "ego_source_id": None if chosen is None else chosen[0], "first_step": first,
+                              "steps_in_file": steps})

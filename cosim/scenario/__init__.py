@@ -6,6 +6,7 @@ from cosim.scenario.model import (
     TL_RED,
     TL_UNKNOWN,
     TL_YELLOW,
+    History,
     Lane,
     LaneGraph,
     Scenario,
@@ -14,6 +15,6 @@ from cosim.scenario.model import (
 )
 
 __all__ = [
-    "FORMAT_VERSION", "TL_GREEN", "TL_RED", "TL_UNKNOWN", "TL_YELLOW", "Lane", "LaneGraph", "Scenario", "Tracks",
-    "TrafficLights", "find_scenarios", "load", "save", "validate",
+    "FORMAT_VERSION", "TL_GREEN", "TL_RED", "TL_UNKNOWN", "TL_YELLOW", "History", "Lane", "LaneGraph", "Scenario",
+    "Tracks", "TrafficLights", "find_scenarios", "load", "save", "validate",
 ]

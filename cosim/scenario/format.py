@@ -5,11 +5,13 @@ A scenario is a folder holding two files:
 * ``scenario.json``: ``{"format": "cosim-scenario", "version": 1, "id", "dataset", "city", "scenario_type", "dt",
   "lefthand", "route": [lane ids], "goal": [x, y, yaw] | null, "metadata": {...},
   "lanes": [{"id", "predecessors", "successors", "left", "right", "is_connector"}],
-  "agents": {"ids": [...], "types": [...]}, "traffic_light_lanes": [lane ids] | null}``
+  "agents": {"ids": [...], "types": [...]}, "traffic_light_lanes": [lane ids] | null, "has_ego": bool,
+  "history_steps": H | null}`` (the last two optional: absent means an ego and no history)
 * ``arrays.npz`` (no pickles): ``lane_points`` (P, 2) with ``lane_offsets`` (n_lanes + 1,) delimiting each lane's
   centerline, ``lane_width``, ``lane_speed_limit`` (n_lanes,), ``crosswalk_points``/``crosswalk_offsets`` and
   ``drivable_points``/``drivable_offsets`` for polygons, ``ego_*`` and ``agent_*`` for the fields of
-  :class:`~cosim.scenario.model.Tracks` (``*_length``/``*_width`` (N,), the rest (N, T)), and ``tl_states`` (T, L).
+  :class:`~cosim.scenario.model.Tracks` (``*_length``/``*_width`` (N,), the rest (N, T)), ``tl_states`` (T, L), and
+  ``history_ego_*``/``history_agent_*`` ((N, H)) where the scenario has a logged past.
 
 Every array keeps its dtype, so a save/load round trip is exact. Saving writes to a temporary folder and renames it,
 so a failed save never leaves a half-written scenario behind.
@@ -28,6 +30,7 @@ from cosim.errors import CosimError
 from cosim.fileio import atomic_folder
 from cosim.scenario.model import (
     AGENT_TYPES,
+    History,
     Lane,
     LaneGraph,
     Scenario,
@@ -82,13 +85,22 @@ def validate(scenario: Scenario, where: str | Path = "<scenario>") -> None:
     if steps < 1:
         fail("empty scenario: no time steps")
     _validate_tracks(scenario.ego, steps, "ego", fail)
-    if scenario.ego.num != 1:
-        fail(f"the ego track must have exactly one row, got {scenario.ego.num}")
-    if not scenario.ego.valid.all():
+    if scenario.ego.num > 1:
+        fail(f"the ego track must have one row (or none), got {scenario.ego.num}")
+    if scenario.has_ego and not scenario.ego.valid.all():
         fail("the ego must be valid at every step")
     _validate_tracks(scenario.agents, steps, "agents", fail)
     if "ego" in scenario.agents.ids:
         fail("agent id 'ego' is reserved for the ego")
+    if not scenario.has_ego and not scenario.agents.num:
+        fail("empty scenario: neither an ego nor agents")
+    history = scenario.history
+    if history is not None:
+        past = history.num_steps
+        _validate_tracks(history.ego, past, "history ego", fail)
+        _validate_tracks(history.agents, past, "history agents", fail)
+        if history.ego.num != scenario.ego.num or history.agents.ids != scenario.agents.ids:
+            fail("the history must have the scenario's ego and agents, in the same order")
     for lane_id in scenario.route:
         if lane_id not in known:
             fail(f"route refers to unknown lane {lane_id!r}")
@@ -172,6 +184,8 @@ def save(scenario: Scenario, folder: str | Path) -> Path:
         ],
         "agents": {"ids": list(scenario.agents.ids), "types": list(scenario.agents.types)},
         "traffic_light_lanes": None if scenario.traffic_lights is None else list(scenario.traffic_lights.lane_ids),
+        "has_ego": scenario.has_ego,
+        "history_steps": None if scenario.history is None else scenario.history.num_steps,
     }
     arrays: dict[str, np.ndarray] = {}
     arrays["lane_points"], arrays["lane_offsets"] = _pack_polylines([lane.centerline for lane in lanes])
@@ -179,7 +193,10 @@ def save(scenario: Scenario, folder: str | Path) -> Path:
     arrays["lane_speed_limit"] = np.array([lane.speed_limit for lane in lanes], dtype=np.float64)
     arrays["crosswalk_points"], arrays["crosswalk_offsets"] = _pack_polylines(list(scenario.lane_graph.crosswalks))
     arrays["drivable_points"], arrays["drivable_offsets"] = _pack_polylines(list(scenario.lane_graph.drivable_areas))
-    for prefix, tracks in (("ego", scenario.ego), ("agent", scenario.agents)):
+    named = [("ego", scenario.ego), ("agent", scenario.agents)]
+    if scenario.history is not None:
+        named += [("history_ego", scenario.history.ego), ("history_agent", scenario.history.agents)]
+    for prefix, tracks in named:
         for name in ("length", "width", *_TRACK_FIELDS):
             arrays[f"{prefix}_{name}"] = getattr(tracks, name)
     if scenario.traffic_lights is not None:
@@ -250,13 +267,19 @@ def _from_parts(doc: dict, arrays: dict[str, np.ndarray]) -> Scenario:
     dt = doc["dt"]
     if not isinstance(dt, int | float) or isinstance(dt, bool):
         raise ValueError(f"dt must be a number, got {dt!r}")
+    ego_ids = ["ego"] if doc.get("has_ego", True) else []
+    agent_ids, agent_types = doc["agents"]["ids"], doc["agents"]["types"]
+    history = None
+    if doc.get("history_steps") is not None:
+        history = History(_tracks("history_ego", ego_ids, ["vehicle"] * len(ego_ids), arrays),
+                          _tracks("history_agent", agent_ids, agent_types, arrays))
     return Scenario(
         id=str(doc["id"]), dataset=str(doc["dataset"]), city=str(doc["city"]),
         scenario_type=str(doc["scenario_type"]), dt=float(dt), lane_graph=graph,
-        ego=_tracks("ego", ["ego"], ["vehicle"], arrays),
-        agents=_tracks("agent", doc["agents"]["ids"], doc["agents"]["types"], arrays),
+        ego=_tracks("ego", ego_ids, ["vehicle"] * len(ego_ids), arrays),
+        agents=_tracks("agent", agent_ids, agent_types, arrays),
         route=tuple(doc["route"]), goal=goal, traffic_lights=lights, lefthand=bool(doc["lefthand"]),
-        metadata=dict(doc["metadata"]),
+        metadata=dict(doc["metadata"]), history=history,
     )
 
 

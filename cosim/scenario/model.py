@@ -106,13 +106,32 @@ class TrafficLights:
 
 
 @dataclass(frozen=True)
+class History:
+    """The logged past before a scenario's first step, at the scenario's dt (H steps, oldest first).
+
+    ego: (1, H) Tracks (or 0 rows for an ego-less scenario); agents: the scenario's agents, same ids and order,
+    (N, H) arrays. Simulation starts at the scenario's step 0; the history is input for predictors (LaneGCN-style
+    models encode 2 s of past) and is never simulated.
+    """
+
+    ego: Tracks
+    agents: Tracks
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.agents.x.shape[1])
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A recorded driving scene at a fixed step dt.
 
-    ego: a Tracks with exactly one row (id "ego"), valid at every step.
+    ego: a Tracks with one row (id "ego") valid at every step, or no row for a scene without a recorded ego
+    (such scenes can be fitted and inspected, not run closed-loop).
     route: lane ids the ego follows, in order. goal: (3,) x, y, yaw or None.
     lefthand: True where traffic drives on the left (Singapore, ...).
     metadata: free JSON-serialisable data (e.g. ground-truth IDM parameters of synthetic logs).
+    history: the logged past before step 0, where the source has it (nuPlan's 2 s), else None.
     """
 
     id: str
@@ -128,7 +147,12 @@ class Scenario:
     traffic_lights: TrafficLights | None = None
     lefthand: bool = False
     metadata: dict[str, Any] = field(default_factory=dict)
+    history: History | None = None
 
     @property
     def num_steps(self) -> int:
         return int(self.ego.x.shape[1])
+
+    @property
+    def has_ego(self) -> bool:
+        return self.ego.num == 1

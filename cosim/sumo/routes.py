@@ -266,8 +266,13 @@ def extend_route(network: SumoNetwork, edges: list[str], min_extra_m: float = RO
 
 
 def _sumo_lane_at(network: SumoNetwork, graph: LaneGraph, lane_id: str, arc: float) -> str:
-    """The SUMO lane holding arc position ``arc`` of source lane ``lane_id`` (connectors may span several)."""
-    lanes = network.source_to_sumo[lane_id]
+    """The SUMO lane holding arc position ``arc`` of source lane ``lane_id`` (connectors may span several).
+
+    "" for a connector SUMO has no lane for (an alternative to a shorter connector chain between the same lanes).
+    """
+    lanes = network.source_to_sumo.get(lane_id, ())
+    if not lanes:
+        return ""
     if len(lanes) == 1:
         return lanes[0]
     bounds = np.cumsum([network.lane_length[v] for v in lanes])
@@ -295,7 +300,7 @@ def plan_vehicle(network: SumoNetwork, graph: LaneGraph, index: LaneIndex, track
         hints[step] = _sumo_lane_at(network, graph, index.lane_ids[lane], arc)
     first = int(match.steps[0])
     lane_id = index.lane_ids[match.lane[0]]
-    sumo_lane = network.source_to_sumo[lane_id][0]
+    sumo_lane = network.source_to_sumo.get(lane_id, ("",))[0]
     if graph.by_id[lane_id].is_connector:  # departs inside a junction: placed there by moveToXY
         pred = graph.by_id[lane_id].predecessors
         sumo_lane = network.source_to_sumo[pred[0]][0] if pred else sumo_lane

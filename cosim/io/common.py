@@ -1,0 +1,182 @@
+"""Geometry and bookkeeping shared by the importers: lanes from boundaries, map cropping, inferred topology.
+
+Real maps differ in what they record. Where a source lacks something the lane graph needs (centerlines, lane
+connectivity, neighbours, speed limits), the helpers here derive it from geometry, the same way for every source,
+and the importer's docstring says which parts were inferred.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from cosim.scenario.model import Lane, Tracks
+
+#: Lanes whose centerline comes within this distance of any recorded position are kept when cropping a map.
+CROP_MARGIN_M = 60.0
+#: Inferred successors: the end of one centerline and the start of the next at most this far apart ...
+JOIN_DISTANCE_M = 1.0
+#: ... with directions there differing by at most this much (radians).
+JOIN_HEADING_RAD = np.radians(35.0)
+
+
+def resample(points: np.ndarray, n: int) -> np.ndarray:
+    """(n, 2) points equally spaced in arc length along a polyline (P, 2)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    u = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(u, s, points[:, 0]), np.interp(u, s, points[:, 1])])
+
+
+def dedupe(points: np.ndarray, min_step: float = 1e-3) -> np.ndarray:
+    """A polyline without repeated (closer than ``min_step``) consecutive vertices."""
+    keep = np.r_[True, np.linalg.norm(np.diff(points, axis=0), axis=1) > min_step]
+    return points[keep]
+
+
+def centerline_from_bounds(left: np.ndarray, right: np.ndarray, minimum: int = 24) -> tuple[np.ndarray, float]:
+    """Centerline (mean of the two bounds resampled to a common arc-length parameter) and median width."""
+    n = max(minimum, len(left), len(right))
+    lb, rb = resample(left, n), resample(right, n)
+    return (lb + rb) / 2, float(np.median(np.linalg.norm(lb - rb, axis=1)))
+
+
+def heading_at(points: np.ndarray, end: bool) -> float:
+    d = points[-1] - points[-2] if end else points[1] - points[0]
+    return float(np.arctan2(d[1], d[0]))
+
+
+def angle_diff(a: float | np.ndarray, b: float | np.ndarray):
+    return np.abs((np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi)
+
+
+def consistent_lanes(lanes: list[Lane]) -> tuple[Lane, ...]:
+    """The lanes with references to lanes outside the list dropped, and connectors only where SUMO can build them.
+
+    A connector left without a predecessor or a successor no longer joins two roads (the map was cropped there, or
+    the source marks a dead end as an intersection lane), and one running beside a normal lane is part of that road
+    (maps disagree on where an intersection begins): both become normal lanes, since SUMO builds connectors only
+    as connections between edges, and neighbours only within one edge.
+    """
+    known = {lane.id for lane in lanes}
+    out = {lane.id: replace(
+        lane, predecessors=tuple(p for p in lane.predecessors if p in known),
+        successors=tuple(s for s in lane.successors if s in known),
+        left=lane.left if lane.left in known else None, right=lane.right if lane.right in known else None)
+        for lane in lanes}
+    changed = True
+    while changed:
+        changed = False
+        for lane in list(out.values()):
+            if not lane.is_connector:
+                continue
+            beside_normal = any(n is not None and not out[n].is_connector for n in (lane.left, lane.right))
+            if not (lane.predecessors and lane.successors) or beside_normal:
+                out[lane.id] = replace(lane, is_connector=False)
+                changed = True
+    return tuple(out.values())
+
+
+def crop_lanes(lanes: list[Lane], tracks: list[Tracks], margin: float = CROP_MARGIN_M) -> tuple[Lane, ...]:
+    """Lanes passing within ``margin`` of the bounding box of every recorded position (city maps are huge)."""
+    xs = np.concatenate([t.x[t.valid] for t in tracks])
+    ys = np.concatenate([t.y[t.valid] for t in tracks])
+    lo = np.array([xs.min(), ys.min()]) - margin
+    hi = np.array([xs.max(), ys.max()]) + margin
+    kept = [lane for lane in lanes if ((lane.centerline >= lo) & (lane.centerline <= hi)).all(axis=1).any()]
+    return consistent_lanes(kept)
+
+
+def infer_successors(centerlines: dict[str, np.ndarray]) -> dict[str, list[str]]:
+    """Successors from geometry: B follows A where A's end meets B's start in position and direction."""
+    ids = list(centerlines)
+    starts = np.array([centerlines[i][0] for i in ids])
+    start_heading = np.array([heading_at(centerlines[i], end=False) for i in ids])
+    out: dict[str, list[str]] = {}
+    for lane_id in ids:
+        end = centerlines[lane_id][-1]
+        near = np.linalg.norm(starts - end, axis=1) <= JOIN_DISTANCE_M
+        ok = near & (angle_diff(start_heading, heading_at(centerlines[lane_id], end=True)) <= JOIN_HEADING_RAD)
+        out[lane_id] = [ids[k] for k in np.flatnonzero(ok) if ids[k] != lane_id]
+    return out
+
+
+def infer_neighbours(centerlines: dict[str, np.ndarray], widths: dict[str, float]) -> dict[str, tuple[str | None,
+                                                                                                   str | None]]:
+    """(left, right) same-direction neighbours from parallel offsets.
+
+    B is A's left (right) neighbour where, over at least 70 % of A's length, B runs beside A on the left (right) at
+    a lateral distance within 25 % of the two lanes' mean width, in a direction within 15 degrees; of several, the
+    closest. Lanes that overlap lengthwise only in part (splits, merges) are not neighbours: SUMO keeps neighbours
+    in one edge, which needs common ends.
+    """
+    ids = list(centerlines)
+    samples = {i: resample(centerlines[i], 11) for i in ids}
+    boxes = np.array([[*c.min(axis=0), *c.max(axis=0)] for c in (centerlines[i] for i in ids)])
+    result: dict[str, tuple[str | None, str | None]] = {}
+    for a_idx, a in enumerate(ids):
+        pts = samples[a]
+        tangent = np.gradient(pts, axis=0)
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+        best = {1: (np.inf, None), -1: (np.inf, None)}
+        reach = 2.0 * widths[a] + 1.0
+        box = boxes[a_idx]
+        candidates = np.flatnonzero((boxes[:, 0] <= box[2] + reach) & (boxes[:, 2] >= box[0] - reach)
+                                    & (boxes[:, 1] <= box[3] + reach) & (boxes[:, 3] >= box[1] - reach))
+        for b_idx in candidates:
+            b = ids[b_idx]
+            if b == a:
+                continue
+            lateral, heading_ok, inside = _beside(pts, tangent, centerlines[b])
+            expected = 0.5 * (widths[a] + widths[b])
+            for side in (1, -1):
+                hit = inside & heading_ok & (np.abs(side * lateral - expected) <= 0.25 * expected)
+                if hit.mean() >= 0.7:
+                    dist = float(np.median(np.abs(lateral[hit])))
+                    if dist < best[side][0]:
+                        best[side] = (dist, b)
+        result[a] = (best[1][1], best[-1][1])
+    # keep only mutual pairs: A's left is B exactly where B's right is A
+    return {a: (left if left and result[left][1] == a else None, right if right and result[right][0] == a else None)
+            for a, (left, right) in result.items()}
+
+
+def _beside(points: np.ndarray, tangent: np.ndarray, other: np.ndarray):
+    """Signed lateral offset (left positive) of ``other`` from each sample point, direction agreement, coverage."""
+    seg_a, seg_b = other[:-1], other[1:]
+    d = seg_b - seg_a
+    length2 = np.maximum((d ** 2).sum(axis=1), 1e-12)
+    rel = points[:, None, :] - seg_a[None]
+    u = np.clip((rel * d[None]).sum(axis=2) / length2[None], 0.0, 1.0)
+    foot = seg_a[None] + u[..., None] * d[None]
+    dist = np.linalg.norm(points[:, None, :] - foot, axis=2)
+    k = np.argmin(dist, axis=1)
+    rows = np.arange(len(points))
+    nearest = foot[rows, k]
+    offset = nearest - points
+    lateral = tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]
+    direction = d[k] / np.sqrt(length2[k])[:, None]
+    heading_ok = (direction * tangent).sum(axis=1) >= np.cos(np.radians(15.0))
+    u_k = u[rows, k]
+    inside = ~(((k == 0) & (u_k <= 0.0)) | ((k == len(d) - 1) & (u_k >= 1.0)))
+    return lateral, heading_ok, inside
+
+
+def quaternion_yaw(qw, qx, qy, qz):
+    """Heading (rotation about z, counter-clockwise from +x) of unit quaternions."""
+    return np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+def velocity_from_positions(x: np.ndarray, y: np.ndarray, valid: np.ndarray, dt: float) -> tuple[np.ndarray,
+                                                                                               np.ndarray]:
+    """(N, T) velocities by central differences within each track's valid steps (one-sided at the ends)."""
+    vx, vy = np.zeros_like(x), np.zeros_like(y)
+    for i in range(x.shape[0]):
+        steps = np.flatnonzero(valid[i])
+        if len(steps) < 2:
+            continue
+        t = steps * dt
+        vx[i, steps] = np.gradient(x[i, steps], t)
+        vy[i, steps] = np.gradient(y[i, steps], t)
+    return vx, vy
