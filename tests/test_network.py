@@ -10,7 +10,7 @@ from builders import curved_road, straight_road
 from cosim.errors import CosimError
 from cosim.scenario import Lane, LaneGraph
 from cosim.sumo.layouts import LAYOUTS, build_layout
-from cosim.sumo.network import convert, lane_graph_from_net, net_is_lefthand
+from cosim.sumo.network import SumoNetwork, convert, lane_graph_from_net, net_is_lefthand, run_netconvert
 
 
 def _hausdorff(a: np.ndarray, b: np.ndarray) -> float:
@@ -113,10 +113,17 @@ def test_conversion_is_cached(fresh_cache):
     assert other.net_path != first.net_path
 
 
-def test_netconvert_failure_is_one_line_error(fresh_cache):
-    # a lane that is its own successor starts and ends at one node: netconvert refuses the edge
-    loop = Lane("L", np.array([[0.0, 0.0], [50.0, 0.0]]), 3.2, 10.0, successors=("L",), predecessors=("L",))
+def test_netconvert_failure_is_one_line_error(tmp_path):
     with pytest.raises(CosimError) as info:
-        convert(LaneGraph((loop,)))
+        run_netconvert(["-n", str(tmp_path / "missing.nod.xml"), "-o", str(tmp_path / "x.net.xml")], "here")
     assert "netconvert failed" in str(info.value) and "\n" not in str(info.value)
-    assert not [p for p in (fresh_cache / "networks").iterdir() if p.name.startswith(".")]
+    assert str(info.value).startswith("here:")
+
+
+def test_link_that_would_join_an_edge_to_itself_is_left_out(fresh_cache):
+    # a lane that is its own successor would start and end at one node, which SUMO edges cannot: the loop link is
+    # dropped and the lane converts without it
+    loop = Lane("L", np.array([[0.0, 0.0], [50.0, 0.0]]), 3.2, 10.0, successors=("L",), predecessors=("L",))
+    network = convert(LaneGraph((loop,)))
+    edge = network.net.getEdge(SumoNetwork.edge_of(network.source_to_sumo["L"][0]))
+    assert edge.getFromNode() is not edge.getToNode() and not edge.getOutgoing()

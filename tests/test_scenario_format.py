@@ -9,7 +9,7 @@ from builders import curved_road, scenario, straight_road, track_from_speeds, tr
 from conftest import SHIPPED
 
 from cosim.errors import CosimError
-from cosim.scenario import FORMAT_VERSION, Lane, LaneGraph, TrafficLights, load, save
+from cosim.scenario import FORMAT_VERSION, Lane, LaneGraph, Tracks, TrafficLights, load, save
 
 
 def _sample():
@@ -173,7 +173,10 @@ def test_other_invalid_content(tmp_path):
     s = _sample()
     bad_lane = replace(s.lane_graph.lanes[0], width=-1.0)
     cases = [
-        (replace(s, lane_graph=LaneGraph((bad_lane, *s.lane_graph.lanes[1:]))), "width must be positive"),
+        (replace(s, lane_graph=LaneGraph((bad_lane, *s.lane_graph.lanes[1:]))), "width must be at least 0.5 m"),
+        (replace(s, lane_graph=LaneGraph((replace(bad_lane, width=0.01), *s.lane_graph.lanes[1:]))), "at least 0.5"),
+        (replace(s, lane_graph=LaneGraph((Lane("A0", np.zeros((2, 2)), 3.0, 10.0),))), "shorter than 0.01 m"),
+        (replace(s, ego=Tracks.empty(30), agents=Tracks.empty(30)), "neither an ego nor agents"),
         (replace(s, lane_graph=LaneGraph((*s.lane_graph.lanes, s.lane_graph.lanes[0]))), "duplicate lane ids"),
         (replace(s, agents=replace(s.agents, types=("spaceship",))), "unknown agent type"),
         (replace(s, ego=replace(s.ego, valid=np.zeros_like(s.ego.valid))), "ego must be valid"),

@@ -108,59 +108,68 @@ def infer_neighbours(centerlines: dict[str, np.ndarray], widths: dict[str, float
 
     B is A's left (right) neighbour where, over at least 70 % of A's length, B runs beside A on the left (right) at
     a lateral distance within 25 % of the two lanes' mean width, in a direction within 15 degrees; of several, the
-    closest. Lanes that overlap lengthwise only in part (splits, merges) are not neighbours: SUMO keeps neighbours
-    in one edge, which needs common ends.
+    closest; and only mutual pairs count. Lanes that overlap lengthwise only in part (splits, merges) are not
+    neighbours: SUMO keeps neighbours in one edge, which needs common ends.
     """
     ids = list(centerlines)
-    samples = {i: resample(centerlines[i], 11) for i in ids}
-    boxes = np.array([[*c.min(axis=0), *c.max(axis=0)] for c in (centerlines[i] for i in ids)])
+    seg_start = np.concatenate([centerlines[i][:-1] for i in ids])
+    seg_vec = np.concatenate([np.diff(centerlines[i], axis=0) for i in ids])
+    counts = np.array([len(centerlines[i]) - 1 for i in ids])
+    owner = np.repeat(np.arange(len(ids)), counts)
+    first_seg = np.r_[0, np.cumsum(counts)[:-1]]
+    last_seg = first_seg + counts - 1
+    seg_len2 = np.maximum((seg_vec ** 2).sum(axis=1), 1e-12)
+    seg_dir = seg_vec / np.sqrt(seg_len2)[:, None]
+    boxes = np.array([[*centerlines[i].min(axis=0), *centerlines[i].max(axis=0)] for i in ids])
+    width = np.array([widths[i] for i in ids])
+    cos_limit = np.cos(np.radians(15.0))
     result: dict[str, tuple[str | None, str | None]] = {}
     for a_idx, a in enumerate(ids):
-        pts = samples[a]
+        pts = resample(centerlines[a], 11)
         tangent = np.gradient(pts, axis=0)
         tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
-        best = {1: (np.inf, None), -1: (np.inf, None)}
-        reach = 2.0 * widths[a] + 1.0
+        reach = 2.0 * width[a_idx] + 1.0
         box = boxes[a_idx]
-        candidates = np.flatnonzero((boxes[:, 0] <= box[2] + reach) & (boxes[:, 2] >= box[0] - reach)
-                                    & (boxes[:, 1] <= box[3] + reach) & (boxes[:, 3] >= box[1] - reach))
-        for b_idx in candidates:
-            b = ids[b_idx]
-            if b == a:
+        near = ((boxes[:, 0] <= box[2] + reach) & (boxes[:, 2] >= box[0] - reach)
+                & (boxes[:, 1] <= box[3] + reach) & (boxes[:, 3] >= box[1] - reach))
+        near[a_idx] = False
+        lanes = np.flatnonzero(near)
+        if not len(lanes):
+            result[a] = (None, None)
+            continue
+        seg = np.flatnonzero(near[owner])  # segments of the candidate lanes, lane by lane
+        rel = pts[:, None, :] - seg_start[seg][None]
+        u = np.clip((rel * seg_vec[seg][None]).sum(axis=2) / seg_len2[seg][None], 0.0, 1.0)
+        offset = seg_start[seg][None] + u[..., None] * seg_vec[seg][None] - pts[:, None, :]
+        dist = np.linalg.norm(offset, axis=2)  # (11, S)
+        blocks = np.flatnonzero(np.r_[True, owner[seg][1:] != owner[seg][:-1]])
+        best = np.minimum.reduceat(dist, blocks, axis=1)  # (11, L): nearest distance to each candidate lane
+        column = np.cumsum(np.r_[True, owner[seg][1:] != owner[seg][:-1]]) - 1
+        at_min = dist <= best[:, column]
+        k = np.where(at_min, np.arange(len(seg))[None], len(seg))  # first nearest segment per lane
+        k = np.minimum.reduceat(k, blocks, axis=1)
+        rows = np.arange(len(pts))[:, None]
+        near_off, near_seg, near_u = offset[rows, k], seg[k], u[rows, k]
+        lateral = tangent[:, None, 0] * near_off[..., 1] - tangent[:, None, 1] * near_off[..., 0]
+        heading_ok = (seg_dir[near_seg] * tangent[:, None, :]).sum(axis=2) >= cos_limit
+        inside = ~(((near_seg == first_seg[lanes][None]) & (near_u <= 0.0))
+                   | ((near_seg == last_seg[lanes][None]) & (near_u >= 1.0)))
+        expected = 0.5 * (width[a_idx] + width[lanes])[None]
+        picks = []
+        for side in (1.0, -1.0):
+            hit = inside & heading_ok & (np.abs(side * lateral - expected) <= 0.25 * expected)
+            ok = hit.mean(axis=0) >= 0.7
+            if not ok.any():
+                picks.append(None)
                 continue
-            lateral, heading_ok, inside = _beside(pts, tangent, centerlines[b])
-            expected = 0.5 * (widths[a] + widths[b])
-            for side in (1, -1):
-                hit = inside & heading_ok & (np.abs(side * lateral - expected) <= 0.25 * expected)
-                if hit.mean() >= 0.7:
-                    dist = float(np.median(np.abs(lateral[hit])))
-                    if dist < best[side][0]:
-                        best[side] = (dist, b)
-        result[a] = (best[1][1], best[-1][1])
+            spread = np.where(hit, np.abs(lateral), np.nan)
+            med = np.nanmedian(np.where(ok[None], spread, 0.0), axis=0)
+            med[~ok] = np.inf
+            picks.append(ids[lanes[int(np.argmin(med))]])
+        result[a] = (picks[0], picks[1])
     # keep only mutual pairs: A's left is B exactly where B's right is A
     return {a: (left if left and result[left][1] == a else None, right if right and result[right][0] == a else None)
             for a, (left, right) in result.items()}
-
-
-def _beside(points: np.ndarray, tangent: np.ndarray, other: np.ndarray):
-    """Signed lateral offset (left positive) of ``other`` from each sample point, direction agreement, coverage."""
-    seg_a, seg_b = other[:-1], other[1:]
-    d = seg_b - seg_a
-    length2 = np.maximum((d ** 2).sum(axis=1), 1e-12)
-    rel = points[:, None, :] - seg_a[None]
-    u = np.clip((rel * d[None]).sum(axis=2) / length2[None], 0.0, 1.0)
-    foot = seg_a[None] + u[..., None] * d[None]
-    dist = np.linalg.norm(points[:, None, :] - foot, axis=2)
-    k = np.argmin(dist, axis=1)
-    rows = np.arange(len(points))
-    nearest = foot[rows, k]
-    offset = nearest - points
-    lateral = tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]
-    direction = d[k] / np.sqrt(length2[k])[:, None]
-    heading_ok = (direction * tangent).sum(axis=1) >= np.cos(np.radians(15.0))
-    u_k = u[rows, k]
-    inside = ~(((k == 0) & (u_k <= 0.0)) | ((k == len(d) - 1) & (u_k >= 1.0)))
-    return lateral, heading_ok, inside
 
 
 def quaternion_yaw(qw, qx, qy, qz):

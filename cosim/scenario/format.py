@@ -43,6 +43,9 @@ FORMAT_VERSION = 1
 JSON_NAME = "scenario.json"
 ARRAYS_NAME = "arrays.npz"
 _TRACK_FIELDS = ("x", "y", "yaw", "vx", "vy", "valid")
+#: Below these a road lane cannot be built in SUMO (and is no real lane).
+MIN_LANE_LENGTH_M = 0.01
+MIN_LANE_WIDTH_M = 0.5
 
 
 # --------------------------------------------------------------------------------------------------- validation
@@ -69,8 +72,10 @@ def validate(scenario: Scenario, where: str | Path = "<scenario>") -> None:
             fail(f"lane {lane.id!r}: centerline must have shape (P>=2, 2), got {pts.shape}")
         if not np.isfinite(pts).all():
             fail(f"lane {lane.id!r}: centerline has non-finite points")
-        if not (math.isfinite(lane.width) and lane.width > 0):
-            fail(f"lane {lane.id!r}: width must be positive, got {lane.width}")
+        if lane.length < MIN_LANE_LENGTH_M and not lane.is_connector:  # connectors may be points (SUMO's own are)
+            fail(f"lane {lane.id!r}: centerline shorter than {MIN_LANE_LENGTH_M} m")
+        if not (math.isfinite(lane.width) and lane.width >= MIN_LANE_WIDTH_M):
+            fail(f"lane {lane.id!r}: width must be at least {MIN_LANE_WIDTH_M} m, got {lane.width}")
         if not (math.isfinite(lane.speed_limit) and lane.speed_limit > 0):
             fail(f"lane {lane.id!r}: speed limit must be positive, got {lane.speed_limit}")
         refs = [*lane.predecessors, *lane.successors, *(r for r in (lane.left, lane.right) if r is not None)]

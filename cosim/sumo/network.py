@@ -285,13 +285,24 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
 
     uf = _UnionFind()
     links: list[tuple[Lane, str, tuple[str, ...]]] = []
-    for gi, group in enumerate(groups):
+    # which groups start (s) and end (e) at each node: a link that would join one edge's two ends into one node
+    # (P -> S directly and P -> A -> S with A shorter than the junction, as in maps with inferred topology) is left
+    # out, since SUMO edges need two distinct nodes; the longer way round stays connected
+    ends = {("s", gi): ({gi}, set()) for gi in range(len(groups))}
+    ends.update({("e", gi): (set(), {gi}) for gi in range(len(groups))})
+    candidates = [(lane, gi, target, chain) for gi, group in enumerate(groups) for lane in group
+                  for target, chain in _downstream(graph, lane)]
+    for lane, gi, target, chain in sorted(candidates, key=lambda c: (len(c[3]), c[0].id, c[2])):
+        a, b = uf.find(("e", gi)), uf.find(("s", group_of_lane[target]))
+        if a != b:
+            if ends[a][0] & ends[b][1] or ends[a][1] & ends[b][0]:
+                continue
+            uf.union(a, b)
+            ends[b] = (ends[a][0] | ends[b][0], ends[a][1] | ends[b][1])
+        links.append((lane, target, chain))
+    for gi in range(len(groups)):
         uf.find(("s", gi))
         uf.find(("e", gi))
-        for lane in group:
-            for target, chain in _downstream(graph, lane):
-                uf.union(("e", gi), ("s", group_of_lane[target]))
-                links.append((lane, target, chain))
 
     endpoints: dict = {}
     corners: dict = {}

@@ -200,8 +200,12 @@ def _shortest_lane_path(graph: LaneGraph, start: str, goal: str, limit: int = 12
     return None
 
 
-def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch) -> list[str] | None:
-    """Distinct matched lanes in driving order, gaps bridged through the lane graph; None if they cannot be."""
+def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch) -> list[str]:
+    """Distinct matched lanes in driving order, gaps bridged through the lane graph.
+
+    The sequence ends where a gap cannot be bridged (a map hole, a U-turn the map does not have): the vehicle
+    still follows its log there, since replayed vehicles are placed freely, but its SUMO route stops.
+    """
     raw = [index.lane_ids[i] for i in match.lane]
     seq = [raw[0]]
     for lane_id in raw[1:]:
@@ -209,7 +213,7 @@ def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch) -> list[
             continue
         bridge = _shortest_lane_path(graph, seq[-1], lane_id)
         if bridge is None:
-            return None
+            break
         seq.extend(bridge)
     return seq
 
@@ -234,16 +238,32 @@ class VehiclePlan:
 def _sumo_edges(network: SumoNetwork, graph: LaneGraph, lanes: list[str]) -> list[str]:
     """SUMO edges of a source lane sequence; a sequence starting on a connector starts at its predecessor."""
     by_id = graph.by_id
-    if by_id[lanes[0]].is_connector and by_id[lanes[0]].predecessors:
-        lanes = [by_id[lanes[0]].predecessors[0], *lanes]
+    entry = _entry_lane(graph, lanes[0])
+    if entry is not None and entry != lanes[0]:
+        lanes = [entry, *lanes]
     edges: list[str] = []
+    net = network.net
     for lane_id in lanes:
         if by_id[lane_id].is_connector:
             continue
         edge = SumoNetwork.edge_of(network.source_to_sumo[lane_id][0])
+        if edges and edges[-1] != edge and net.getEdge(edge) not in net.getEdge(edges[-1]).getOutgoing():
+            break  # a link the network left out (see plan_plain_xml): the route ends before it
         if not edges or edges[-1] != edge:
             edges.append(edge)
     return edges
+
+
+def _entry_lane(graph: LaneGraph, lane_id: str, limit: int = 8) -> str | None:
+    """The normal lane a connector chain starts from (the lane itself if normal; None if there is none)."""
+    for _ in range(limit):
+        lane = graph.by_id[lane_id]
+        if not lane.is_connector:
+            return lane_id
+        if not lane.predecessors:
+            return None
+        lane_id = lane.predecessors[0]
+    return None
 
 
 def extend_route(network: SumoNetwork, edges: list[str], min_extra_m: float = ROUTE_EXTENSION_M) -> list[str]:
@@ -300,13 +320,13 @@ def plan_vehicle(network: SumoNetwork, graph: LaneGraph, index: LaneIndex, track
         hints[step] = _sumo_lane_at(network, graph, index.lane_ids[lane], arc)
     first = int(match.steps[0])
     lane_id = index.lane_ids[match.lane[0]]
-    sumo_lane = network.source_to_sumo.get(lane_id, ("",))[0]
-    if graph.by_id[lane_id].is_connector:  # departs inside a junction: placed there by moveToXY
-        pred = graph.by_id[lane_id].predecessors
-        sumo_lane = network.source_to_sumo[pred[0]][0] if pred else sumo_lane
-        pos = network.lane_length[sumo_lane]
-    else:
+    if not graph.by_id[lane_id].is_connector:
+        sumo_lane = network.source_to_sumo[lane_id][0]
         pos = match.arc[0] * network.lane_length[sumo_lane] / max(graph.by_id[lane_id].length, 1e-9)
+    else:  # departs inside a junction: inserted at the end of the lane before it (or its route's first lane),
+        entry = _entry_lane(graph, lane_id)  # then placed where it was logged by moveToXY
+        sumo_lane = network.source_to_sumo[entry][0] if entry is not None else f"{edges[0]}_0"
+        pos = network.lane_length[sumo_lane]
     pos = float(min(max(pos, 0.0), network.lane_length[sumo_lane]))
     speed = float(np.hypot(tracks.vx[row, first], tracks.vy[row, first]))
     return VehiclePlan(tracks.ids[row], tuple(edges), first, SumoNetwork.index_of(sumo_lane), pos, speed,

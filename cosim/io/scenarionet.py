@@ -1,0 +1,190 @@
+"""ScenarioNet pickles (here: nuScenes v1.0-mini) to canonical Scenarios.
+
+A pickle can run arbitrary code when loaded, so files are read only through :class:`RestrictedUnpickler`, which
+admits the builtin containers and the few numpy reconstructors these files use and refuses everything else.
+
+ScenarioNet's lane features (``LANE_SURFACE_STREET``) carry a centerline and a polygon but no connectivity, no
+neighbours and no speed limits, so the lane graph is inferred from geometry (see :mod:`cosim.io.common`): a lane
+follows another where their ends meet within 1 m in a direction within 35 degrees; neighbours run beside each other
+at one lane width, the same way; widths are polygon area over centerline length (clipped to 2.5-5 m, 3.5 m
+without a polygon); every lane gets :data:`DEFAULT_SPEED_LIMIT`. Lanes with two or more predecessors or successors
+are the connectors of an intersection where they are short. Singapore's maps drive on the left. The ego's size is
+stored as (width, length) by ScenarioNet's nuScenes converter and is put right (a car is never wider than long).
+Logged traffic-light states (``dynamic_map_states``) are not converted yet: nuScenes has none.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from cosim.errors import CosimError
+from cosim.io.common import consistent_lanes, dedupe, infer_neighbours, infer_successors
+from cosim.scenario.model import Lane, LaneGraph, Scenario, Tracks
+
+#: nuScenes maps have no speed limits; 50 km/h, the urban default of both Boston's and Singapore's road networks
+#: for unposted streets in practice (Boston's 25 mph is lower), stands in for them.
+DEFAULT_SPEED_LIMIT = 13.89
+DEFAULT_WIDTH_M = 3.5
+#: A lane with a branching end that is shorter than this is taken as an intersection connector.
+CONNECTOR_MAX_LENGTH_M = 40.0
+_KINDS = {"VEHICLE": "vehicle", "PEDESTRIAN": "pedestrian", "CYCLIST": "bicycle"}
+_LEFTHAND_LOCATIONS = ("singapore",)
+
+
+class RestrictedUnpickler(pickle.Unpickler):
+    """Loads only plain data: builtins containers and numpy arrays, dtypes and scalars."""
+
+    def __init__(self, data: bytes, path: Path):
+        super().__init__(io.BytesIO(data))
+        self.path = path
+
+    def find_class(self, module: str, name: str):
+        if (module, name) in _ALLOWED:
+            return _ALLOWED[(module, name)]
+        raise CosimError(f"refused to load {module}.{name} from a pickle (only plain data and numpy arrays are "
+                         "admitted)", self.path)
+
+
+# numpy's array and scalar reconstructors, under their numpy 1.x and 2.x module names (taken from numpy's own
+# reduce output rather than imported, since numpy 2 deprecates the numpy.core path)
+_ALLOWED = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype}
+for _core in ("numpy.core.multiarray", "numpy._core.multiarray"):
+    _ALLOWED[(_core, "_reconstruct")] = np.zeros(0).__reduce__()[0]
+    _ALLOWED[(_core, "scalar")] = np.float64(0.0).__reduce__()[0]
+
+
+def read_pickle(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CosimError("no such file", path) from None
+    except OSError as err:
+        raise CosimError(f"unreadable file: {err}", path) from None
+    try:
+        doc = RestrictedUnpickler(data, path).load()
+    except CosimError:
+        raise
+    except Exception as err:  # a corrupt pickle raises any of a dozen types
+        raise CosimError(f"corrupt pickle: {type(err).__name__}: {err}", path) from None
+    if not isinstance(doc, dict) or not {"tracks", "map_features", "metadata"} <= set(doc):
+        raise CosimError("not a ScenarioNet scenario (a dict with tracks, map_features and metadata)", path)
+    return doc
+
+
+def is_scenarionet(path: Path) -> bool:
+    return path.is_file() and path.suffix == ".pkl" and path.name != "dataset_summary.pkl" \
+        and path.name != "dataset_mapping.pkl"
+
+
+def _lane_graph(features: dict, path: Path) -> LaneGraph:
+    centerlines, widths, polygons, crosswalks = {}, {}, [], []
+    for fid, feature in features.items():
+        kind = str(feature.get("type", ""))
+        if kind.startswith("LANE_"):
+            pts = dedupe(np.asarray(feature["polyline"], dtype=np.float64)[:, :2])
+            if len(pts) < 2 or not np.isfinite(pts).all():
+                continue
+            length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+            width = DEFAULT_WIDTH_M
+            poly = feature.get("polygon")
+            if poly is not None and len(poly) >= 3:
+                poly = np.asarray(poly, dtype=np.float64)[:, :2]
+                area = 0.5 * abs(float(np.dot(poly[:, 0], np.roll(poly[:, 1], 1))
+                                       - np.dot(poly[:, 1], np.roll(poly[:, 0], 1))))
+                width = float(np.clip(area / max(length, 1e-6), 2.5, 5.0))
+                polygons.append(poly)
+            centerlines[str(fid)] = pts
+            widths[str(fid)] = width
+        elif kind == "CROSSWALK" and feature.get("polygon") is not None:
+            crosswalks.append(np.asarray(feature["polygon"], dtype=np.float64)[:, :2])
+    if not centerlines:
+        raise CosimError("the map has no lanes", path)
+    successors = infer_successors(centerlines)
+    predecessors: dict[str, list[str]] = {i: [] for i in centerlines}
+    for lane_id, succ in successors.items():
+        for s in succ:
+            predecessors[s].append(lane_id)
+    neighbours = infer_neighbours(centerlines, widths)
+    branching = {i for i in centerlines if len(successors[i]) > 1 or len(predecessors[i]) > 1}
+    connector = set()
+    for lane_id in centerlines:  # a short lane entered from or leading into a branching point joins two roads
+        short = np.linalg.norm(np.diff(centerlines[lane_id], axis=0), axis=1).sum() < CONNECTOR_MAX_LENGTH_M
+        fed = any(p in branching for p in predecessors[lane_id]) or len(predecessors[lane_id]) > 1
+        feeds = any(s in branching for s in successors[lane_id]) or len(successors[lane_id]) > 1
+        if short and (fed or feeds) and predecessors[lane_id] and successors[lane_id] \
+                and neighbours[lane_id] == (None, None):
+            connector.add(lane_id)
+    lanes = [Lane(i, centerlines[i], widths[i], DEFAULT_SPEED_LIMIT, tuple(predecessors[i]), tuple(successors[i]),
+                  *neighbours[i], is_connector=i in connector) for i in centerlines]
+    return LaneGraph(consistent_lanes(lanes), crosswalks=tuple(crosswalks), drivable_areas=tuple(polygons))
+
+
+def convert_scenarionet(path: str | Path) -> Scenario:
+    """One ScenarioNet pickle as a Scenario (the ``sdc_id`` track is the ego)."""
+    path = Path(path)
+    doc = read_pickle(path)
+    try:
+        meta = doc["metadata"]
+        tracks = doc["tracks"]
+        ego_id = str(meta["sdc_id"])
+        dt = float(meta.get("sample_rate", 0.1))
+        location = str(meta.get("map", "unknown"))
+        graph = _lane_graph(doc["map_features"], path)
+        if ego_id not in tracks:
+            raise CosimError(f"the sdc_id track {ego_id!r} is missing", path)
+        rows = []
+        for track_id, track in tracks.items():
+            state = track["state"]
+            pos = np.asarray(state["position"], dtype=np.float64)
+            valid = np.asarray(state["valid"]).astype(bool)
+            steps = len(valid)
+            length = np.asarray(state["length"], dtype=np.float64).reshape(steps, -1)[:, 0]
+            width = np.asarray(state["width"], dtype=np.float64).reshape(steps, -1)[:, 0]
+            velocity = np.asarray(state["velocity"], dtype=np.float64).reshape(steps, 2)
+            heading = np.asarray(state["heading"], dtype=np.float64).reshape(steps)
+            rows.append((str(track_id), _KINDS.get(str(track["type"]), "static"), pos[:, 0], pos[:, 1], heading,
+                         velocity[:, 0], velocity[:, 1], valid, length, width))
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+        raise CosimError(f"malformed ScenarioNet scenario: {type(err).__name__}: {err}", path) from None
+    steps = {len(r[7]) for r in rows}
+    if len(steps) != 1:
+        raise CosimError(f"tracks of different lengths {sorted(steps)}", path)
+    for r in rows:
+        good = r[7]
+        if not all(np.isfinite(arr[good]).all() for arr in r[2:7]):
+            raise CosimError(f"track {r[0]}: non-finite values at valid steps", path)
+    ego_row = next(r for r in rows if r[0] == ego_id)
+    if not ego_row[7].any():
+        raise CosimError("the ego is never valid", path)
+    present = np.flatnonzero(ego_row[7])
+    first, last = int(present[0]), int(present[-1])
+    if not ego_row[7][first:last + 1].all():
+        raise CosimError("the ego track has gaps", path)
+    window = slice(first, last + 1)
+
+    def tracks_of(selected, ids=None) -> Tracks:
+        sizes = [(float(np.median(r[8][r[7]])) if r[7].any() else 1.0,
+                  float(np.median(r[9][r[7]])) if r[7].any() else 1.0) for r in selected]
+        return Tracks(tuple(ids or (r[0] for r in selected)), tuple(r[1] for r in selected),
+                      np.array([max(s[0], 0.1) for s in sizes]), np.array([max(s[1], 0.1) for s in sizes]),
+                      *(np.array([r[k][window] for r in selected]).reshape(len(selected), -1) for k in range(2, 7)),
+                      np.array([r[7][window] for r in selected], dtype=bool).reshape(len(selected), -1))
+
+    ego = tracks_of([ego_row], ["ego"])
+    # ScenarioNet's nuScenes converter stores the ego's size as (width, length): a car is never wider than long
+    length, width = max(ego.length[0], ego.width[0]), min(ego.length[0], ego.width[0])
+    ego = Tracks(ego.ids, ("vehicle",), np.array([length]), np.array([width]), ego.x, ego.y, ego.yaw, ego.vx,
+                 ego.vy, ego.valid)
+    others = [r for r in rows if r[0] != ego_id and r[7][window].any() and r[0] != "ego"]
+    agents = tracks_of(others) if others else Tracks.empty(last - first + 1)
+    scenario_id = str(doc.get("id") or meta.get("scenario_id") or path.stem)
+    return Scenario(id=scenario_id, dataset=str(meta.get("dataset", "scenarionet")), city=location,
+                    scenario_type="scenarionet", dt=dt, lane_graph=graph, ego=ego, agents=agents,
+                    lefthand=location.startswith(_LEFTHAND_LOCATIONS),
+                    metadata={"source_file": path.name, "first_step": first, "inferred": ["successors",
+                              "neighbours", "connectors", "widths", "speed limits"]})
