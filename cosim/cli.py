@@ -20,19 +20,28 @@ def _shipped_scenarios() -> Path:
     return Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-cities"
 
 
-CONVERT_FORMATS = ("auto", "nuplan", "av2", "commonroad", "scenarionet")
-
-
 def _add_convert(sub) -> None:
+    from cosim.io.sources import FORMATS
+
     p = sub.add_parser("convert", help="turn recorded logs into canonical scenarios",
-                       description="Convert log files (or folders searched recursively) into scenario folders "
-                                   "DIR/<scenario_id>/. Supported so far: CommonRoad XML (2018b, 2020a, plain or "
-                                   "gzipped); nuPlan, Argoverse 2 and ScenarioNet are not supported yet.")
+                       description="Convert recorded logs (files, or folders searched recursively) into scenario "
+                                   "folders DIR/<scenario_id>/: nuPlan log databases (with their GeoPackage map), "
+                                   "Argoverse 2 forecasting scenarios and sensor logs, CommonRoad XML (2018b, "
+                                   "2020a, plain or gzipped) and ScenarioNet pickles. Nothing is written unless "
+                                   "every source converts.")
     p.add_argument("sources", nargs="+", metavar="SRC", type=Path, help="files or folders")
-    p.add_argument("--format", choices=CONVERT_FORMATS, default="auto", help="input format (default: detect)")
+    p.add_argument("--format", choices=("auto", *FORMATS), default="auto", help="input format (default: detect)")
     p.add_argument("--ego", default="longest",
                    help="CommonRoad has no recorded ego: 'longest' (the vehicle present longest, default), an "
                         "obstacle id, or 'none' (an ego-less scenario: for cosim fit, not for cosim run)")
+    p.add_argument("--map-root", type=Path, default=None,
+                   help="nuPlan: the maps folder (MAP_ROOT/<location>/<version>/map.gpkg)")
+    p.add_argument("--infer-map", action="store_true",
+                   help="nuPlan without a map: build an approximate lane graph from the recorded paths")
+    p.add_argument("--min-gap-s", type=float, default=15.0,
+                   help="nuPlan: at most one scenario of a type per so many seconds of log (default 15)")
+    p.add_argument("--stride-s", type=float, default=15.0,
+                   help="nuPlan logs without scenario tags: a scenario every so many seconds (default 15)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -42,43 +51,41 @@ def _cmd_convert(args) -> int:
 
     from tqdm import tqdm
 
-    from cosim.io.commonroad import convert_commonroad, is_commonroad
+    from cosim.io.sources import ConvertOptions, convert_source, find_sources
     from cosim.scenario import save
 
-    if args.format not in ("auto", "commonroad"):
-        raise CosimError(f"the {args.format} importer is not supported yet (supported: commonroad)")
-    files, skipped = [], 0
-    for src in args.sources:
-        if not src.exists():
-            raise CosimError("no such file or folder", src)
-        if src.is_file():
-            if args.format == "auto" and not is_commonroad(src):
-                raise CosimError("format not recognised (supported so far: CommonRoad XML)", src)
-            files.append(src)
-            continue
-        for path in sorted(p for p in src.rglob("*") if p.name.endswith((".xml", ".xml.gz"))):
-            if args.format == "commonroad" or is_commonroad(path):
-                files.append(path)
-            else:
-                skipped += 1
-    if not files:
+    if args.infer_map:
+        raise CosimError("--infer-map is not supported yet: pass --map-root with the log's nuPlan map")
+    for name in ("min_gap_s", "stride_s"):
+        if not getattr(args, name) > 0:
+            raise CosimError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    sources, skipped = find_sources(args.sources, args.format)
+    if not sources:
         raise CosimError("no convertible files found", args.sources[0])
-    scenarios = []  # convert everything first: a bad file stops the command before anything is written
-    seconds = []
-    for path in tqdm(files, desc="convert", unit="file", disable=args.quiet, leave=False):
+    options = ConvertOptions(args.ego, args.map_root, args.min_gap_s, args.stride_s)
+    converted = []  # convert everything first: a bad source stops the command before anything is written
+    stats: dict[str, list] = {}
+    for source in tqdm(sources, desc="convert", unit="source", disable=args.quiet, leave=False):
         t0 = time.perf_counter()
-        scenarios.append(convert_commonroad(path, args.ego))
-        seconds.append(time.perf_counter() - t0)
-    seen, duplicates = set(), []
-    for scenario in scenarios:
+        scenarios = convert_source(source, options)
+        entry = stats.setdefault(source.format, [0, 0, 0.0, 0])
+        entry[0] += len(scenarios)
+        entry[1] += sum(s.agents.num for s in scenarios)
+        entry[2] += time.perf_counter() - t0
+        entry[3] += 1
+        converted.extend(scenarios)
+    seen, duplicates = set(), 0
+    for scenario in converted:
         if scenario.id in seen:
-            duplicates.append(scenario.id)
+            duplicates += 1
             continue
         seen.add(scenario.id)
         save(scenario, args.out / scenario.id)
-    agents = sum(s.agents.num for s in scenarios if s.id in seen)
-    print(f"{len(seen)} scenarios, {agents} agents -> {args.out}  ({1e3 * sum(seconds) / len(seconds):.0f} ms per "
-          f"file; {len(duplicates)} duplicate ids kept once; {skipped} other XML files skipped)")
+    for fmt, (count, agents, seconds, files) in sorted(stats.items()):
+        print(f"{fmt}: {files} sources -> {count} scenarios, {agents} agents, "
+              f"{1e3 * seconds / max(count, 1):.0f} ms per scenario")
+    print(f"{len(seen)} scenarios -> {args.out}  ({duplicates} duplicate ids kept once; {skipped} other files "
+          "skipped)")
     return 0
 
 

@@ -72,8 +72,13 @@ class SumoSession:
         vehicle = self.sumo.vehicle
         route_id = f"r_{plan.id}"
         self.sumo.route.add(route_id, list(plan.edges))
-        vehicle.add(plan.id, route_id, vtype_id(plan), depart="now", departLane=str(plan.depart_lane),
-                    departPos=f"{plan.depart_pos:.3f}", departSpeed=f"{max(plan.depart_speed, 0.0):.3f}")
+        # SUMO refuses a departure above the vehicle's desired speed on the lane (a logged driver speeding);
+        # IDM could not hold such a speed anyway, and moved vehicles get their logged speed by place() below
+        type_id = vtype_id(plan)
+        desired = min(self.sumo.vehicletype.getMaxSpeed(type_id), self.sumo.vehicletype.getSpeedFactor(type_id)
+                      * self.sumo.lane.getMaxSpeed(f"{plan.edges[0]}_{plan.depart_lane}"))
+        vehicle.add(plan.id, route_id, type_id, depart="now", departLane=str(plan.depart_lane),
+                    departPos=f"{plan.depart_pos:.3f}", departSpeed=f"{min(max(plan.depart_speed, 0.0), desired):.3f}")
         if not driven_by_sumo:
             vehicle.setSpeedMode(plan.id, _SPEED_MODE_EXACT)
             vehicle.setLaneChangeMode(plan.id, 0)
