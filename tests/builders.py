@@ -2,11 +2,23 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from cosim.scenario import Lane, LaneGraph, Scenario, Tracks
 
 DT = 0.1
+#: The real recorded data beside the checkout (or where $COSIM_SHARED_DATA points).
+SHARED_DATA = Path(os.environ.get("COSIM_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+
+
+def needs_data(folder: str):
+    """Skip a test, with the reason, where ``SHARED_DATA/folder`` is absent."""
+    where = SHARED_DATA / folder
+    return pytest.mark.skipif(not where.is_dir(), reason=f"real data not found at {where} (set COSIM_SHARED_DATA)")
 
 
 def straight_road(n_lanes: int = 2, length: float = 600.0, width: float = 3.2, speed: float = 20.0) -> LaneGraph:

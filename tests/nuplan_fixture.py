@@ -92,7 +92,7 @@ def corridor_map(path: Path, projected_epsg: int, route: np.ndarray, connector_f
                                   [(300, 100, 101, 400, poly(conn))]),
         "intersections": ((), [(400, conn.buffer(6.0))]),
         "crosswalks": ((), [(500, shapely.Point(*np.asarray(last.coords)[0]).buffer(2.0))]),
-        "road_segments": ((), [(600, poly(first).union(poly(left))), (601, poly(last))]),
+        "road_segments": ((), [(600, poly(first).union(poly(left)).buffer(0.05)), (601, poly(last))]),
         "generic_drivable_areas": ((), []),
         "carpark_areas": ((), []),
         "stop_polygons": (("stop_polygon_type_fid",), []),

@@ -55,10 +55,10 @@ def _no_steps(tmp_path):
     return tmp_path / "in"
 
 
-def _netconvert_failure(tmp_path):
-    loop = Lane("L", np.array([[0.0, 0.0], [200.0, 0.0]]), 3.2, 10.0, successors=("L",), predecessors=("L",))
-    s = scenario(LaneGraph((loop,)), track_from_speeds(50.0, 0.0, np.full(10, 5.0)), scenario_id="loop")
-    return save(s, tmp_path / "in" / "loop")
+def _ego_off_the_map(tmp_path):
+    road = Lane("L", np.array([[0.0, 0.0], [200.0, 0.0]]), 3.2, 10.0)
+    s = scenario(LaneGraph((road,)), track_from_speeds(50.0, 100.0, np.full(10, 5.0)), scenario_id="off")
+    return save(s, tmp_path / "in" / "off")
 
 
 CASES = {
@@ -80,7 +80,7 @@ CASES = {
     "truth without truth": (lambda tmp: _good(tmp).parent, ["--agents", "idm", "--params", "truth"],
                             "needs ground-truth"),
     "unknown planner": (lambda tmp: _good(tmp).parent, ["--planner", "adaptive-city"], "not supported yet"),
-    "netconvert failure": (lambda tmp: _netconvert_failure(tmp).parent, [], "netconvert failed"),
+    "ego off the map": (lambda tmp: _ego_off_the_map(tmp).parent, [], "the ego's path does not match"),
 }
 
 

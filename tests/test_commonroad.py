@@ -94,4 +94,4 @@ def test_cli_converts_the_whole_folder(tmp_path):
     assert "duplicate ids kept once" in proc.stdout
     other = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(NGSIM), "--format", "nuplan", "--out",
                             str(tmp_path / "x")], capture_output=True, text=True)
-    assert other.returncode == 2 and "not supported yet" in other.stderr
+    assert other.returncode == 2 and "no convertible files found" in other.stderr and not (tmp_path / "x").exists()

@@ -1,0 +1,107 @@
+"""The ScenarioNet importer: the restricted unpickler, topology inferred from geometry, and the real nuScenes files."""
+
+import os
+import pickle
+
+import numpy as np
+import pytest
+from builders import SHARED_DATA, needs_data
+
+from cosim.errors import CosimError
+from cosim.experiment.runner import RunConfig, simulate
+from cosim.io.scenarionet import DEFAULT_SPEED_LIMIT, convert_scenarionet
+
+NUSC = SHARED_DATA / "nuscenes_mini_scenarionet"
+
+
+def _track(kind, xs, ys, heading, length=4.5, width=1.9):
+    n = len(xs)
+    return {"type": kind, "metadata": {}, "state": {
+        "position": np.column_stack([xs, ys, np.zeros(n)]), "heading": np.full(n, heading),
+        "velocity": np.column_stack([np.full(n, 10.0), np.zeros(n)]), "valid": np.ones(n, dtype=bool),
+        "length": np.full((n, 1), length), "width": np.full((n, 1), width), "height": np.ones((n, 1))}}
+
+
+def _hand_scene(location="boston-seaport"):
+    """Lane A (y = 0, x 0..100) then B (x 100..200); C runs 3.5 m left of A over the same stretch."""
+    line = lambda x0, x1, y: np.column_stack([np.linspace(x0, x1, 11), np.full(11, y), np.zeros(11)])  # noqa: E731
+    box = lambda x0, x1, y: np.array([[x0, y - 1.75], [x1, y - 1.75], [x1, y + 1.75], [x0, y + 1.75]])  # noqa: E731
+    features = {"A": {"type": "LANE_SURFACE_STREET", "polyline": line(0, 100, 0), "polygon": box(0, 100, 0)},
+                "B": {"type": "LANE_SURFACE_STREET", "polyline": line(100, 200, 0), "polygon": box(100, 200, 0)},
+                "C": {"type": "LANE_SURFACE_STREET", "polyline": line(0, 100, 3.5), "polygon": box(0, 100, 3.5)},
+                "W": {"type": "ROAD_LINE_SOLID_SINGLE_WHITE", "polyline": line(0, 100, -1.75)[:, :2]}}
+    t = np.arange(30) * 1.0
+    tracks = {"ego": _track("VEHICLE", 10 + t, np.zeros(30), 0.0, length=1.73, width=4.08),  # nuScenes' swap
+              "car": _track("VEHICLE", 30 + t, np.full(30, 3.5), 0.0),
+              "ped": _track("PEDESTRIAN", np.full(30, 50.0), np.full(30, -5.0), 1.5, 0.5, 0.5)}
+    return {"id": "hand", "version": "test", "length": 30, "dynamic_map_states": {}, "map_features": features,
+            "tracks": tracks, "metadata": {"sdc_id": "ego", "map": location, "sample_rate": 0.1,
+                                           "dataset": "nuscenes"}}
+
+
+def test_topology_neighbours_and_widths_are_inferred_from_geometry(tmp_path):
+    path = tmp_path / "hand.pkl"
+    path.write_bytes(pickle.dumps(_hand_scene()))
+    s = convert_scenarionet(path)
+    lanes = s.lane_graph.by_id
+    assert set(lanes) == {"A", "B", "C"}
+    assert lanes["A"].successors == ("B",) and lanes["B"].predecessors == ("A",) and not lanes["C"].successors
+    assert lanes["A"].left == "C" and lanes["C"].right == "A" and lanes["B"].left is None
+    assert lanes["A"].width == pytest.approx(3.5) and lanes["A"].speed_limit == DEFAULT_SPEED_LIMIT
+    assert s.ego.length[0] == pytest.approx(4.08) and s.ego.width[0] == pytest.approx(1.73)
+    assert s.agents.types == ("vehicle", "pedestrian") and not s.lefthand
+    path.write_bytes(pickle.dumps(_hand_scene("singapore-onenorth")))
+    assert convert_scenarionet(path).lefthand
+
+
+def test_restricted_unpickler_refuses_code_and_foreign_classes(tmp_path):
+    marker = tmp_path / "pwned"
+
+    class Exploit:
+        def __reduce__(self):
+            return os.system, (f"touch {marker}",)
+
+    hostile = tmp_path / "hostile.pkl"
+    hostile.write_bytes(pickle.dumps({"tracks": Exploit(), "map_features": {}, "metadata": {}}))
+    with pytest.raises(CosimError, match=r"refused to load (posix|os)\.system") as info:
+        convert_scenarionet(hostile)
+    assert not marker.exists() and "\n" not in str(info.value)
+    from collections import OrderedDict
+
+    other = tmp_path / "other.pkl"
+    other.write_bytes(pickle.dumps(OrderedDict(tracks={})))
+    with pytest.raises(CosimError, match=r"refused to load collections\.OrderedDict"):
+        convert_scenarionet(other)
+
+
+def test_corrupt_and_malformed_pickles(tmp_path):
+    good = pickle.dumps(_hand_scene())
+    cut = tmp_path / "cut.pkl"
+    cut.write_bytes(good[: len(good) // 2])
+    with pytest.raises(CosimError, match="corrupt pickle"):
+        convert_scenarionet(cut)
+    scene = _hand_scene()
+    scene["tracks"]["car"]["state"]["position"][4, 0] = np.nan
+    nan = tmp_path / "nan.pkl"
+    nan.write_bytes(pickle.dumps(scene))
+    with pytest.raises(CosimError, match="track car: non-finite"):
+        convert_scenarionet(nan)
+    plain = tmp_path / "list.pkl"
+    plain.write_bytes(pickle.dumps([1, 2]))
+    with pytest.raises(CosimError, match="not a ScenarioNet scenario"):
+        convert_scenarionet(plain)
+
+
+@needs_data("nuscenes_mini_scenarionet")
+@pytest.mark.parametrize("scene, lefthand", [("0061", True), ("0553", False)])
+def test_real_scenes_convert_and_replay(scene, lefthand):
+    s = convert_scenarionet(NUSC / f"sd_nuscenes_v1.0-mini_scene-{scene}.pkl")
+    assert s.lefthand == lefthand and s.city.startswith("singapore" if lefthand else "boston")
+    lanes = s.lane_graph.lanes
+    by_id = s.lane_graph.by_id
+    for lane in lanes:  # every inferred link satisfies the documented rule
+        for succ in lane.successors:
+            assert np.linalg.norm(lane.centerline[-1] - by_id[succ].centerline[0]) <= 1.0
+    assert sum(bool(lane.successors) for lane in lanes) > 0.5 * len(lanes)
+    result, _ = simulate(s, RunConfig("log-replay", "log", "default"))
+    assert result["validity"]["teleports"] == 0 and result["validity"]["max_placement_error_m"] <= 0.5
