@@ -163,6 +163,7 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
     plans = np.full((max(steps - 1, 0), horizon, 4), np.nan, dtype=np.float32)
     collisions, teleports, insertion_failures = [], [], []
     active_pairs: set[tuple[str, str]] = set()
+    placement_errors: list[float] = []  # every placement of a logged agent (vehicle-steps)
     placement_error, planner_ms, sim_s = 0.0, [], 0.0
     placed_now: dict[str, np.ndarray] = {}
     alive: set[str] = set()
@@ -225,7 +226,10 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
                     agent_states[idx[k], i] = state
                     present[idx[k], i] = True
                 if veh_id in placed_now:
-                    placement_error = max(placement_error, float(np.hypot(*(centre[k] - placed_now[veh_id]))))
+                    err = float(np.hypot(*(centre[k] - placed_now[veh_id])))
+                    placement_error = max(placement_error, err)
+                    if veh_id != "ego":
+                        placement_errors.append(err)
             alive.difference_update(sim.arrived())
             teleports.extend({"step": i, "id": v} for v in sim.teleports())
             pairs = {(c, v) for c, v, _ in sim.collisions()}
@@ -246,7 +250,9 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
         "scenario_type": scenario.scenario_type, "config": asdict(config),
         "validity": {
             "teleports": len(teleports), "collisions": collisions, "insertion_failures": len(insertion_failures),
-            "max_placement_error_m": round(placement_error, 6), "emergency_brakes": len(emergency),
+            "max_placement_error_m": round(placement_error, 6),
+            "median_placement_error_m": round(float(np.median(placement_errors)), 6) if placement_errors else None,
+            "emergency_brakes": len(emergency),
             "unmatched_agents": list(routes.unmatched),
         },
         "timing": {"steps": steps, "sim_ms_per_step": round(sim_s / max(steps, 1) * 1e3, 4),
