@@ -281,10 +281,13 @@ def main(argv: list[str] | None = None) -> int:
     _add_fit(sub)
     _add_cluster(sub)
     _add_demo(sub)
+    from cosim.sweep.commands import add_parsers
+
+    sweep_commands = add_parsers(sub)
     args = parser.parse_args(argv)
     try:
         commands = {"convert": _cmd_convert, "run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit,
-                    "cluster": _cmd_cluster, "demo": _cmd_demo}
+                    "cluster": _cmd_cluster, "demo": _cmd_demo, **sweep_commands}
         return commands[args.command](args)
     except CosimError as err:
         print(f"cosim: error: {err}", file=sys.stderr)

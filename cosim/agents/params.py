@@ -85,6 +85,31 @@ class ParamSource:
         return {agent_id: IDMParams.from_dict(truth[agent_id]) for agent_id in agent_ids}
 
 
+OVERRIDE_MODES = ("absolute", "scale")
+
+
+def apply_overrides(params: dict[str, IDMParams], overrides, mode: str = "absolute") -> dict[str, IDMParams]:
+    """Per-agent parameters with sweep overrides: ``absolute`` sets the values, ``scale`` multiplies the source's."""
+    if not overrides:
+        return params
+    if mode not in OVERRIDE_MODES:
+        raise CosimError(f"unknown override mode {mode!r} (expected absolute or scale)")
+    out = {}
+    for agent_id, p in params.items():
+        values = {}
+        for name, value in overrides:
+            if name not in LIMITS:
+                raise CosimError(f"unknown IDM parameter {name!r} to override (expected v0, s0, T, a, b)")
+            if mode == "scale":
+                if getattr(p, name) is None:
+                    raise CosimError("scaling v0 needs a source with explicit v0 (the default follows the lane "
+                                     "limit)")
+                value = getattr(p, name) * value
+            values[name] = float(value)
+        out[agent_id] = replace(p, **values)
+    return out
+
+
 def parse_source(text: str) -> ParamSource:
     """``default`` | ``truth`` | ``k=v,...`` with k in v0, s0, T, a, b."""
     text = text.strip()

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.agents.params import parse_source
+from cosim.agents.params import IDMParams, apply_overrides, parse_source
 from cosim.errors import CosimError
 from cosim.experiment.history import SimulationHistory
 from cosim.fileio import atomic_folder, atomic_write_text
@@ -45,12 +45,15 @@ class RunConfig:
     params: str = "default"
     seed: int = 0
     corrected_metrics: bool = False  # nuPlan's quirks fixed (see cosim.metrics.closed_loop)
+    overrides: tuple[tuple[str, float], ...] = ()  # sweep values on top of the source, e.g. (("s0", 2.0),)
+    override_mode: str = "absolute"  # or "scale": multiply the source's values
 
     def check(self) -> None:
         if self.agents not in AGENT_MODES:
             raise CosimError(f"unknown agent mode {self.agents!r} (expected {' or '.join(AGENT_MODES)})")
         parse_source(self.params)
         check_planner(self.planner)
+        apply_overrides({"probe": IDMParams(v0=10.0)}, self.overrides, self.override_mode)
 
 
 def _fill_gaps(tracks: Tracks) -> np.ndarray:
@@ -110,7 +113,7 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) ->
     agents = scenario.agents
     rows = agents.index
     driven = sorted(a for a in routes.agents if config.agents == "idm" and agents.types[rows[a]] == "vehicle")
-    params = source.params_for(scenario, driven)
+    params = apply_overrides(source.params_for(scenario, driven), config.overrides, config.override_mode)
     planner = make_planner(config.planner, scenario)
     controller = None
     if config.planner != "log-replay":  # planned egos move as nuPlan's two-stage controller moves them
@@ -123,7 +126,9 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) ->
         if bundle_dir is not None:
             shutil.copyfile(network.net_path, bundle_dir / "network.net.xml")
             write_route_file(bundle_dir / "routes.rou.xml", routes, params, scenario.dt)
-        result, history = _closed_loop(scenario, config, network, routes, params, types_file, planner, controller)
+        fcd = bundle_dir / "fcd.xml" if bundle_dir is not None else None
+        result, history = _closed_loop(scenario, config, network, routes, params, types_file, planner, controller,
+                                       fcd)
     m0 = time.perf_counter()
     metrics = compute_metrics(scenario, history, config.agents, MetricOptions(not config.corrected_metrics))
     details = metrics.pop("details")
@@ -140,7 +145,7 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) ->
 
 
 def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params, types_file: Path, planner,
-                 controller):
+                 controller, fcd_path: Path | None = None):
     """The step loop (see the module docstring); returns the result record without wall/conversion times."""
     agents = scenario.agents
     rows = agents.index
@@ -169,7 +174,7 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
     alive: set[str] = set()
     lights = scenario.traffic_lights
 
-    with SumoSession(network, types_file, seed=config.seed, step_length=dt) as sim:
+    with SumoSession(network, types_file, seed=config.seed, step_length=dt, fcd_path=fcd_path) as sim:
         for i in range(steps):
             if i == 0:
                 target = ego_log[0]
@@ -324,7 +329,8 @@ def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
     out_root = Path(out_root)
     with atomic_folder(out_root / scenario.id) as tmp:
         result, history = simulate(scenario, config, bundle_dir=tmp)
-        result["files"] = {"history": "history.npz", "network": "network.net.xml", "routes": "routes.rou.xml"}
+        result["files"] = {"history": "history.npz", "network": "network.net.xml", "routes": "routes.rou.xml",
+                           "fcd": "fcd.xml", "scenario": str(Path(scenario_dir).resolve())}
         history.save(tmp / "history.npz")
         (tmp / "result.json").write_text(json.dumps(result, indent=1))
     return result

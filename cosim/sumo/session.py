@@ -33,8 +33,11 @@ class VehicleStates:
 class SumoSession:
     """Context manager around libsumo.start/close with DESIGN.md's options (0.1 s, no teleports, warn on collision)."""
 
-    def __init__(self, network: SumoNetwork, types_file: Path, seed: int = 0, step_length: float = 0.1) -> None:
+    def __init__(self, network: SumoNetwork, types_file: Path, seed: int = 0, step_length: float = 0.1,
+                 fcd_path: Path | None = None) -> None:
+        """fcd_path: also write SUMO's floating-car data there (replays the run in sumo-gui)."""
         self.network = network
+        self.fcd_path = fcd_path
         self.types_file = types_file
         self.seed = seed
         self.step_length = step_length
@@ -50,6 +53,8 @@ class SumoSession:
                 "--collision.check-junctions", "true", "--collision.mingap-factor", "0",
                 "--seed", str(int(self.seed)), "--no-step-log", "true", "--no-warnings", "true",
                 "--duration-log.disable", "true", "--insertion-checks", "none"]
+        if self.fcd_path is not None:
+            args += ["--fcd-output", str(self.fcd_path)]
         try:
             libsumo.start(args)
         except libsumo.TraCIException as err:

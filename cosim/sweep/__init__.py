@@ -1,0 +1,1 @@
+"""Behaviour-parameter sweeps: configs, the results store, local and Ray execution."""

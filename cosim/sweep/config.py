@@ -1,0 +1,159 @@
+"""Sweep configuration (TOML) and its expansion into jobs.
+
+A job is one closed-loop run: one scenario folder under one :class:`~cosim.experiment.runner.RunConfig` (planner,
+agent mode, parameter source, overrides, seed). Its hash, over the scenario folder's path and the run configuration,
+is its identity in the results store, so a rerun finds what is already done.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import itertools
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from cosim.agents.params import LIMITS, OVERRIDE_MODES
+from cosim.errors import CosimError
+from cosim.experiment.runner import RunConfig
+from cosim.scenario import find_scenarios
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+EXAMPLE = """\
+# cosim sweep example: PDM-Closed and log replay against reactive IDM traffic whose gaps (s0) and headways (T) are
+# scaled, on the first straight-road and intersection log of every synthetic city (80 jobs, ~1 min on 2 cores).
+#   cosim sweep --example > sweep.toml && cosim sweep sweep.toml --out results.sqlite && cosim report results.sqlite --out report
+
+name = "s0-T-sensitivity"
+
+# scenario folders, or folders searched for them; globs allowed; relative to this file (or give absolute paths)
+scenarios = ["{shipped}/*/*-straight3-00", "{shipped}/*/*-intersection-00"]
+
+planners = ["log-replay", "pdm-closed"]   # log-replay | idm | pdm-closed
+agents = ["idm"]                          # log (non-reactive replay) | idm (SUMO's IDM); the grid applies to idm
+params = ["default"]                      # default | truth | file:PARAMS.json | v0=..,s0=..,T=..,a=..,b=..
+seeds = [0]                               # SUMO seeds
+timeout_s = 120                           # a job running longer is stopped and recorded as failed
+
+[grid]
+mode = "scale"            # "scale": multiply the source's values; "absolute": set them
+s0 = [0.5, 2.0]
+T = [0.5, 1.0]
+"""
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario: str  # absolute path of the scenario folder
+    config: RunConfig
+
+    @property
+    def key(self) -> str:
+        """Stable identity: a hash of the scenario path and the run configuration."""
+        doc = json.dumps({"scenario": self.scenario, "config": asdict(self.config)}, sort_keys=True)
+        return hashlib.sha256(doc.encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    name: str
+    scenarios: tuple[str, ...]
+    planners: tuple[str, ...]
+    agents: tuple[str, ...]
+    params: tuple[str, ...]
+    seeds: tuple[int, ...]
+    grid: tuple[tuple[str, tuple[float, ...]], ...]  # swept IDM parameters and their values
+    grid_mode: str
+    timeout_s: float
+    corrected_metrics: bool = False
+
+    def jobs(self) -> list[Job]:
+        """Every job, in a stable order; runs with log agents ignore the grid (nothing to sweep there)."""
+        names = [name for name, _ in self.grid]
+        points = [tuple(zip(names, values, strict=True))
+                  for values in itertools.product(*(v for _, v in self.grid))] if self.grid else [()]
+        out = []
+        for scenario, planner, agents, params, seed in itertools.product(self.scenarios, self.planners, self.agents,
+                                                                       self.params, self.seeds):
+            for point in (points if agents == "idm" else [()]):
+                config = RunConfig(planner, agents, params, seed, self.corrected_metrics, point,
+                                   self.grid_mode if point else "absolute")
+                out.append(Job(scenario, config))
+        return out
+
+
+def example_text() -> str:
+    shipped = Path(__file__).resolve().parents[2] / "scenarios" / "synthetic-cities"
+    return EXAMPLE.replace("{shipped}", str(shipped))
+
+
+def _strings(doc: dict, key: str, path: Path, default=None) -> tuple[str, ...]:
+    value = doc.get(key, default)
+    if value is None:
+        raise CosimError(f"missing key {key!r}", path)
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise CosimError(f"{key!r} must be a non-empty list of strings", path)
+    return tuple(value)
+
+
+def load_config(path: str | Path) -> SweepConfig:
+    """Read and check a sweep config; every problem is a one-line error naming the file."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise CosimError("no such sweep config", path) from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise CosimError(f"corrupt sweep config: {err}", path) from None
+    known = {"name", "scenarios", "planners", "agents", "params", "seeds", "timeout_s", "grid", "corrected_metrics"}
+    unknown = sorted(set(doc) - known)
+    if unknown:
+        raise CosimError(f"unknown keys {', '.join(unknown)}", path)
+    patterns = _strings(doc, "scenarios", path)
+    folders: list[str] = []
+    for pattern in patterns:
+        full = pattern if Path(pattern).is_absolute() else str(path.parent / pattern)
+        hits = sorted(glob.glob(full)) or [full]
+        try:
+            folders += [str(p.resolve()) for p in find_scenarios(hits)]
+        except CosimError as err:
+            raise CosimError(f"scenarios {pattern!r}: {err}", path) from None
+    seeds = doc.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool)
+                                                           for s in seeds):
+        raise CosimError("'seeds' must be a non-empty list of integers", path)
+    timeout = doc.get("timeout_s", 600)
+    if not isinstance(timeout, int | float) or isinstance(timeout, bool) or not math.isfinite(timeout) \
+            or timeout <= 0:
+        raise CosimError(f"'timeout_s' must be a positive number of seconds, got {timeout!r}", path)
+    grid_doc = dict(doc.get("grid", {}))
+    mode = grid_doc.pop("mode", "absolute")
+    if mode not in OVERRIDE_MODES:
+        raise CosimError(f"grid mode must be absolute or scale, got {mode!r}", path)
+    grid = []
+    for name, values in grid_doc.items():
+        if name not in LIMITS:
+            raise CosimError(f"unknown grid parameter {name!r} (expected v0, s0, T, a, b)", path)
+        if not isinstance(values, list) or not values or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+            raise CosimError(f"grid {name!r} must be a non-empty list of numbers", path)
+        grid.append((name, tuple(float(v) for v in values)))
+    config = SweepConfig(str(doc.get("name", path.stem)), tuple(dict.fromkeys(folders)),
+                         _strings(doc, "planners", path, ["log-replay"]), _strings(doc, "agents", path, ["idm"]),
+                         _strings(doc, "params", path, ["default"]), tuple(seeds), tuple(grid), mode, float(timeout),
+                         bool(doc.get("corrected_metrics", False)))
+    try:
+        for run_config in {job.config for job in config.jobs()}:
+            run_config.check()
+    except CosimError as err:
+        raise CosimError(str(err), path) from None
+    return config
