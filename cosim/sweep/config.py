@@ -29,7 +29,8 @@ else:  # pragma: no cover
 EXAMPLE = """\
 # cosim sweep example: PDM-Closed and log replay against reactive IDM traffic whose gaps (s0) and headways (T) are
 # scaled, on the first straight-road and intersection log of every synthetic city (80 jobs, ~1 min on 2 cores).
-#   cosim sweep --example > sweep.toml && cosim sweep sweep.toml --out results.sqlite && cosim report results.sqlite --out report
+#   cosim sweep --example > sweep.toml && cosim sweep sweep.toml --out results.sqlite
+#   cosim report results.sqlite --out report
 
 name = "s0-T-sensitivity"
 
