@@ -39,7 +39,7 @@ scenarios = ["{shipped}/*/*-straight3-00", "{shipped}/*/*-intersection-00"]
 
 planners = ["log-replay", "pdm-closed"]   # log-replay | idm | pdm-closed
 agents = ["idm"]                          # log (non-reactive replay) | idm (SUMO's IDM); the grid applies to idm
-params = ["default"]                      # default | truth | file:PARAMS.json | v0=..,s0=..,T=..,a=..,b=..
+params = ["truth"]                        # default | truth | file:PARAMS.json | v0=..,s0=..,T=..,a=..,b=..
 seeds = [0]                               # SUMO seeds
 timeout_s = 120                           # a job running longer is stopped and recorded as failed
 

@@ -1,0 +1,1 @@
+"""Pictures of results: sweep reports and bird's-eye renders of runs."""

@@ -1,0 +1,144 @@
+"""Bird's-eye renders of a run in the paper's style: lanes blue, ego yellow, agents grey, with time stamps.
+
+The picture follows the ego (a 120 m square around it). A PNG is a strip of four moments (start, thirds, end); a GIF
+or MP4 animates every step at ``fps`` frames per second (10 is real time at 0.1-s steps). The lane map and the
+agents' box sizes come from the scenario the run recorded in ``result.json``; where that folder is gone, lanes are
+read from the run's own ``network.net.xml`` and boxes get 4.5 x 1.8 m.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from cosim.errors import CosimError
+from cosim.experiment.history import SimulationHistory
+from cosim.metrics.geometry import box_corners
+
+VIEW_M = 60.0
+LANE_FILL, LANE_LINE, EGO, AGENT, PLAN = "#cfe0f5", "#3b6fb6", "#f2c12e", "#8c8c8c", "#d9480f"
+
+
+def _inputs(run: Path):
+    result_path, history_path = run / "result.json", run / "history.npz"
+    if not result_path.is_file() or not history_path.is_file():
+        raise CosimError("not a run folder of one scenario (needs result.json and history.npz)", run)
+    try:
+        result = json.loads(result_path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise CosimError(f"corrupt result file: {err}", result_path) from None
+    history = SimulationHistory.load(history_path)
+    scenario_path = Path(result.get("files", {}).get("scenario", ""))
+    sizes = np.tile([4.5, 1.8], (len(history.agent_ids), 1))
+    ego_size = (5.176, 2.297)
+    if scenario_path.is_dir():
+        from cosim.scenario import load
+
+        scenario = load(scenario_path)
+        lanes = [(lane.centerline, lane.width) for lane in scenario.lane_graph.lanes]
+        rows = scenario.agents.index
+        for k, agent_id in enumerate(history.agent_ids):
+            if agent_id in rows:
+                sizes[k] = scenario.agents.length[rows[agent_id]], scenario.agents.width[rows[agent_id]]
+        ego_size = (float(scenario.ego.length[0]), float(scenario.ego.width[0]))
+    elif (run / "network.net.xml").is_file():
+        from cosim.sumo.network import lane_graph_from_net
+
+        lanes = [(lane.centerline, lane.width) for lane in lane_graph_from_net(run / "network.net.xml").lanes]
+    else:
+        raise CosimError("neither the run's scenario nor its network.net.xml is there to draw lanes from", run)
+    return result, history, lanes, sizes, ego_size
+
+
+def _draw_map(ax, lanes) -> None:
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    polys = []
+    for centerline, width in lanes:
+        d = np.gradient(centerline, axis=0)
+        n = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        polys.append(np.vstack([centerline + n * width / 2, (centerline - n * width / 2)[::-1]]))
+    ax.add_collection(PolyCollection(polys, facecolors=LANE_FILL, edgecolors="none", zorder=0))
+    ax.add_collection(LineCollection([c for c, _ in lanes], colors=LANE_LINE, linewidths=0.6, zorder=1))
+
+
+def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bool, artists: list) -> None:
+    from matplotlib.patches import Polygon
+
+    for artist in artists:
+        artist.remove()
+    artists.clear()
+    present = history.agent_present[:, step]
+    states = history.agent_states[present, step]
+    for (x, y, yaw, _), (length, width) in zip(states, sizes[present], strict=True):
+        artists.append(ax.add_patch(Polygon(box_corners(x, y, yaw, length, width), closed=True, fc=AGENT,
+                                            ec="#444444", lw=0.5, zorder=3)))
+    ex, ey, eyaw, espeed = history.ego[step]
+    artists.append(ax.add_patch(Polygon(box_corners(ex, ey, eyaw, *ego_size), closed=True, fc=EGO, ec="#7a5c00",
+                                        lw=0.8, zorder=4)))
+    if plans and 0 < step <= len(history.plans):
+        plan = history.plans[step - 1]
+        plan = plan[np.isfinite(plan[:, 0])]
+        artists += ax.plot(plan[:, 0], plan[:, 1], color=PLAN, lw=1.2, zorder=5)
+    ax.set_xlim(ex - VIEW_M, ex + VIEW_M)
+    ax.set_ylim(ey - VIEW_M, ey + VIEW_M)
+    label = f"t = {step * history.dt:5.1f} s   ego {espeed:4.1f} m/s"
+    artists.append(ax.text(0.02, 0.97, label, transform=ax.transAxes, va="top", fontsize=8, family="monospace",
+                           bbox={"fc": "white", "ec": "none", "alpha": 0.8}))
+
+
+def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int = 10) -> Path:
+    """Write ``out`` (.png, .gif or .mp4) for one scenario folder of a run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    run, out = Path(run), Path(out)
+    kind = out.suffix.lower()
+    if kind not in (".png", ".gif", ".mp4"):
+        raise CosimError(f"unknown output type {kind!r} (expected .png, .gif or .mp4)", out)
+    if fps < 1:
+        raise CosimError(f"--fps must be at least 1, got {fps}")
+    writer = None
+    if kind == ".mp4":
+        try:
+            import imageio_ffmpeg
+        except ImportError:
+            raise CosimError("MP4 needs an ffmpeg binary: pip install 'cosim[video]' (or write a .gif)", out) from None
+        matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
+        writer = animation.FFMpegWriter(fps=fps)
+    result, history, lanes, sizes, ego_size = _inputs(run)
+    steps = history.ego.shape[0]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    title = f"{result['scenario_id']}  {result['config']['planner']} / {result['config']['agents']}"
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    if kind == ".png":
+        picks = sorted({0, steps // 3, 2 * steps // 3, steps - 1})
+        fig, axes = plt.subplots(1, len(picks), figsize=(3.6 * len(picks), 3.8))
+        for ax, step in zip(np.atleast_1d(axes), picks, strict=True):
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            _draw_map(ax, lanes)
+            _frame(ax, history, sizes, ego_size, step, plans, [])
+        fig.suptitle(title, fontsize=9)
+        fig.tight_layout()
+        fig.savefig(tmp, dpi=110)
+    else:
+        fig, ax = plt.subplots(figsize=(5, 5))
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(title, fontsize=8)
+        _draw_map(ax, lanes)
+        artists: list = []
+        anim = animation.FuncAnimation(fig, lambda k: _frame(ax, history, sizes, ego_size, k, plans, artists),
+                                       frames=steps, interval=1000 / fps)
+        anim.save(tmp, writer=writer or animation.PillowWriter(fps=fps), dpi=80)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
