@@ -196,6 +196,8 @@ def _add_demo(sub) -> None:
     p.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default 2)")
     p.add_argument("--scenarios", type=Path, default=None, help="scenario folder (default: the shipped set)")
+    p.add_argument("--report", type=Path, default=Path("cosim-demo-report"),
+                   help="where the closing sweep's report goes (default: ./cosim-demo-report)")
 
 
 def _cmd_run(args) -> int:
@@ -266,9 +268,30 @@ def _cmd_demo(args) -> int:
         print(demo_table({(a, p): done[("agents", a, p)][1] for a, p in DEMO_CONFIGS}))
         print(f"\nPlanners on {len(subset)} logs (NR-CLS: log agents; R-CLS: IDM agents with true parameters):\n")
         print(planner_table({(pl, a): done[("planners", pl, a)][1] for pl in DEMO_PLANNERS for a in ("log", "idm")}))
+        _demo_sweep(root, args.report, args.workers)
         if args.out:
             print(f"\nruns kept in {args.out}")
     return 0
+
+
+def _demo_sweep(root: Path, report_dir: Path, workers: int) -> None:
+    """The demo's closing sweep: cosim sweep --example (s0 and T of the true IDM parameters scaled), reported."""
+    from cosim.sweep.config import example_text, load_config
+    from cosim.sweep.execute import run_sweep
+    from cosim.viz.report import write_report
+
+    config_path = root / "sweep.toml"
+    config_path.write_text(example_text())
+    config = load_config(config_path)
+    counts = run_sweep(config, root / "sweep.sqlite", workers=workers)
+    report = write_report(root / "sweep.sqlite", report_dir)
+    lines = report.read_text().splitlines()
+    start = lines.index("## Per city")
+    print(f"\nSweep ({counts['jobs']} jobs: s0 and T of the true IDM parameters scaled; cosim sweep --example), "
+          "score x 100 per city:\n")
+    table = lines[start + 2:]
+    print("\n".join(table[:table.index("")] if "" in table else table))
+    print(f"\nsweep report (Markdown + PNGs) -> {report}")
 
 
 def main(argv: list[str] | None = None) -> int:
