@@ -125,6 +125,10 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) ->
         write_types_file(types_file, routes, params)
         if bundle_dir is not None:
             shutil.copyfile(network.net_path, bundle_dir / "network.net.xml")
+            (bundle_dir / "replay.sumocfg").write_text(  # SUMO's tools/fcdReplay.py shows fcd.xml on this in sumo-gui
+                f'<configuration><input><net-file value="network.net.xml"/></input><time><begin value="0"/>'
+                f'<end value="{scenario.num_steps * scenario.dt:.3f}"/><step-length value="{scenario.dt}"/></time>'
+                "</configuration>\n")
             write_route_file(bundle_dir / "routes.rou.xml", routes, params, scenario.dt)
         fcd = bundle_dir / "fcd.xml" if bundle_dir is not None else None
         result, history = _closed_loop(scenario, config, network, routes, params, types_file, planner, controller,
@@ -330,7 +334,7 @@ def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
     with atomic_folder(out_root / scenario.id) as tmp:
         result, history = simulate(scenario, config, bundle_dir=tmp)
         result["files"] = {"history": "history.npz", "network": "network.net.xml", "routes": "routes.rou.xml",
-                           "fcd": "fcd.xml", "scenario": str(Path(scenario_dir).resolve())}
+                           "fcd": "fcd.xml", "replay": "replay.sumocfg", "scenario": str(Path(scenario_dir).resolve())}
         history.save(tmp / "history.npz")
         (tmp / "result.json").write_text(json.dumps(result, indent=1))
     return result
