@@ -13,6 +13,7 @@ from conftest import ROOT, SHIPPED
 from sweep_helpers import misbehaving_job
 
 from cosim.errors import CosimError
+from cosim.experiment.history import SimulationHistory
 from cosim.experiment.runner import RunConfig, simulate
 from cosim.scenario import load
 from cosim.sweep.config import example_text, load_config
@@ -165,12 +166,14 @@ def test_export_report_and_render(tmp_path):
     assert {"report.md", "sensitivity_s0.png", "sensitivity_T.png", "heatmap_T_s0.png"} <= names
     assert "| idm / idm:truth |" in (tmp_path / "rep" / "report.md").read_text()
     run = tmp_path / "run"
-    subprocess.run([*cli, "run", str(PIT), "--planner", "idm", "--agents", "idm", "--params", "truth", "--out",
+    subprocess.run([*cli, "run", str(PIT), "--planner", "pdm-closed", "--agents", "idm", "--params", "truth", "--out",
                     str(run), "--quiet"], check=True, capture_output=True)
     assert (run / PIT.name / "fcd.xml").stat().st_size > 0
+    history = SimulationHistory.load(run / PIT.name / "history.npz")
+    assert history.proposals.shape[:2] == (load(PIT).num_steps - 1, 15)  # PDM-Closed's 15 proposals per step
     for suffix in ("png", "gif"):
         out = tmp_path / f"r.{suffix}"
-        proc = subprocess.run([*cli, "render", str(run / PIT.name), "--out", str(out), "--fps", "20"],
+        proc = subprocess.run([*cli, "render", str(run / PIT.name), "--out", str(out), "--fps", "20", "--plans"],
                               capture_output=True, text=True)
         assert proc.returncode == 0, proc.stderr
         assert out.read_bytes()[:4] in (b"\x89PNG", b"GIF8")

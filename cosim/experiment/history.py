@@ -20,6 +20,8 @@ class SimulationHistory:
     agent_states: (N, T, 4) the same for each agent, NaN where absent; agent_present: (N, T) bool.
     plans: (T - 1, H, 4) float32 the planner's trajectory at each planning step (x, y, yaw, speed).
     events: {"collisions": [...], "teleports": [...], "insertion_failures": [...], "emergency_brakes": [...]}.
+    proposals: (T - 1, J, L, 2) float32 x, y of the candidates the planner weighed at each step (NaN where it gave
+    none), or None for planners without candidates.
     """
 
     dt: float
@@ -29,12 +31,14 @@ class SimulationHistory:
     agent_present: np.ndarray
     plans: np.ndarray
     events: dict
+    proposals: np.ndarray | None = None
 
     def save(self, path: Path) -> None:
+        extra = {} if self.proposals is None else {"proposals": self.proposals}
         np.savez_compressed(path, dt=np.float64(self.dt), ego=self.ego,
                             agent_ids=np.array(self.agent_ids, dtype=np.str_), agent_states=self.agent_states,
                             agent_present=self.agent_present, plans=self.plans,
-                            events=np.array(json.dumps(self.events)))
+                            events=np.array(json.dumps(self.events)), **extra)
 
     @staticmethod
     def load(path: Path) -> SimulationHistory:
@@ -42,6 +46,7 @@ class SimulationHistory:
             with np.load(path, allow_pickle=False) as npz:
                 return SimulationHistory(
                     float(npz["dt"]), npz["ego"], tuple(str(s) for s in npz["agent_ids"]), npz["agent_states"],
-                    npz["agent_present"], npz["plans"], json.loads(str(npz["events"])))
+                    npz["agent_present"], npz["plans"], json.loads(str(npz["events"])),
+                    npz["proposals"] if "proposals" in npz.files else None)
         except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
             raise CosimError(f"corrupt history: {err}", path) from None

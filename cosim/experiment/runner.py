@@ -170,6 +170,7 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
     agent_states = np.full((n, steps, 4), np.nan)
     present = np.zeros((n, steps), dtype=bool)
     plans = np.full((max(steps - 1, 0), horizon, 4), np.nan, dtype=np.float32)
+    proposals = None
     collisions, teleports, insertion_failures = [], [], []
     active_pairs: set[tuple[str, str]] = set()
     placement_errors: list[float] = []  # every placement of a logged agent (vehicle-steps)
@@ -188,6 +189,11 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
                 trajectory = planner.plan(obs)
                 planner_ms.append((time.perf_counter() - p0) * 1e3)
                 plans[i - 1, :len(trajectory.states)] = trajectory.states[:horizon]
+                if trajectory.proposals is not None:
+                    if proposals is None:
+                        proposals = np.full((max(steps - 1, 0), *trajectory.proposals.shape), np.nan, np.float32)
+                    if trajectory.proposals.shape == proposals.shape[1:]:
+                        proposals[i - 1] = trajectory.proposals
                 if controller is None:
                     target = _state_at(trajectory, i * dt)
                 else:
@@ -252,7 +258,7 @@ def _closed_loop(scenario: Scenario, config: RunConfig, network, routes, params,
     emergency = _emergency_brakes(agent_states[driven_rows], present[driven_rows], dt, driven)
     events = {"collisions": collisions, "teleports": teleports, "insertion_failures": insertion_failures,
               "emergency_brakes": emergency}
-    history = SimulationHistory(dt, ego_hist, agents.ids, agent_states, present, plans, events)
+    history = SimulationHistory(dt, ego_hist, agents.ids, agent_states, present, plans, events, proposals)
     simulated_rows = np.array([rows[a] for a in routes.agents if agents.types[rows[a]] == "vehicle"], dtype=np.int64)
     result = {
         "scenario_id": scenario.id, "dataset": scenario.dataset, "city": scenario.city,

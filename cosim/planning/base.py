@@ -46,11 +46,16 @@ class Observation:
 
 @dataclass(frozen=True)
 class Trajectory:
-    """states: (K, 4) x, y, yaw, speed of the ego box centre at time + k * dt, k = 0..K-1 (k = 0 is now)."""
+    """states: (K, 4) x, y, yaw, speed of the ego box centre at time + k * dt, k = 0..K-1 (k = 0 is now).
+
+    proposals: (J, L, 2) x, y of every candidate the planner weighed (PDM-Closed's simulated proposals), for
+    renders; None for planners without candidates.
+    """
 
     time: float
     dt: float
     states: np.ndarray
+    proposals: np.ndarray | None = None
 
 
 class Planner(Protocol):

@@ -276,7 +276,7 @@ class PDMClosedPlanner:
         if fault_step[best] * p.dt <= p.brake_time and state[3] <= p.brake_max_speed:
             return self._emergency_brake(obs)
         centers = g.rear_to_center(np.column_stack([poses[best], speed[best]]))
-        return Trajectory(obs.time, p.dt, centers)
+        return Trajectory(obs.time, p.dt, centers, sim[:, :, :2].astype(np.float32))
 
     def _simulate(self, state: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(J, 41, 7) states of the tracker + bicycle model following each proposal from the real ego state."""

@@ -44,7 +44,8 @@ def add_parsers(sub) -> dict:
                                    "PNG (a strip of frames), a GIF or an MP4 (MP4 needs: pip install 'cosim[video]').")
     p.add_argument("run", type=Path, metavar="RUN_DIR/<scenario_id>", help="one scenario folder of a cosim run")
     p.add_argument("--out", type=Path, required=True, help="FILE.png, FILE.gif or FILE.mp4")
-    p.add_argument("--plans", action="store_true", help="also draw the planner's trajectory at each step")
+    p.add_argument("--plans", action="store_true",
+                   help="also draw the planner's trajectory at each step, and the proposals it weighed (PDM-Closed)")
     p.add_argument("--fps", type=int, default=10, help="animation frames per second (default 10: real time)")
     return {"sweep": cmd_sweep, "export": cmd_export, "report": cmd_report, "render": cmd_render}
 

@@ -18,7 +18,7 @@ from cosim.experiment.history import SimulationHistory
 from cosim.metrics.geometry import box_corners
 
 VIEW_M = 60.0
-LANE_FILL, LANE_LINE, EGO, AGENT, PLAN = "#cfe0f5", "#3b6fb6", "#f2c12e", "#8c8c8c", "#d9480f"
+LANE_FILL, LANE_LINE, EGO, AGENT, PLAN, PROPOSAL = "#cfe0f5", "#3b6fb6", "#f2c12e", "#8c8c8c", "#d9480f", "#f4a261"
 
 
 def _inputs(run: Path):
@@ -79,9 +79,13 @@ def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bo
     artists.append(ax.add_patch(Polygon(box_corners(ex, ey, eyaw, *ego_size), closed=True, fc=EGO, ec="#7a5c00",
                                         lw=0.8, zorder=4)))
     if plans and 0 < step <= len(history.plans):
+        if history.proposals is not None:
+            for candidate in history.proposals[step - 1]:
+                if np.isfinite(candidate[:, 0]).any():
+                    artists += ax.plot(candidate[:, 0], candidate[:, 1], color=PROPOSAL, lw=0.5, zorder=5)
         plan = history.plans[step - 1]
         plan = plan[np.isfinite(plan[:, 0])]
-        artists += ax.plot(plan[:, 0], plan[:, 1], color=PLAN, lw=1.2, zorder=5)
+        artists += ax.plot(plan[:, 0], plan[:, 1], color=PLAN, lw=1.2, zorder=6)
     ax.set_xlim(ex - VIEW_M, ex + VIEW_M)
     ax.set_ylim(ey - VIEW_M, ey + VIEW_M)
     label = f"t = {step * history.dt:5.1f} s   ego {espeed:4.1f} m/s"
