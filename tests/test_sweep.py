@@ -169,6 +169,9 @@ def test_export_report_and_render(tmp_path):
     subprocess.run([*cli, "run", str(PIT), "--planner", "pdm-closed", "--agents", "idm", "--params", "truth", "--out",
                     str(run), "--quiet"], check=True, capture_output=True)
     assert (run / PIT.name / "fcd.xml").stat().st_size > 0
+    proc = subprocess.run([*cli, "report", str(run), "--out", str(tmp_path / "rep-run")], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0 and "| pdm-closed / idm:truth |" in (tmp_path / "rep-run" / "report.md").read_text()
     history = SimulationHistory.load(run / PIT.name / "history.npz")
     assert history.proposals.shape[:2] == (load(PIT).num_steps - 1, 15)  # PDM-Closed's 15 proposals per step
     for suffix in ("png", "gif"):
