@@ -128,6 +128,9 @@ def _add_fit(sub) -> None:
     p.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario folders, or folders holding many")
     p.add_argument("--level", choices=("agent", "log", "city"), required=True, help="what shares one parameter set")
     p.add_argument("--out", type=Path, required=True, help="the PARAMS.json to write")
+    p.add_argument("--report", type=Path, default=None, metavar="DIR",
+                   help="also write city statistics: min-gap distributions (Fig. 1), the per-city table (Table I), "
+                        "a t-SNE of per-log parameters (log/agent fits), as DIR/report.md + PNGs")
     p.add_argument("--window-s", type=float, default=0.0,
                    help="restart rollouts from the log every so many seconds (default 0: the whole log, Eq. 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -137,15 +140,21 @@ def _cmd_fit(args) -> int:
     import json
 
     from cosim.behavior.fit import fit
+    from cosim.behavior.idm import following_data
     from cosim.fileio import atomic_write_text
     from cosim.scenario import find_scenarios, load
 
     if args.window_s < 0:
         raise CosimError(f"--window-s must not be negative, got {args.window_s}")
     scenarios = [load(f) for f in find_scenarios(args.scenarios)]
-    doc = fit(scenarios, args.level, progress=not args.quiet, window_s=args.window_s)
+    datas = [following_data(s) for s in scenarios]
+    doc = fit(scenarios, args.level, progress=not args.quiet, window_s=args.window_s, datas=datas)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(doc, indent=1))
+    if args.report is not None:
+        from cosim.behavior.report import write_fit_report
+
+        print(f"report -> {write_fit_report(doc, scenarios, datas, args.report)}")
     print(f"{len(doc['params'])} {args.level} fits of {len(scenarios)} scenarios -> {args.out} "
           f"({doc['left_out_agents']} agents left out: stationary or never following)")
     return 0

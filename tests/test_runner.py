@@ -13,7 +13,7 @@ from defusedxml import ElementTree
 
 from cosim.experiment.history import SimulationHistory
 from cosim.experiment.runner import RunConfig, run_many, run_scenario, simulate
-from cosim.scenario import find_scenarios, save
+from cosim.scenario import find_scenarios, load, save
 
 
 def _braking_ego_scenario():
@@ -106,8 +106,10 @@ def test_outputs_and_bundle_open_in_sumo(tmp_path, shipped_subset):
     folder = shipped_subset[0]
     result = run_scenario(folder, RunConfig(agents="idm", params="truth"), tmp_path)
     out = tmp_path / folder.name
-    assert sorted(p.name for p in out.iterdir()) == ["history.npz", "network.net.xml", "result.json",
-                                                      "routes.rou.xml"]
+    assert sorted(p.name for p in out.iterdir()) == ["fcd.xml", "history.npz", "network.net.xml", "replay.sumocfg",
+                                                      "result.json", "routes.rou.xml"]
+    steps = ElementTree.parse(out / "fcd.xml").getroot().findall("timestep")
+    assert len(steps) == load(folder).num_steps and {v.get("id") for v in steps[0]} >= {"ego"}
     for key in ("teleports", "collisions", "insertion_failures", "max_placement_error_m", "emergency_brakes",
                 "unmatched_agents"):
         assert key in result["validity"]
@@ -118,6 +120,9 @@ def test_outputs_and_bundle_open_in_sumo(tmp_path, shipped_subset):
                            str(out / "routes.rou.xml"), "--end", "20", "--no-step-log", "true"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+    replay = subprocess.run([sumolib.checkBinary("sumo"), "-c", str(out / "replay.sumocfg"), "--no-step-log", "true"],
+                            capture_output=True, text=True)
+    assert replay.returncode == 0, replay.stderr  # the config SUMO's fcdReplay.py opens in sumo-gui
     vehicles = ElementTree.parse(out / "routes.rou.xml").getroot().findall("vehicle")
     assert len(vehicles) == 1 + result["realism"]["n_agents"] and vehicles[0].get("depart") == "0.00"
 

@@ -109,16 +109,19 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID, window: int = 0) -> tuple
     return fits, int((~mask).sum())
 
 
-def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True, window_s: float = 0.0
-        ) -> dict:
+def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True, window_s: float = 0.0,
+        datas: list[FollowingData] | None = None) -> dict:
     """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, error, n_agents}}, ...}.
 
     window_s > 0 restarts every rollout from the log every window_s seconds (errors then measure car following
-    over windows instead of the drift over a whole log); 0 is Eq. 1 as the paper states it.
+    over windows instead of the drift over a whole log); 0 is Eq. 1 as the paper states it. ``datas``: the
+    scenarios' following data where already computed.
     """
     from tqdm import tqdm
 
-    datas = [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress, leave=False)]
+    if datas is None:
+        datas = [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress,
+                                                 leave=False)]
     window = round(window_s / scenarios[0].dt) if scenarios and window_s > 0 else 0
     params: dict[str, dict] = {}
     left_out = 0

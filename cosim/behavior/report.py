@@ -1,0 +1,160 @@
+"""City statistics of a fit (``cosim fit ... --report DIR``): the paper's Fig. 1, Table I and clustering figure.
+
+* ``min_gap.png``: per city, the distribution of each following vehicle's minimum net gap to its lead vehicle over
+  the log (the paper's Fig. 1), with a two-sample Kolmogorov-Smirnov test between every pair of cities;
+* the per-city parameter table in Table I's form: the city-level fit itself, or for log and agent fits the median
+  (and interquartile range) of the per-log or per-agent parameters of each city, with agent counts;
+* ``tsne.png`` (log and agent fits): a t-SNE embedding of the standardised per-log (per-agent) parameters,
+  coloured by city and by k-means++ cluster, with a Kruskal-Wallis test per parameter across cities.
+Everything lands in ``DIR/report.md`` beside the PNGs.
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from cosim.behavior.cluster import kmeans
+from cosim.behavior.idm import PARAM_NAMES, FollowingData
+from cosim.scenario.model import Scenario
+
+SIGNIFICANCE = 0.05
+
+
+def min_gaps(data: FollowingData) -> np.ndarray:
+    """Per agent that follows a vehicle (another agent or the ego) at some step, its minimum logged net gap."""
+    following = data.valid & ((data.leader >= 0) | (data.leader == -2))
+    gaps = np.where(following, data.gap_log, np.inf).min(axis=1)
+    return gaps[np.isfinite(gaps)]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    top = max((float(np.percentile(g, 98)) for g in gaps.values() if len(g)), default=10.0)
+    bins = np.linspace(0.0, max(top, 1.0), 30)
+    for city, g in gaps.items():
+        if len(g):
+            ax.hist(np.clip(g, 0, bins[-1]), bins=bins, density=True, histtype="step", lw=1.6,
+                    label=f"{city} (n={len(g)}, median {np.median(g):.1f} m)")
+    ax.set_xlabel("minimum gap to the lead vehicle (m)")
+    ax.set_ylabel("density")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = out / "min_gap.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _tsne_plot(x: np.ndarray, cities: list[str], seed: int, out: Path) -> tuple[Path, int]:
+    from sklearn.manifold import TSNE
+
+    plt = _plt()
+    z = (x - x.mean(axis=0)) / np.where(x.std(axis=0) > 0, x.std(axis=0), 1.0)
+    perplexity = float(min(30.0, max(2.0, (len(z) - 1) / 3)))
+    emb = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(z)
+    k = min(16, len(z))
+    labels, _, _ = kmeans(z, k, restarts=10, seed=seed)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
+    for city in sorted(set(cities)):
+        mask = np.array([c == city for c in cities])
+        axes[0].scatter(emb[mask, 0], emb[mask, 1], s=14, label=city)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title("by city")
+    axes[1].scatter(emb[:, 0], emb[:, 1], s=14, c=labels, cmap="tab20")
+    axes[1].set_title(f"by k-means++ cluster (k = {k})")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    path = out / "tsne.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path, k
+
+
+def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[FollowingData], out: Path,
+                     seed: int = 0) -> Path:
+    """Write the report of one fit document (``cosim fit``'s PARAMS.json) on its scenarios."""
+    from scipy import stats
+
+    out.mkdir(parents=True, exist_ok=True)
+    city_of = {s.id: s.city for s in scenarios}
+    cities = sorted(set(city_of.values()))
+    gaps = {c: np.concatenate([min_gaps(d) for s, d in zip(scenarios, datas, strict=True) if s.city == c] or
+                              [np.zeros(0)]) for c in cities}
+    level, params = doc["level"], doc["params"]
+    lines = [f"# Behaviour report: {level}-level fit of {len(scenarios)} scenarios", "",
+             f"Grid: {', '.join(f'{k} {min(v)}..{max(v)} ({len(v)})' for k, v in doc['grid'].items())}; "
+             f"{doc['refine_rounds']} refinement rounds; rollout window "
+             f"{'the whole log' if not doc.get('window_s') else str(doc['window_s']) + ' s'}; "
+             f"{doc['left_out_agents']} agents left out (stationary or never following).", "",
+             "## Minimum gap to the lead vehicle (the paper's Fig. 1)", "",
+             f"![min gap]({_min_gap_plot(gaps, out).name})", "",
+             "| city | following vehicles | median m | 10 % | 90 % |", "|---|---|---|---|---|"]
+    for c in cities:
+        g = gaps[c]
+        lines.append(f"| {c} | {len(g)} | " + (" | ".join(f"{np.percentile(g, q):.2f}" for q in (50, 10, 90))
+                                               if len(g) else "- | - | -") + " |")
+    pairs = [(a, b) for a, b in itertools.combinations(cities, 2) if len(gaps[a]) >= 5 and len(gaps[b]) >= 5]
+    if pairs:
+        lines += ["", "Two-sample Kolmogorov-Smirnov tests of the min-gap distributions (significant at "
+                  f"p < {SIGNIFICANCE}, no correction for multiple comparisons):", "", "| cities | KS D | p | |",
+                  "|---|---|---|---|"]
+        for a, b in pairs:
+            test = stats.ks_2samp(gaps[a], gaps[b])
+            lines.append(f"| {a} vs {b} | {test.statistic:.3f} | {test.pvalue:.3g} | "
+                         f"{'significant' if test.pvalue < SIGNIFICANCE else 'not significant'} |")
+    lines += ["", "## Parameters per city (Table I's form)", ""]
+    if level == "city":
+        lines += ["| city | v0 | s0 | T | a | b | RMSE m | agents |", "|---|---|---|---|---|---|---|---|"]
+        for c in cities:
+            p = params.get(c)
+            if p is not None:
+                lines.append(f"| {c} | " + " | ".join(f"{p[k]:.2f}" for k in PARAM_NAMES)
+                             + f" | {p['error']:.2f} | {p['n_agents']} |")
+        lines += ["", "A t-SNE of per-log parameters needs a log-level fit (cosim fit --level log --report DIR)."]
+    else:
+        key_city = {k: city_of.get(k.split("/")[0]) for k in params}
+        keys = sorted(k for k in params if key_city[k] is not None)
+        x = np.array([[params[k][n] for n in PARAM_NAMES] for k in keys])
+        unit = "log" if level == "log" else "agent"
+        lines += [f"Median (25-75 %) of the per-{unit} parameters.", "",
+                  f"| city | {unit}s | " + " | ".join(PARAM_NAMES) + " |", "|---" * (len(PARAM_NAMES) + 2) + "|"]
+        for c in cities:
+            rows = x[[key_city[k] == c for k in keys]]
+            if len(rows):
+                cells = [f"{np.median(rows[:, j]):.2f} ({np.percentile(rows[:, j], 25):.2f}-"
+                         f"{np.percentile(rows[:, j], 75):.2f})" for j in range(len(PARAM_NAMES))]
+                lines.append(f"| {c} | {len(rows)} | " + " | ".join(cells) + " |")
+        groups = [[x[[key_city[k] == c for k in keys], j] for c in cities] for j in range(len(PARAM_NAMES))]
+        if len(cities) > 1 and all(len(g) >= 3 for g in groups[0]):
+            lines += ["", f"Kruskal-Wallis test across cities per parameter (significant at p < {SIGNIFICANCE}):",
+                      "", "| parameter | H | p | |", "|---|---|---|---|"]
+            for name, g in zip(PARAM_NAMES, groups, strict=True):
+                if np.ptp(np.concatenate(g)) == 0:
+                    lines.append(f"| {name} | - | - | constant |")
+                    continue
+                test = stats.kruskal(*g)
+                lines.append(f"| {name} | {test.statistic:.2f} | {test.pvalue:.3g} | "
+                             f"{'significant' if test.pvalue < SIGNIFICANCE else 'not significant'} |")
+        if len(keys) >= 5:
+            path, k = _tsne_plot(x, [key_city[key] for key in keys], seed, out)
+            lines += ["", f"## t-SNE of the per-{unit} parameters", "", f"![t-SNE]({path.name})", "",
+                      f"Standardised (v0, s0, T, a, b) of {len(keys)} {unit}s; right: k-means++ with k = {k}."]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
