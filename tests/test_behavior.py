@@ -1,14 +1,20 @@
 """Vectorised IDM rollouts against SUMO, and fits of IDM parameters (paper Eq. 1) to SUMO-made logs."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from builders import DT, scenario, straight_road, track_from_speeds
+from conftest import SHIPPED
 from test_idm import LENGTH, Road, _run
 
 from cosim.agents.params import IDMParams
 from cosim.behavior.fit import fit
-from cosim.behavior.idm import following_data, rollout_speeds
+from cosim.behavior.idm import FollowingData, following_data, rollout_speeds
+from cosim.behavior.report import min_gaps
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
+from cosim.scenario import find_scenarios
 
 
 def test_vectorised_idm_matches_sumo_step_by_step(tmp_path):
@@ -128,3 +134,27 @@ def test_fit_cli_writes_a_file_that_runs_and_clusters(tmp_path):
                           f"file:{tmp_path / 'missing.json'}", "--out", str(tmp_path / "x")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "no such parameter file" in bad.stderr
+
+
+def test_min_gaps_count_vehicle_leaders_only():
+    steps = 4
+    data = FollowingData(
+        ids=("a", "b", "c"), s_log=np.zeros((3, steps)), v_log=np.ones((3, steps)), valid=np.ones((3, steps), bool),
+        leader=np.array([[1, 1, 1, 1], [-1, -1, -1, -1], [-3, -3, -2, -2]]),
+        gap_log=np.array([[5.0, 4.0, 3.0, 6.0], [0.0, 0.0, 0.0, 0.0], [0.5, 0.4, 7.0, 8.0]]),
+        ego_v=np.ones(steps), limit=np.full((3, steps), 10.0), start=np.zeros(3, dtype=np.int64), dt=0.1)
+    # a follows b (min 3 m); b follows nobody; c's stop-line gaps do not count, its gaps behind the ego do (7 m)
+    assert sorted(min_gaps(data).tolist()) == [3.0, 7.0]
+
+
+def test_fit_report_writes_tables_and_pictures(tmp_path):
+    folders = [f for f in find_scenarios([SHIPPED / "BOS", SHIPPED / "LAS"]) if "straight3" in f.name]
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "fit", *map(str, folders), "--level", "log", "--out",
+                           str(tmp_path / "p.json"), "--report", str(tmp_path / "rep"), "--quiet"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert {"min_gap.png", "tsne.png", "report.md"} <= {p.name for p in (tmp_path / "rep").iterdir()}
+    for city in ("BOS", "LAS"):
+        assert f"| {city} | 3 |" in text  # three logs per city in the per-city table
+    assert "Kolmogorov-Smirnov" in text and "Kruskal-Wallis" in text
