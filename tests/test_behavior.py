@@ -1,5 +1,6 @@
 """Vectorised IDM rollouts against SUMO, and fits of IDM parameters (paper Eq. 1) to SUMO-made logs."""
 
+import json
 import subprocess
 import sys
 
@@ -9,7 +10,7 @@ from builders import DT, scenario, straight_road, track_from_speeds
 from conftest import SHIPPED
 from test_idm import LENGTH, Road, _run
 
-from cosim.agents.params import IDMParams
+from cosim.agents.params import IDMParams, parse_source
 from cosim.behavior.fit import fit
 from cosim.behavior.idm import FollowingData, following_data, rollout_speeds
 from cosim.behavior.report import min_gaps
@@ -158,3 +159,19 @@ def test_fit_report_writes_tables_and_pictures(tmp_path):
     for city in ("BOS", "LAS"):
         assert f"| {city} | 3 |" in text  # three logs per city in the per-city table
     assert "Kolmogorov-Smirnov" in text and "Kruskal-Wallis" in text
+
+
+def test_agent_file_gives_unfitted_agents_their_logs_median_driver(tmp_path):
+    doc = {"level": "agent", "params": {
+        "s1/a": {"v0": 10.0, "s0": 1.0, "T": 1.0, "a": 1.0, "b": 2.0, "error": 0.1, "n_agents": 1},
+        "s1/b": {"v0": 14.0, "s0": 3.0, "T": 2.0, "a": 2.0, "b": 3.0, "error": 0.1, "n_agents": 1},
+        "s2/c": {"v0": 6.0, "s0": 0.5, "T": 0.5, "a": 0.5, "b": 0.5, "error": 0.1, "n_agents": 1}}}
+    path = tmp_path / "agents.json"
+    path.write_text(json.dumps(doc))
+    source = parse_source(f"file:{path}")
+    s1 = scenario(straight_road(), track_from_speeds(0.0, 0.0, np.full(10, 5.0)), scenario_id="s1")
+    params = source.params_for(s1, ["a", "z"])
+    assert params["a"] == IDMParams(10.0, 1.0, 1.0, 1.0, 2.0)
+    assert params["z"] == IDMParams(12.0, 2.0, 1.5, 1.5, 2.5)  # the median of s1's fitted a and b
+    s3 = scenario(straight_road(), track_from_speeds(0.0, 0.0, np.full(10, 5.0)), scenario_id="s3")
+    assert source.params_for(s3, ["q"])["q"] == IDMParams(10.0, 1.0, 1.0, 1.0, 2.0)  # the whole file's median

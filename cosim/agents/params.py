@@ -6,7 +6,9 @@ A source maps (scenario, agent ids) to one :class:`IDMParams` per agent. Source 
 * ``truth``: the ground truth a synthetic log keeps in ``metadata["truth"]["agents"]``;
 * explicit values, ``v0=8,s0=2,T=1.2,a=1.5,b=2.5``: any subset, the rest from ``default``;
 * ``file:PARAMS.json``: a ``cosim fit`` result at city, log or agent level (keys: the city, the scenario id, or
-  ``scenario_id/agent_id``); agents the file has no entry for (left out as unidentifiable) get ``default``.
+  ``scenario_id/agent_id``); in an agent-level file, agents without an entry (left out as unidentifiable:
+  stationary, or never following anyone) get the median parameters of their log's fitted agents (of the whole
+  file where the log has none): the log's typical driver, rather than nuPlan's defaults.
 """
 
 from __future__ import annotations
@@ -71,7 +73,9 @@ class ParamSource:
             level, entries = self.fitted
             table = dict(entries)
             if level == "agent":
-                return {a: table.get(f"{scenario.id}/{a}", DEFAULT) for a in agent_ids}
+                fallback = _median([p for k, p in entries if k.startswith(f"{scenario.id}/")]) or \
+                    _median([p for _, p in entries]) or DEFAULT
+                return {a: table.get(f"{scenario.id}/{a}", fallback) for a in agent_ids}
             key = scenario.city if level == "city" else scenario.id
             if key not in table:
                 raise CosimError(f"the fit file has no {level} entry {key!r}", scenario.id)
@@ -108,6 +112,17 @@ def apply_overrides(params: dict[str, IDMParams], overrides, mode: str = "absolu
             values[name] = float(value)
         out[agent_id] = replace(p, **values)
     return out
+
+
+def _median(params: list[IDMParams]) -> IDMParams | None:
+    """Parameter-wise median (the typical driver) of fitted agents; None if there are none."""
+    if not params:
+        return None
+    import numpy as np
+
+    values = {name: float(np.median([getattr(p, name) for p in params])) for name in ("s0", "T", "a", "b")}
+    v0s = [p.v0 for p in params if p.v0 is not None]
+    return IDMParams(v0=float(np.median(v0s)) if v0s else None, **values)
 
 
 def parse_source(text: str) -> ParamSource:

@@ -1,0 +1,68 @@
+"""Realism audit: ADE/FDE of SUMO-simulated agents against their log for default, city, log and agent parameters.
+
+    python tools/audit_realism.py [SCENARIOS ...] [--workers 2] [--window-s 0]
+
+Fits IDM parameters at the city, log and agent level (``cosim fit``), then runs every scenario with the log-replay
+ego and SUMO's IDM agents under each parameter source (``--params default`` and ``file:PARAMS.json`` per level), and
+prints mean ADE and FDE per source, overall and per city, with the ranking the issue expects: agent <= log <= city
+<= default. Default scenarios: the shipped synthetic cities (also with their true parameters as a reference row).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    from cosim.behavior.fit import fit
+    from cosim.behavior.idm import following_data
+    from cosim.experiment.runner import RunConfig, run_batches
+    from cosim.scenario import find_scenarios, load
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("scenarios", nargs="*", type=Path, default=[ROOT / "scenarios" / "synthetic-cities"])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--window-s", type=float, default=0.0, help="fit rollout window (default: whole log)")
+    args = parser.parse_args()
+    folders = find_scenarios(args.scenarios)
+    scenarios = [load(f) for f in folders]
+    datas = [following_data(s) for s in scenarios]
+    has_truth = all("truth" in s.metadata for s in scenarios)
+    with tempfile.TemporaryDirectory(prefix="cosim-audit-") as tmp:
+        tmp = Path(tmp)
+        sources = [("default", "default")] + ([("truth", "truth")] if has_truth else [])
+        for level in ("city", "log", "agent"):
+            doc = fit(scenarios, level, window_s=args.window_s, datas=datas)
+            path = tmp / f"{level}.json"
+            path.write_text(json.dumps(doc))
+            sources.append((level, f"file:{path}"))
+        batches = [(folders, RunConfig("log-replay", "idm", params), tmp / name) for name, params in sources]
+        done = run_batches(batches, workers=args.workers, desc="audit")
+    cities = sorted({s.city for s in scenarios})
+    print(f"Realism of SUMO's IDM agents on {len(folders)} scenarios (log-replay ego): mean ADE / FDE in metres\n")
+    print("| parameters | " + " | ".join(cities) + " | all ADE | all FDE |")
+    print("|---" * (len(cities) + 3) + "|")
+    overall = {}
+    for (name, _), (_, summary) in zip(sources, done, strict=True):
+        cells = [f"{summary['cities'][c]['ade_m']:.2f} / {summary['cities'][c]['fde_m']:.2f}" for c in cities]
+        overall[name] = summary["overall"]["ade_m"]
+        print(f"| {name} | " + " | ".join(cells) + f" | {summary['overall']['ade_m']:.3f} | "
+              f"{summary['overall']['fde_m']:.3f} |")
+    order = ["agent", "log", "city", "default"]
+    ranked = all(overall[a] <= overall[b] for a, b in itertools.pairwise(order))
+    print(f"\nagent <= log <= city <= default in mean ADE: {'yes' if ranked else 'no'} "
+          f"({' / '.join(f'{k} {overall[k]:.3f}' for k in order)})")
+    if np.isfinite(list(overall.values())).all() and has_truth:
+        print(f"truth (reference): {overall['truth']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
