@@ -277,10 +277,29 @@ def _cmd_demo(args) -> int:
         print(demo_table({(a, p): done[("agents", a, p)][1] for a, p in DEMO_CONFIGS}))
         print(f"\nPlanners on {len(subset)} logs (NR-CLS: log agents; R-CLS: IDM agents with true parameters):\n")
         print(planner_table({(pl, a): done[("planners", pl, a)][1] for pl in DEMO_PLANNERS for a in ("log", "idm")}))
+        _demo_fit(folders)
         _demo_sweep(root, args.report, args.workers)
         if args.out:
             print(f"\nruns kept in {args.out}")
     return 0
+
+
+def _demo_fit(folders) -> None:
+    """City-level IDM fit of the demo's logs (Eq. 1) beside the true city parameters, where the logs have them."""
+    from cosim.behavior.fit import fit
+    from cosim.behavior.idm import PARAM_NAMES
+    from cosim.scenario import load
+
+    scenarios = [load(f) for f in folders]
+    doc = fit(scenarios, "city")
+    truth = {s.city: s.metadata.get("truth", {}).get("city") for s in scenarios}
+    print(f"\nCity-level IDM fit (Eq. 1, {len(scenarios)} logs): fitted / true\n")
+    print("| city | " + " | ".join(PARAM_NAMES) + " | RMSE m | agents |")
+    print("|---" * (len(PARAM_NAMES) + 3) + "|")
+    for city, p in sorted(doc["params"].items()):
+        t = truth.get(city) or {}
+        cells = [f"{p[k]:.2f} / {t[k]:.2f}" if k in t else f"{p[k]:.2f}" for k in PARAM_NAMES]
+        print(f"| {city} | " + " | ".join(cells) + f" | {p['error']:.2f} | {p['n_agents']} |")
 
 
 def _demo_sweep(root: Path, report_dir: Path, workers: int) -> None:
