@@ -96,7 +96,8 @@ def test_corrupt_and_malformed_pickles(tmp_path):
 @pytest.mark.parametrize("scene, lefthand", [("0061", True), ("0553", False)])
 def test_real_scenes_convert_and_replay(scene, lefthand):
     s = convert_scenarionet(NUSC / f"sd_nuscenes_v1.0-mini_scene-{scene}.pkl")
-    assert s.lefthand == lefthand and s.city.startswith("singapore" if lefthand else "boston")
+    assert s.lefthand == lefthand and s.city == ("singapore" if lefthand else "boston")
+    assert s.metadata["location"].startswith(s.city + "-")
     lanes = s.lane_graph.lanes
     by_id = s.lane_graph.by_id
     for lane in lanes:  # every inferred link satisfies the documented rule

@@ -125,7 +125,10 @@ def _lane_graph(features: dict, path: Path) -> LaneGraph:
 
 
 def convert_scenarionet(path: str | Path) -> Scenario:
-    """One ScenarioNet pickle as a Scenario (the ``sdc_id`` track is the ego)."""
+    """One ScenarioNet pickle as a Scenario (the ``sdc_id`` track is the ego).
+
+    The city is the map name's first part (``boston``, ``singapore``); the full map name is ``metadata["location"]``.
+    """
     path = Path(path)
     doc = read_pickle(path)
     try:
@@ -183,8 +186,9 @@ def convert_scenarionet(path: str | Path) -> Scenario:
     others = [r for r in rows if r[0] != ego_id and r[7][window].any() and r[0] != "ego"]
     agents = tracks_of(others) if others else Tracks.empty(last - first + 1)
     scenario_id = str(doc.get("id") or meta.get("scenario_id") or path.stem)
-    return Scenario(id=scenario_id, dataset=str(meta.get("dataset", "scenarionet")), city=location,
+    return Scenario(id=scenario_id, dataset=str(meta.get("dataset", "scenarionet")), city=location.split("-")[0],
                     scenario_type="scenarionet", dt=dt, lane_graph=graph, ego=ego, agents=agents,
                     lefthand=location.startswith(_LEFTHAND_LOCATIONS),
-                    metadata={"source_file": path.name, "first_step": first, "inferred": ["successors",
+                    metadata={"source_file": path.name, "location": location, "first_step": first,
+                              "inferred": ["successors",
                               "neighbours", "connectors", "widths", "speed limits"]})
