@@ -37,7 +37,8 @@ def _add_convert(sub) -> None:
     p.add_argument("--map-root", type=Path, default=None,
                    help="nuPlan: the maps folder (MAP_ROOT/<location>/<version>/map.gpkg)")
     p.add_argument("--infer-map", action="store_true",
-                   help="nuPlan without a map: build an approximate lane graph from the recorded paths")
+                   help="nuPlan without a map: an approximate lane graph from the recorded paths (no neighbours, no "
+                        "intersections, no signals; see the README)")
     p.add_argument("--min-gap-s", type=float, default=15.0,
                    help="nuPlan: at most one scenario of a type per so many seconds of log (default 15)")
     p.add_argument("--stride-s", type=float, default=15.0,
@@ -54,15 +55,15 @@ def _cmd_convert(args) -> int:
     from cosim.io.sources import ConvertOptions, convert_source, find_sources
     from cosim.scenario import save
 
-    if args.infer_map:
-        raise CosimError("--infer-map is not supported yet: pass --map-root with the log's nuPlan map")
+    if args.infer_map and args.map_root is not None:
+        raise CosimError("--infer-map and --map-root exclude each other: a log uses its map or an inferred one")
     for name in ("min_gap_s", "stride_s"):
         if not getattr(args, name) > 0:
             raise CosimError(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     sources, skipped = find_sources(args.sources, args.format)
     if not sources:
         raise CosimError("no convertible files found", args.sources[0])
-    options = ConvertOptions(args.ego, args.map_root, args.min_gap_s, args.stride_s)
+    options = ConvertOptions(args.ego, args.map_root, args.min_gap_s, args.stride_s, args.infer_map)
     converted = []  # convert everything first: a bad source stops the command before anything is written
     stats: dict[str, list] = {}
     for source in tqdm(sources, desc="convert", unit="source", disable=args.quiet, leave=False):
@@ -108,6 +109,8 @@ def _add_run(sub) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--corrected-metrics", action="store_true",
                    help="score with nuPlan's quirks fixed (default: reproduce nuPlan exactly, for parity)")
+    p.add_argument("--fcd", action="store_true",
+                   help="also write SUMO's floating-car data (fcd.xml) and a replay config for sumo-gui per scenario")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -226,7 +229,7 @@ def _cmd_run(args) -> int:
             raise CosimError(f"scenario id {scenario.id!r} also in {ids[scenario.id]}", folder)
         ids[scenario.id] = folder
         prepare_network(scenario)
-    _, summary = run_many(folders, config, args.out, workers=args.workers, progress=not args.quiet)
+    _, summary = run_many(folders, config, args.out, workers=args.workers, progress=not args.quiet, fcd=args.fcd)
     overall = summary["overall"]
     kind = "NR-CLS" if args.agents == "log" else "R-CLS"
     print(f"{overall['n']} scenarios -> {args.out}  {kind} {overall['cls']}  ADE {overall['ade_m']} m  "

@@ -2,6 +2,8 @@
 
 import itertools
 import sqlite3
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -125,3 +127,21 @@ def test_a_log_without_its_map_names_the_remedy(tmp_path):
         convert_nuplan(SINGAPORE, None)
     with pytest.raises(CosimError, match=r"no map\.gpkg for sg-one-north"):
         convert_nuplan(SINGAPORE, tmp_path)
+
+
+@needs_db
+def test_inferred_map_follows_the_recorded_paths_and_replays(tmp_path):
+    scenarios = convert_nuplan(SINGAPORE, None, infer_map=True)
+    assert scenarios and all(s.traffic_lights is None and s.metadata["map"].startswith("inferred") for s in scenarios)
+    s = scenarios[0]
+    points = np.concatenate([lane.centerline for lane in s.lane_graph.lanes])
+    ego = np.column_stack([s.ego.x[0], s.ego.y[0]])
+    distance = np.linalg.norm(ego[:, None] - points[None], axis=2).min(axis=1)
+    assert np.median(distance) < 1.0  # the ego's own path is one of the lanes (smoothed, ~1 m point spacing)
+    chained = [lane for lane in s.lane_graph.lanes if lane.successors]
+    assert chained  # long paths are chains of linked pieces
+    result, _ = simulate(s, RunConfig("log-replay", "log", "default"))
+    assert result["validity"]["teleports"] == 0
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(SINGAPORE), "--infer-map", "--map-root",
+                           str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert proc.returncode == 2 and "exclude each other" in proc.stderr

@@ -104,7 +104,7 @@ def test_truth_parameters_are_more_realistic_than_defaults_in_every_city(tmp_pat
 
 def test_outputs_and_bundle_open_in_sumo(tmp_path, shipped_subset):
     folder = shipped_subset[0]
-    result = run_scenario(folder, RunConfig(agents="idm", params="truth"), tmp_path)
+    result = run_scenario(folder, RunConfig(agents="idm", params="truth"), tmp_path, fcd=True)
     out = tmp_path / folder.name
     assert sorted(p.name for p in out.iterdir()) == ["fcd.xml", "history.npz", "network.net.xml", "replay.sumocfg",
                                                       "result.json", "routes.rou.xml"]

@@ -167,7 +167,7 @@ def test_export_report_and_render(tmp_path):
     assert "| idm / idm:truth |" in (tmp_path / "rep" / "report.md").read_text()
     run = tmp_path / "run"
     subprocess.run([*cli, "run", str(PIT), "--planner", "pdm-closed", "--agents", "idm", "--params", "truth", "--out",
-                    str(run), "--quiet"], check=True, capture_output=True)
+                    str(run), "--quiet", "--fcd"], check=True, capture_output=True)
     assert (run / PIT.name / "fcd.xml").stat().st_size > 0
     proc = subprocess.run([*cli, "report", str(run), "--out", str(tmp_path / "rep-run")], capture_output=True,
                           text=True)

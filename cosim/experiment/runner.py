@@ -88,8 +88,11 @@ def prepare_network(scenario: Scenario):
     return convert(scenario.lane_graph, scenario.lefthand, tls_connectors, where=f"scenario {scenario.id}")
 
 
-def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = None) -> tuple[dict, SimulationHistory]:
-    """Run one scenario closed-loop; returns the result record and the history. Writes the SUMO bundle if asked.
+def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = None, fcd: bool = False
+             ) -> tuple[dict, SimulationHistory]:
+    """Run one scenario closed-loop; returns the result record and the history. Writes the SUMO bundle if asked,
+    with SUMO's floating-car data if ``fcd`` (opt-in: SUMO 1.28 has crashed writing it for vehicles that
+    moveToXY put on a lane against its direction, which inferred maps produce).
 
     BLAS runs single-threaded meanwhile: the planners' matrices are small, where a second thread only adds
     overhead, and parallel runs already use one process per core.
@@ -97,10 +100,11 @@ def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = No
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        return _simulate(scenario, config, bundle_dir)
+        return _simulate(scenario, config, bundle_dir, fcd)
 
 
-def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) -> tuple[dict, SimulationHistory]:
+def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None, fcd: bool
+              ) -> tuple[dict, SimulationHistory]:
     wall0 = time.perf_counter()
     if not scenario.has_ego:
         raise CosimError("has no ego: a scene without a recorded ego can be fitted (cosim fit), not run "
@@ -125,14 +129,15 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None) ->
         write_types_file(types_file, routes, params)
         if bundle_dir is not None:
             shutil.copyfile(network.net_path, bundle_dir / "network.net.xml")
-            (bundle_dir / "replay.sumocfg").write_text(  # SUMO's tools/fcdReplay.py shows fcd.xml on this in sumo-gui
-                f'<configuration><input><net-file value="network.net.xml"/></input><time><begin value="0"/>'
-                f'<end value="{scenario.num_steps * scenario.dt:.3f}"/><step-length value="{scenario.dt}"/></time>'
-                "</configuration>\n")
+            if fcd:  # SUMO's tools/fcdReplay.py shows fcd.xml on this config in sumo-gui
+                (bundle_dir / "replay.sumocfg").write_text(
+                    f'<configuration><input><net-file value="network.net.xml"/></input><time><begin value="0"/>'
+                    f'<end value="{scenario.num_steps * scenario.dt:.3f}"/><step-length value="{scenario.dt}"/>'
+                    "</time></configuration>\n")
             write_route_file(bundle_dir / "routes.rou.xml", routes, params, scenario.dt)
-        fcd = bundle_dir / "fcd.xml" if bundle_dir is not None else None
+        fcd_path = bundle_dir / "fcd.xml" if bundle_dir is not None and fcd else None
         result, history = _closed_loop(scenario, config, network, routes, params, types_file, planner, controller,
-                                       fcd)
+                                       fcd_path)
     m0 = time.perf_counter()
     metrics = compute_metrics(scenario, history, config.agents, MetricOptions(not config.corrected_metrics))
     details = metrics.pop("details")
@@ -333,31 +338,33 @@ def realism(agents: Tracks, states: np.ndarray, present: np.ndarray, rows: np.nd
 
 
 # --------------------------------------------------------------------------------------------------- files
-def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Path) -> dict:
-    """Run one scenario folder and write ``out_root/<id>/`` (result.json, history.npz, network, routes) atomically."""
+def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Path, fcd: bool = False) -> dict:
+    """Run one scenario folder and write ``out_root/<id>/`` (result.json, history.npz, network, routes, and with
+    ``fcd`` SUMO's floating-car data and its replay config) atomically."""
     scenario = load(scenario_dir)
     out_root = Path(out_root)
     with atomic_folder(out_root / scenario.id) as tmp:
-        result, history = simulate(scenario, config, bundle_dir=tmp)
+        result, history = simulate(scenario, config, bundle_dir=tmp, fcd=fcd)
         result["files"] = {"history": "history.npz", "network": "network.net.xml", "routes": "routes.rou.xml",
-                           "fcd": "fcd.xml", "replay": "replay.sumocfg", "scenario": str(Path(scenario_dir).resolve())}
+                           "scenario": str(Path(scenario_dir).resolve()),
+                           **({"fcd": "fcd.xml", "replay": "replay.sumocfg"} if fcd else {})}
         history.save(tmp / "history.npz")
         (tmp / "result.json").write_text(json.dumps(result, indent=1))
     return result
 
 
-def _run_job(job: tuple[int, str, RunConfig, str]) -> tuple[int, dict]:
-    index, folder, config, out_root = job
-    return index, run_scenario(folder, config, out_root)
+def _run_job(job: tuple[int, str, RunConfig, str, bool]) -> tuple[int, dict]:
+    index, folder, config, out_root, fcd = job
+    return index, run_scenario(folder, config, out_root, fcd)
 
 
 def run_batches(batches: list[tuple[list, RunConfig, str | Path]], workers: int = 1, progress: bool = True,
-                desc: str = "run") -> list[tuple[list[dict], dict]]:
+                desc: str = "run", fcd: bool = False) -> list[tuple[list[dict], dict]]:
     """Run several (scenario folders, config, output folder) batches in one pool of ``workers`` processes (one
     libsumo each); returns (results in input order, summary) per batch and writes each batch's summary.json."""
     from tqdm import tqdm
 
-    jobs = [(i, str(d), config, str(out)) for i, (dirs, config, out) in enumerate(batches) for d in dirs]
+    jobs = [(i, str(d), config, str(out), fcd) for i, (dirs, config, out) in enumerate(batches) for d in dirs]
     slots: list[list[tuple[str, dict]]] = [[] for _ in batches]
     order = {(i, str(d)): k for i, (dirs, _, _) in enumerate(batches) for k, d in enumerate(dirs)}
     bar = tqdm(total=len(jobs), desc=desc, unit="scn", disable=not progress, leave=False)
@@ -390,10 +397,11 @@ def run_batches(batches: list[tuple[list, RunConfig, str | Path]], workers: int 
     return out
 
 
-def run_many(scenario_dirs, config: RunConfig, out_root: str | Path, workers: int = 1, progress: bool = True):
+def run_many(scenario_dirs, config: RunConfig, out_root: str | Path, workers: int = 1, progress: bool = True,
+             fcd: bool = False):
     """Run scenarios serially or in ``workers`` processes; (results in input order, summary)."""
     return run_batches([(list(scenario_dirs), config, out_root)], workers, progress,
-                       desc=f"run {config.planner} {config.agents}/{config.params}")[0]
+                       desc=f"run {config.planner} {config.agents}/{config.params}", fcd=fcd)[0]
 
 
 def summarize(results: list[dict], config: RunConfig) -> dict:

@@ -189,3 +189,65 @@ def velocity_from_positions(x: np.ndarray, y: np.ndarray, valid: np.ndarray, dt:
         vx[i, steps] = np.gradient(x[i, steps], t)
         vy[i, steps] = np.gradient(y[i, steps], t)
     return vx, vy
+
+
+#: Inferred maps: a recorded path becomes lane where it runs farther than this from every lane so far ...
+PATH_LANE_TOLERANCE_M = 1.5
+#: ... over at least this length; lanes are chains of pieces of at most PATH_PIECE_M.
+PATH_MIN_RUN_M = 15.0
+PATH_PIECE_M = 50.0
+
+
+def lanes_from_paths(paths: list[np.ndarray], width: float, speed_limit: float, prefix: str = "p") -> list[Lane]:
+    """An approximate lane graph from recorded paths (each (P, 2) in driving order), for logs without a map.
+
+    Longest path first, every stretch of at least PATH_MIN_RUN_M that no earlier lane covers (within
+    PATH_LANE_TOLERANCE_M, in a direction within 30 degrees) becomes a chain of lanes, smoothed over 5 m. Limits:
+    no neighbours, no intersections (paths that cross are separate lanes, never connectors), links only along one
+    path and where one lane's end meets another's start; one lane per recorded path, so lanes that no vehicle
+    drove are missing, and the width and speed limit are the given constants.
+    """
+    lanes: list[Lane] = []
+    pts_all, dir_all = np.zeros((0, 2)), np.zeros((0, 2))
+    for path in sorted(paths, key=lambda p: -float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())):
+        path = dedupe(path, 0.2)
+        if len(path) < 2:
+            continue
+        length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+        pts = resample(path, max(int(length), 2))  # ~1 m spacing
+        kernel = np.ones(5) / 5
+        if len(pts) > 10:
+            pts = np.column_stack([np.convolve(np.pad(pts[:, k], 2, mode="edge"), kernel, "valid") for k in (0, 1)])
+        tangent = np.gradient(pts, axis=0)
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+        covered = np.zeros(len(pts), dtype=bool)
+        if len(pts_all):
+            for start in range(0, len(pts), 256):  # nearest inferred-lane point, in blocks to bound memory
+                block = slice(start, start + 256)
+                d = np.linalg.norm(pts[block, None] - pts_all[None], axis=2)
+                near = d <= PATH_LANE_TOLERANCE_M
+                aligned = (tangent[block, None] * dir_all[None]).sum(axis=2) >= np.cos(np.radians(30.0))
+                covered[block] = (near & aligned).any(axis=1)
+        edges = np.flatnonzero(np.diff(np.r_[0, (~covered).astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            run = pts[a:b]
+            if len(run) < 2 or float(np.linalg.norm(np.diff(run, axis=0), axis=1).sum()) < PATH_MIN_RUN_M:
+                continue
+            pieces = max(1, int(np.ceil((len(run) - 1) / PATH_PIECE_M)))
+            cuts = np.linspace(0, len(run) - 1, pieces + 1).round().astype(int)
+            chain = [f"{prefix}{len(lanes) + k}" for k in range(pieces)]
+            for k in range(pieces):
+                lanes.append(Lane(chain[k], run[cuts[k]:cuts[k + 1] + 1], width, speed_limit,
+                                  (chain[k - 1],) if k else (), (chain[k + 1],) if k + 1 < pieces else ()))
+            pts_all = np.vstack([pts_all, run])
+            dir_all = np.vstack([dir_all, tangent[a:b]])
+    joins = infer_successors({lane.id: lane.centerline for lane in lanes})
+    out = []
+    for lane in lanes:  # chains also meet where one run ends at another's start
+        extra = tuple(s for s in joins[lane.id] if s not in lane.successors)
+        out.append(replace(lane, successors=lane.successors + extra))
+    preds: dict[str, list[str]] = {lane.id: [] for lane in out}
+    for lane in out:
+        for s in lane.successors:
+            preds[s].append(lane.id)
+    return [replace(lane, predecessors=tuple(dict.fromkeys(preds[lane.id]))) for lane in out]

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import CosimError
-from cosim.io.common import consistent_lanes, crop_lanes, dedupe, quaternion_yaw
+from cosim.io.common import consistent_lanes, crop_lanes, dedupe, lanes_from_paths, quaternion_yaw
 from cosim.scenario.model import (
     TL_GREEN,
     TL_RED,
@@ -388,15 +388,36 @@ def read_map(path: str | Path, bounds: tuple[float, float, float, float] | None 
 
 
 # --------------------------------------------------------------------------------------------------- convert
+def inferred_map(log: LogData) -> LaneGraph:
+    """An approximate lane graph from the log's own recorded paths (ego and moving vehicles; see
+    :func:`~cosim.io.common.lanes_from_paths` for its limits), for logs whose map is not at hand."""
+    e = log.ego[::FRAME_STRIDE]
+    paths = [np.column_stack([e[:, 0] + REAR_AXLE_TO_CENTER_M * np.cos(e[:, 2]),
+                              e[:, 1] + REAR_AXLE_TO_CENTER_M * np.sin(e[:, 2])])]
+    rows: dict[str, list[int]] = {}
+    for i, (track, category) in enumerate(zip(log.box_track, log.box_category, strict=True)):
+        if category == "vehicle":
+            rows.setdefault(track, []).append(i)
+    for idx in rows.values():
+        idx = sorted(idx, key=lambda i: log.box_frame[i])
+        xy = log.box_state[idx, :2]
+        if len(xy) > 1 and np.linalg.norm(np.diff(xy, axis=0), axis=1).sum() > 20.0:
+            paths.append(xy)
+    return LaneGraph(tuple(lanes_from_paths(paths, DEFAULT_CONNECTOR_WIDTH, DEFAULT_SPEED_LIMIT)))
+
+
 def convert_nuplan(db_path: str | Path, map_root: str | Path | None, min_gap_s: float = 15.0,
-                   stride_s: float = 15.0) -> list[Scenario]:
-    """Every scenario of one nuPlan log (see the module docstring), with the map part around each."""
+                   stride_s: float = 15.0, infer_map: bool = False) -> list[Scenario]:
+    """Every scenario of one nuPlan log (see the module docstring), with the map part around each.
+
+    Without ``map_root``, ``infer_map`` builds an approximate lane graph from the log's recorded paths instead
+    (no traffic lights then: they refer to the map's lane connectors).
+    """
     db_path = Path(db_path)
     log = read_log(db_path)
-    if map_root is None:
+    if map_root is None and not infer_map:
         raise CosimError(f"needs the {log.map_version} map: pass --map-root (nuPlan's maps are not bundled with the "
-                         "logs)", db_path)
-    map_path = find_map(Path(map_root), log.map_version)
+                         "logs), or --infer-map for an approximate lane graph from the recorded paths", db_path)
     windows = scenario_windows(log, min_gap_s, stride_s)
     if not windows:
         raise CosimError(f"the log is too short for one {SCENARIO_STEPS - 1} s scenario with history", db_path)
@@ -407,7 +428,11 @@ def convert_nuplan(db_path: str | Path, map_root: str | Path | None, min_gap_s: 
     margin = 60.0
     xs = np.concatenate([np.r_[c[5].x.ravel(), c[6].x[c[6].valid]] for c in cut])
     ys = np.concatenate([np.r_[c[5].y.ravel(), c[6].y[c[6].valid]] for c in cut])
-    whole = read_map(map_path, (xs.min() - margin, ys.min() - margin, xs.max() + margin, ys.max() + margin))
+    if map_root is not None:
+        whole = read_map(find_map(Path(map_root), log.map_version),
+                         (xs.min() - margin, ys.min() - margin, xs.max() + margin, ys.max() + margin))
+    else:
+        whole = inferred_map(log)
     scenarios = []
     for first, kind, tag, past_ego, past_agents, ego, agents in cut:
         lanes = crop_lanes(list(whole.lanes), [ego, agents])
@@ -429,5 +454,6 @@ def convert_nuplan(db_path: str | Path, map_root: str | Path | None, min_gap_s: 
             lane_graph=graph, ego=ego, agents=agents, traffic_lights=lights,
             lefthand=log.location.startswith(LEFTHAND_LOCATIONS), history=History(past_ego, past_agents),
             metadata={"log": log.name, "map_version": log.map_version, "source_file": db_path.name,
+                      "map": "GeoPackage" if map_root is not None else "inferred from the recorded paths",
                       "start_timestamp_us": int(log.timestamp_us[frames[0]]), "tag_lidar_pc": log.frame_token[tag]}))
     return scenarios

@@ -23,12 +23,13 @@ FORMATS = ("nuplan", "av2", "commonroad", "scenarionet")
 
 @dataclass(frozen=True)
 class ConvertOptions:
-    """Importer settings: CommonRoad's ego choice; nuPlan's map root and scenario selection."""
+    """Importer settings: CommonRoad's ego choice; nuPlan's map root (or an inferred map) and scenario selection."""
 
     ego: str = "longest"
     map_root: Path | None = None
     min_gap_s: float = 15.0
     stride_s: float = 15.0
+    infer_map: bool = False
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ def convert_source(source: Source, options: ConvertOptions) -> list[Scenario]:
     if source.format == "nuplan":
         from cosim.io.nuplan import convert_nuplan
 
-        return convert_nuplan(source.path, options.map_root, options.min_gap_s, options.stride_s)
+        return convert_nuplan(source.path, options.map_root, options.min_gap_s, options.stride_s, options.infer_map)
     if source.format == "scenarionet":
         from cosim.io.scenarionet import convert_scenarionet
 
