@@ -12,7 +12,7 @@ from test_idm import LENGTH, Road, _run
 
 from cosim.agents.params import IDMParams, parse_source
 from cosim.behavior.fit import fit
-from cosim.behavior.idm import FollowingData, following_data, rollout_speeds
+from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
 from cosim.behavior.report import min_gaps
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
 from cosim.scenario import find_scenarios
@@ -175,3 +175,18 @@ def test_agent_file_gives_unfitted_agents_their_logs_median_driver(tmp_path):
     assert params["z"] == IDMParams(12.0, 2.0, 1.5, 1.5, 2.5)  # the median of s1's fitted a and b
     s3 = scenario(straight_road(), track_from_speeds(0.0, 0.0, np.full(10, 5.0)), scenario_id="s3")
     assert source.params_for(s3, ["q"])["q"] == IDMParams(10.0, 1.0, 1.0, 1.0, 2.0)  # the whole file's median
+
+
+def test_rollouts_at_the_true_parameters_reproduce_sumo_at_a_signal():
+    # a noise-free, single-profile SUMO log of the signalised intersection is the ground truth: agents that stop
+    # for a red light heed it besides their leader, as SUMO's drivers do
+    log = generate_log("PIT", "intersection", 301, "sig", SyntheticConfig(noise_sigma_m=0.0, log_style_sigma=0.0,
+                                                                          agent_noise_sigma=0.0))
+    data = following_data(log)
+    mask = data.identifiable()
+    truth = np.array([[log.metadata["truth"]["city"][k] for k in ("v0", "s0", "T", "a", "b")]])
+    rmse = np.sqrt(rollout_errors(truth, data, mask, leaders_from_log=True)[0, mask] / data.valid[mask].sum(axis=1))
+    stop_gap, _ = data.stops()
+    stopped = mask & np.isfinite(stop_gap).any(axis=1) & (np.where(data.valid, data.v_log, 9.0).min(axis=1) < 0.1)
+    assert stopped.any() and np.median(rmse) < 0.15
+    assert np.median(rmse[stopped[mask]]) < 0.5  # the vehicles that came to a halt at the signal

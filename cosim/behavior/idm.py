@@ -29,8 +29,9 @@ class FollowingData:
     """What the rollout needs of one log, N agents over T steps.
 
     s_log (N, T): arc position along each agent's own path; v_log (N, T) speed; valid (N, T).
-    leader (N, T) int: row of the leader (-1: none, -2: the ego, -3: a red or yellow light's stop line),
-    gap_log (N, T): logged net gap to it (m);
+    leader (N, T) int: row of the leader (-1: none, -2: the ego), gap_log (N, T): logged net gap to it (m);
+    stop_gap (N, T): distance from the front bumper to the stop line of the nearest red or yellow signal ahead
+    (inf: none), stop_yellow (N, T): that signal shows yellow;
     lead_v_ego (T,) the ego's speed; limit (N, T): the speed limit of the lane the agent is on.
     start (N,) first valid step of each agent (it is placed there at its logged state).
     """
@@ -45,11 +46,20 @@ class FollowingData:
     limit: np.ndarray
     start: np.ndarray
     dt: float
+    stop_gap: np.ndarray | None = None  # None: no signals (all inf)
+    stop_yellow: np.ndarray | None = None
+
+    def stops(self) -> tuple[np.ndarray, np.ndarray]:
+        """(stop_gap, stop_yellow) as arrays, also where the log has no signals."""
+        if self.stop_gap is None:
+            return np.full(self.s_log.shape, np.inf), np.zeros(self.s_log.shape, dtype=np.bool_)
+        return self.stop_gap, self.stop_yellow
 
     def identifiable(self) -> np.ndarray:
-        """(N,) agents that move and follow someone at some valid step (the others cannot inform s0, T, b)."""
+        """(N,) agents that move and follow someone (or stop for a signal) at some valid step (the others cannot
+        inform s0, T, b)."""
         moving = np.where(self.valid, self.v_log, 0.0).max(axis=1) > 0.5
-        following = ((self.leader != -1) & self.valid).any(axis=1)
+        following = (((self.leader != -1) | np.isfinite(self.stops()[0])) & self.valid).any(axis=1)
         return moving & following
 
 
@@ -94,7 +104,7 @@ def following_data(scenario: Scenario) -> FollowingData:
                 other = cand[best]
                 leader[i, k] = -2 if other == n else other
                 gap[i, k] = ahead[best] - (length[i] + others_len[other]) / 2
-    _add_stop_lines(scenario, paths, s_log, valid, length, leader, gap)
+    stop_gap, stop_yellow = _stop_lines(scenario, paths, s_log, valid, length)
     # speed limits of the matched lanes
     index = LaneIndex.build(scenario.lane_graph)
     limit = np.full((n, steps), np.inf)
@@ -107,40 +117,60 @@ def following_data(scenario: Scenario) -> FollowingData:
     start = np.where(valid.any(axis=1), np.argmax(valid, axis=1), steps)
     ego_v = scenario.ego.speed[0] if scenario.has_ego else np.zeros(steps)
     return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, ego_v, limit, start,
-                         scenario.dt)
+                         scenario.dt, stop_gap, stop_yellow)
 
 
 #: SUMO caps braking at the vType's emergencyDecel (cosim's vTypes: 9 m/s^2).
 EMERGENCY_DECEL = 9.0
 
 
-def _add_stop_lines(scenario: Scenario, paths, s_log, valid, length, leader, gap) -> None:
-    """Where a signal ahead on an agent's path shows red or yellow and is nearer than its leader, the stop line
-    (the connector's start) becomes the leader: SUMO's drivers stop there, so the rollout must too."""
+def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> tuple[np.ndarray, np.ndarray]:
+    """Per agent and step, the distance to the stop line (the connector's start) of the nearest red or yellow
+    signal ahead on its path, and whether it is yellow. SUMO's drivers heed it besides their leader (the smaller
+    of the two accelerations), so the rollout does too; at yellow they stop only where they still can."""
+    stop_gap = np.full(s_log.shape, np.inf)
+    stop_yellow = np.zeros(s_log.shape, dtype=bool)
     lights = scenario.traffic_lights
     if lights is None:
-        return
+        return stop_gap, stop_yellow
     by_id = scenario.lane_graph.by_id
     starts = np.array([by_id[c].centerline[0] for c in lights.lane_ids])
+    # a connector's middle tells the movements apart that share a stop line (straight on, turning)
+    middles = np.array([Path.from_points(by_id[c].centerline).interpolate(np.array([by_id[c].length / 2]))[0, :2]
+                        for c in lights.lane_ids])
     stopping = (lights.states == TL_RED) | (lights.states == TL_YELLOW)  # (T, L)
     for i, path in enumerate(paths):
         if path is None:
             continue
         line, lateral, _ = path.project(starts)  # stop lines along this path
-        on_path = np.abs(lateral) < 1.0
+        _, lateral_mid, _ = path.project(middles)
+        on_path = (np.abs(lateral) < 1.0) & (np.abs(lateral_mid) < 1.5)
         for k in np.flatnonzero(valid[i]):
             ahead = line - (s_log[i, k] + length[i] / 2)
             cand = on_path & stopping[k] & (ahead > -0.5)
-            if not cand.any():
-                continue
-            dist = float(ahead[cand].min())
-            if leader[i, k] == -1 or dist < gap[i, k]:
-                leader[i, k], gap[i, k] = -3, max(dist, 0.0)
+            if cand.any():
+                nearest = np.flatnonzero(cand)[np.argmin(ahead[cand])]
+                stop_gap[i, k] = max(float(ahead[nearest]), 0.0)
+                stop_yellow[i, k] = lights.states[k, nearest] == TL_YELLOW
+    return stop_gap, stop_yellow
+
+
+@njit(cache=True)
+def _safe_stop_speed(gap, decel, dt):
+    """SUMO's maximumSafeStopSpeedEuler with a headway of one step: the speed that still stops within gap."""
+    gap -= 1e-6
+    if gap <= 0.0:
+        return 0.0
+    b = decel * dt
+    n = np.floor(0.5 - ((dt - 0.5 * np.sqrt(dt * dt + 4.0 * (dt * (2.0 * gap / b - dt) + dt * dt))) / dt))
+    h = 0.5 * n * (n - 1.0) * b * dt + n * b * dt
+    r = (gap - h) / (n * dt + dt)
+    return n * b + r
 
 
 @njit(cache=True)
 def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, start, simulated, leaders_log, dt,
-                    trace, window):
+                    trace, window, stop_gap, stop_yellow):
     """(G, N) summed squared position errors of every agent for every parameter row (v0, s0, T, a, b).
 
     simulated (N,) bool: agents driven by IDM; the others (and the ego) replay their log and act only as leaders.
@@ -180,9 +210,7 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                 if j == -1:
                     acc = a_max * free
                 else:
-                    if j == -3:  # stop line
-                        lead_v, lead_drift = 0.0, 0.0
-                    elif j == -2:
+                    if j == -2:
                         lead_v, lead_drift = ego_v[k - 1], 0.0
                     elif leaders_log:
                         lead_v, lead_drift = v_log[j, k - 1], 0.0
@@ -193,6 +221,18 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                     s_star = s0 + max(0.0, vi * headway + vi * (vi - lead_v) / root)
                     acc = a_max * (free - (s_star / gap) ** 2)
                 new_v[i] = max(0.0, vi + max(acc, -EMERGENCY_DECEL) * dt)
+                stop = stop_gap[i, k - 1]
+                if stop < np.inf:  # a red or yellow signal ahead: SUMO's IDM stopSpeed, without s0
+                    gap = stop - (s[i] - s_log[i, k - 1])
+                    if not (stop_yellow[i, k - 1] and vi * vi / (2.0 * b) > max(gap, 0.0)):  # yellow: if it can stop
+                        if gap < 0.01:
+                            v_stop = 0.0
+                        else:
+                            s_star = s0 + vi * headway + vi * vi / root
+                            v_stop = max(0.0, vi + max(a_max * (free - (s_star / gap) ** 2), -EMERGENCY_DECEL) * dt)
+                            if vi < 1e-6 and v_stop < 1e-6:  # SUMO creeps up to the line (Krauss' safe stop speed)
+                                v_stop = _safe_stop_speed(gap, b, dt)
+                        new_v[i] = min(new_v[i], v_stop)
                 new_s[i] = s[i] + new_v[i] * dt
             for i in range(n):
                 s[i], v[i] = new_s[i], new_v[i]
@@ -222,4 +262,4 @@ def _run(params, data: FollowingData, simulated, leaders_from_log: bool, trace, 
     return _rollout_errors(np.ascontiguousarray(params, dtype=np.float64), data.s_log, data.v_log, data.valid,
                            data.leader, data.gap_log, data.ego_v, data.limit, data.start,
                            np.ascontiguousarray(simulated, dtype=np.bool_), leaders_from_log, data.dt, trace,
-                           int(window))
+                           int(window), *data.stops())
