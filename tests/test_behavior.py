@@ -188,5 +188,5 @@ def test_rollouts_at_the_true_parameters_reproduce_sumo_at_a_signal():
     rmse = np.sqrt(rollout_errors(truth, data, mask, leaders_from_log=True)[0, mask] / data.valid[mask].sum(axis=1))
     stop_gap, _ = data.stops()
     stopped = mask & np.isfinite(stop_gap).any(axis=1) & (np.where(data.valid, data.v_log, 9.0).min(axis=1) < 0.1)
-    assert stopped.any() and np.median(rmse) < 0.15
-    assert np.median(rmse[stopped[mask]]) < 0.5  # the vehicles that came to a halt at the signal
+    assert stopped.any() and np.median(rmse) < 0.08
+    assert np.median(rmse[stopped[mask]]) < 0.15  # the vehicles that came to a halt at the signal
