@@ -10,7 +10,8 @@ at one lane width, the same way; widths are polygon area over centerline length 
 without a polygon); every lane gets :data:`DEFAULT_SPEED_LIMIT`. Lanes with two or more predecessors or successors
 are the connectors of an intersection where they are short. Singapore's maps drive on the left. The ego's size is
 stored as (width, length) by ScenarioNet's nuScenes converter and is put right (a car is never wider than long).
-Logged traffic-light states (``dynamic_map_states``) are not converted yet: nuScenes has none.
+Logged traffic-light states (``dynamic_map_states``) are not converted yet: nuScenes has none. Only lanes within
+:data:`~cosim.io.common.CROP_MARGIN_M` of the recorded positions are kept (the exported maps reach far beyond).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import CosimError
-from cosim.io.common import consistent_lanes, dedupe, infer_neighbours, infer_successors
+from cosim.io.common import CROP_MARGIN_M, consistent_lanes, dedupe, infer_neighbours, infer_successors
 from cosim.scenario.model import Lane, LaneGraph, Scenario, Tracks
 
 #: nuScenes maps have no speed limits; 50 km/h, the urban default of both Boston's and Singapore's road networks
@@ -81,13 +82,14 @@ def is_scenarionet(path: Path) -> bool:
         and path.name != "dataset_mapping.pkl"
 
 
-def _lane_graph(features: dict, path: Path) -> LaneGraph:
+def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray) -> LaneGraph:
+    """Lanes with a point inside the box [lo, hi] (the recorded positions plus CROP_MARGIN_M), topology inferred."""
     centerlines, widths, polygons, crosswalks = {}, {}, [], []
     for fid, feature in features.items():
         kind = str(feature.get("type", ""))
         if kind.startswith("LANE_"):
             pts = dedupe(np.asarray(feature["polyline"], dtype=np.float64)[:, :2])
-            if len(pts) < 2 or not np.isfinite(pts).all():
+            if len(pts) < 2 or not np.isfinite(pts).all() or not ((pts >= lo) & (pts <= hi)).all(axis=1).any():
                 continue
             length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
             width = DEFAULT_WIDTH_M
@@ -101,7 +103,9 @@ def _lane_graph(features: dict, path: Path) -> LaneGraph:
             centerlines[str(fid)] = pts
             widths[str(fid)] = width
         elif kind == "CROSSWALK" and feature.get("polygon") is not None:
-            crosswalks.append(np.asarray(feature["polygon"], dtype=np.float64)[:, :2])
+            poly = np.asarray(feature["polygon"], dtype=np.float64)[:, :2]
+            if ((poly >= lo) & (poly <= hi)).all(axis=1).any():
+                crosswalks.append(poly)
     if not centerlines:
         raise CosimError("the map has no lanes", path)
     successors = infer_successors(centerlines)
@@ -137,7 +141,6 @@ def convert_scenarionet(path: str | Path) -> Scenario:
         ego_id = str(meta["sdc_id"])
         dt = float(meta.get("sample_rate", 0.1))
         location = str(meta.get("map", "unknown"))
-        graph = _lane_graph(doc["map_features"], path)
         if ego_id not in tracks:
             raise CosimError(f"the sdc_id track {ego_id!r} is missing", path)
         rows = []
@@ -154,6 +157,15 @@ def convert_scenarionet(path: str | Path) -> Scenario:
                          velocity[:, 0], velocity[:, 1], valid, length, width))
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
         raise CosimError(f"malformed ScenarioNet scenario: {type(err).__name__}: {err}", path) from None
+    seen = np.concatenate([np.column_stack([r[2][r[7]], r[3][r[7]]]) for r in rows] + [np.zeros((0, 2))])
+    seen = seen[np.isfinite(seen).all(axis=1)]
+    if not len(seen):
+        raise CosimError("no valid track positions", path)
+    try:
+        graph = _lane_graph(doc["map_features"], path, seen.min(axis=0) - CROP_MARGIN_M,
+                            seen.max(axis=0) + CROP_MARGIN_M)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+        raise CosimError(f"malformed ScenarioNet map: {type(err).__name__}: {err}", path) from None
     steps = {len(r[7]) for r in rows}
     if len(steps) != 1:
         raise CosimError(f"tracks of different lengths {sorted(steps)}", path)
