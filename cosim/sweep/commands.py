@@ -58,7 +58,7 @@ def cmd_sweep(args) -> int:
         sys.stdout.write(example_text())
         return 0
     if args.config is None or args.out is None:
-        raise CosimError("cosim sweep needs CONFIG.toml and --out RESULTS.sqlite (or --example)")
+        raise CosimError("give CONFIG.toml and --out RESULTS.sqlite (or --example for a config to start from)")
     config = load_config(args.config)
     counts = run_sweep(config, args.out, args.workers, args.backend, args.address, args.retry_failed,
                        progress=not args.quiet)
