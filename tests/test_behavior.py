@@ -15,7 +15,7 @@ from cosim.behavior.fit import fit
 from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
 from cosim.behavior.report import min_gaps
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
-from cosim.scenario import find_scenarios
+from cosim.scenario import find_scenarios, load
 
 
 def test_vectorised_idm_matches_sumo_step_by_step(tmp_path):
@@ -190,3 +190,19 @@ def test_rollouts_at_the_true_parameters_reproduce_sumo_at_a_signal():
     stopped = mask & np.isfinite(stop_gap).any(axis=1) & (np.where(data.valid, data.v_log, 9.0).min(axis=1) < 0.1)
     assert stopped.any() and np.median(rmse) < 0.08
     assert np.median(rmse[stopped[mask]]) < 0.15  # the vehicles that came to a halt at the signal
+
+
+def test_rollouts_brake_ahead_of_a_lower_limit_as_sumo_does():
+    # v8_33 of a shipped intersection log turns onto a connector limited to ~7 m/s: SUMO's drivers brake before it
+    # (its freeSpeed), so with the agent's true parameters the rollout follows the log closely
+    log = load(SHIPPED / "PIT" / "PIT-intersection-00")
+    data = following_data(log)
+    i = data.ids.index("v8_33")
+    slower, _ = data.limit_drops()
+    assert np.isfinite(slower[i]).any() and np.nanmin(np.where(np.isfinite(slower[i]), slower[i], np.nan)) < 8.0
+    truth = log.metadata["truth"]["agents"]["v8_33"]
+    only = np.zeros(len(data.ids), dtype=bool)
+    only[i] = True
+    error = rollout_errors(np.array([[truth[k] for k in ("v0", "s0", "T", "a", "b")]]), data, only,
+                           leaders_from_log=True)[0, i]
+    assert np.sqrt(error / data.valid[i].sum()) < 0.5

@@ -9,6 +9,7 @@ negative, and positions advanced with the new speed (SUMO's semi-implicit Euler)
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +32,8 @@ class FollowingData:
     s_log (N, T): arc position along each agent's own path; v_log (N, T) speed; valid (N, T).
     leader (N, T) int: row of the leader (-1: none, -2: the ego), gap_log (N, T): logged net gap to it (m);
     stop_gap (N, T): distance from the front bumper to the stop line of the nearest red or yellow signal ahead
-    (inf: none), stop_yellow (N, T): that signal shows yellow;
+    (inf: none), stop_yellow (N, T): that signal shows yellow; next_limit, next_dist (N, T): the next lower speed
+    limit on the agent's path and the distance to where it starts (inf: none), which SUMO's drivers brake for ahead;
     lead_v_ego (T,) the ego's speed; limit (N, T): the speed limit of the lane the agent is on.
     start (N,) first valid step of each agent (it is placed there at its logged state).
     """
@@ -48,6 +50,14 @@ class FollowingData:
     dt: float
     stop_gap: np.ndarray | None = None  # None: no signals (all inf)
     stop_yellow: np.ndarray | None = None
+    next_limit: np.ndarray | None = None  # None: no lower limit ahead (all inf)
+    next_dist: np.ndarray | None = None
+
+    def limit_drops(self) -> tuple[np.ndarray, np.ndarray]:
+        """(next_limit, next_dist) as arrays, also where none were computed."""
+        if self.next_limit is None:
+            return np.full(self.s_log.shape, np.inf), np.full(self.s_log.shape, np.inf)
+        return self.next_limit, self.next_dist
 
     def stops(self) -> tuple[np.ndarray, np.ndarray]:
         """(stop_gap, stop_yellow) as arrays, also where the log has no signals."""
@@ -114,14 +124,32 @@ def following_data(scenario: Scenario) -> FollowingData:
     for i, match in enumerate(match_tracks(index, tracks_rows)):
         if match is not None:
             limit[i, match.steps] = speed_limits[match.lane]
+    next_limit, next_dist = _limit_drops(limit, valid, s_log)
     start = np.where(valid.any(axis=1), np.argmax(valid, axis=1), steps)
     ego_v = scenario.ego.speed[0] if scenario.has_ego else np.zeros(steps)
     return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, ego_v, limit, start,
-                         scenario.dt, stop_gap, stop_yellow)
+                         scenario.dt, stop_gap, stop_yellow, next_limit, next_dist)
 
 
 #: SUMO caps braking at the vType's emergencyDecel (cosim's vTypes: 9 m/s^2).
 EMERGENCY_DECEL = 9.0
+
+
+def _limit_drops(limit: np.ndarray, valid: np.ndarray, s_log: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per agent and step, the next lower lane speed limit along its logged path and the distance to it."""
+    next_limit = np.full(limit.shape, np.inf)
+    next_dist = np.full(limit.shape, np.inf)
+    for i in range(limit.shape[0]):
+        ks = np.flatnonzero(valid[i] & np.isfinite(limit[i]))
+        if len(ks) < 2:
+            continue
+        lim = limit[i, ks]
+        bounds = np.r_[0, np.flatnonzero(np.diff(lim) != 0) + 1, len(ks)]
+        for a, b in itertools.pairwise(bounds):
+            if b < len(ks) and lim[b] < lim[a]:
+                next_limit[i, ks[a:b]] = lim[b]
+                next_dist[i, ks[a:b]] = s_log[i, ks[b]] - s_log[i, ks[a:b]]
+    return next_limit, next_dist
 
 
 def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> tuple[np.ndarray, np.ndarray]:
@@ -170,7 +198,7 @@ def _safe_stop_speed(gap, decel, dt):
 
 @njit(cache=True)
 def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, start, simulated, leaders_log, dt,
-                    trace, window, stop_gap, stop_yellow):
+                    trace, window, stop_gap, stop_yellow, next_limit, next_dist):
     """(G, N) summed squared position errors of every agent for every parameter row (v0, s0, T, a, b).
 
     simulated (N,) bool: agents driven by IDM; the others (and the ego) replay their log and act only as leaders.
@@ -233,6 +261,16 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                             if vi < 1e-6 and v_stop < 1e-6:  # SUMO creeps up to the line (Krauss' safe stop speed)
                                 v_stop = _safe_stop_speed(gap, b, dt)
                         new_v[i] = min(new_v[i], v_stop)
+                slower = next_limit[i, k - 1]
+                if slower < desired and vi > slower:  # SUMO's freeSpeed: brake ahead of a lower limit
+                    seen = next_dist[i, k - 1] - (s[i] - s_log[i, k - 1])
+                    secure = slower * headway + slower * slower / root
+                    gap = max(seen, secure)
+                    s_star = vi * headway + vi * vi / root
+                    v_free = max(0.0, vi + max(a_max * (free - (s_star / gap) ** 2), -EMERGENCY_DECEL) * dt)
+                    if seen < secure:
+                        v_free = min(v_free, slower)
+                    new_v[i] = min(new_v[i], v_free)
                 new_s[i] = s[i] + new_v[i] * dt
             for i in range(n):
                 s[i], v[i] = new_s[i], new_v[i]
@@ -262,4 +300,4 @@ def _run(params, data: FollowingData, simulated, leaders_from_log: bool, trace, 
     return _rollout_errors(np.ascontiguousarray(params, dtype=np.float64), data.s_log, data.v_log, data.valid,
                            data.leader, data.gap_log, data.ego_v, data.limit, data.start,
                            np.ascontiguousarray(simulated, dtype=np.bool_), leaders_from_log, data.dt, trace,
-                           int(window), *data.stops())
+                           int(window), *data.stops(), *data.limit_drops())
