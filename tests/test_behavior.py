@@ -15,7 +15,7 @@ from cosim.behavior.fit import fit
 from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
 from cosim.behavior.report import min_gaps
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
-from cosim.scenario import find_scenarios, load
+from cosim.scenario import TL_RED, Lane, LaneGraph, TrafficLights, find_scenarios, load
 
 
 def test_vectorised_idm_matches_sumo_step_by_step(tmp_path):
@@ -206,3 +206,17 @@ def test_rollouts_brake_ahead_of_a_lower_limit_as_sumo_does():
     error = rollout_errors(np.array([[truth[k] for k in ("v0", "s0", "T", "a", "b")]]), data, only,
                            leaders_from_log=True)[0, i]
     assert np.sqrt(error / data.valid[i].sum()) < 0.5
+
+
+def test_signal_on_a_point_like_connector():
+    # SUMO's straight-through internal lanes can have no length; a signal on one still makes a stop line
+    a = Lane("A", np.array([[0.0, 0.0], [200.0, 0.0]]), 3.2, 13.9, successors=("C",))
+    c = Lane("C", np.array([[200.0, 0.0], [200.0, 0.0]]), 3.2, 13.9, ("A",), ("B",), is_connector=True)
+    b = Lane("B", np.array([[200.0, 0.0], [400.0, 0.0]]), 3.2, 13.9, predecessors=("C",))
+    steps = 30
+    s = scenario(LaneGraph((a, c, b)), track_from_speeds(20.0, 3.2, np.full(steps, 5.0)), ["v"],
+                 [track_from_speeds(100.0, 0.0, np.full(steps, 8.0))],
+                 traffic_lights=TrafficLights(("C",), np.full((steps, 1), TL_RED, dtype=np.int8)))
+    stop_gap, _ = following_data(s).stops()
+    front = 100.0 + 4.5 / 2  # the agent's front bumper at step 0 (builders' 4.5 m boxes)
+    assert stop_gap[0, 0] == pytest.approx(200.0 - front, abs=0.05)

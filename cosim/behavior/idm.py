@@ -152,6 +152,14 @@ def _limit_drops(limit: np.ndarray, valid: np.ndarray, s_log: np.ndarray) -> tup
     return next_limit, next_dist
 
 
+def _midpoint(points: np.ndarray) -> np.ndarray:
+    """The point halfway along a polyline by arc length (its start where it has no length: SUMO's point-like
+    internal lanes)."""
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    half = s[-1] / 2
+    return np.array([np.interp(half, s, points[:, 0]), np.interp(half, s, points[:, 1])])
+
+
 def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> tuple[np.ndarray, np.ndarray]:
     """Per agent and step, the distance to the stop line (the connector's start) of the nearest red or yellow
     signal ahead on its path, and whether it is yellow. SUMO's drivers heed it besides their leader (the smaller
@@ -164,8 +172,7 @@ def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> tuple[np.nda
     by_id = scenario.lane_graph.by_id
     starts = np.array([by_id[c].centerline[0] for c in lights.lane_ids])
     # a connector's middle tells the movements apart that share a stop line (straight on, turning)
-    middles = np.array([Path.from_points(by_id[c].centerline).interpolate(np.array([by_id[c].length / 2]))[0, :2]
-                        for c in lights.lane_ids])
+    middles = np.array([_midpoint(by_id[c].centerline) for c in lights.lane_ids])
     stopping = (lights.states == TL_RED) | (lights.states == TL_YELLOW)  # (T, L)
     for i, path in enumerate(paths):
         if path is None:
