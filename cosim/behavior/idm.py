@@ -88,10 +88,14 @@ def following_data(scenario: Scenario) -> FollowingData:
             paths.append(None)
             continue
         h = yaw[i, valid[i]][-1]
-        ext = pts[-1] + EXTENSION_M * np.array([np.cos(h), np.sin(h)])
-        path = np.vstack([pts, ext])
-        s_log[i, valid[i]] = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))][:-1]
-        paths.append(Path.from_points(path))
+        # the path keeps a point every PATH_SPACING_M and positions are measured along it by projection: the arc
+        # length through every raw point would add the measurement noise up (a queued car's 5-cm noise "travels"
+        # ~1 m/s)
+        keep = _decimated(pts)
+        ext = keep[-1] + EXTENSION_M * np.array([np.cos(h), np.sin(h)])
+        path = Path.from_points(np.vstack([keep, ext]))
+        s_log[i, valid[i]] = path.project(pts)[0]
+        paths.append(path)
     leader = np.full((n, steps), -1, dtype=np.int64)
     gap = np.zeros((n, steps))
     others_x = np.vstack([x, scenario.ego.x])
@@ -133,6 +137,18 @@ def following_data(scenario: Scenario) -> FollowingData:
 
 #: SUMO caps braking at the vType's emergencyDecel (cosim's vTypes: 9 m/s^2).
 EMERGENCY_DECEL = 9.0
+
+
+PATH_SPACING_M = 0.5
+
+
+def _decimated(points: np.ndarray) -> np.ndarray:
+    """The track's first point, then each point at least PATH_SPACING_M from the last one kept."""
+    keep = [points[0]]
+    for p in points[1:]:
+        if np.hypot(p[0] - keep[-1][0], p[1] - keep[-1][1]) >= PATH_SPACING_M:
+            keep.append(p)
+    return np.array(keep)
 
 
 def _limit_drops(limit: np.ndarray, valid: np.ndarray, s_log: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
