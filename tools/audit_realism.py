@@ -16,8 +16,6 @@ import json
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -60,7 +58,7 @@ def main() -> None:
     ranked = all(overall[a] <= overall[b] for a, b in itertools.pairwise(order))
     print(f"\nagent <= log <= city <= default in mean ADE: {'yes' if ranked else 'no'} "
           f"({' / '.join(f'{k} {overall[k]:.3f}' for k in order)})")
-    if np.isfinite(list(overall.values())).all() and has_truth:
+    if has_truth:
         print(f"truth (reference): {overall['truth']:.3f}")
 
 

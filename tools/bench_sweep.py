@@ -24,9 +24,12 @@ SHIPPED = ROOT / "scenarios" / "synthetic-cities"
 STEPS = 151
 
 
-def _cut(tracks, steps):
-    return replace(tracks, x=tracks.x[:, :steps], y=tracks.y[:, :steps], yaw=tracks.yaw[:, :steps],
-                   vx=tracks.vx[:, :steps], vy=tracks.vy[:, :steps], valid=tracks.valid[:, :steps])
+def _cut(tracks, steps: int, rows: np.ndarray):
+    """The first ``steps`` steps of the tracks in ``rows`` (a boolean mask)."""
+    return replace(tracks, ids=tuple(np.array(tracks.ids, dtype=object)[rows]),
+                   types=tuple(np.array(tracks.types, dtype=object)[rows]), length=tracks.length[rows],
+                   width=tracks.width[rows], **{k: getattr(tracks, k)[rows, :steps]
+                                                for k in ("x", "y", "yaw", "vx", "vy", "valid")})
 
 
 def _fifteen_second_set(out: Path, count: int) -> list[Path]:
@@ -36,14 +39,10 @@ def _fifteen_second_set(out: Path, count: int) -> list[Path]:
     folders = []
     for folder in find_scenarios([SHIPPED])[:count]:
         s = load(folder)
-        keep = s.agents.valid[:, :STEPS].any(axis=1)
-        agents = _cut(s.agents, STEPS)
-        agents = replace(agents, ids=tuple(i for i, k in zip(agents.ids, keep, strict=True) if k),
-                         types=tuple(t for t, k in zip(agents.types, keep, strict=True) if k),
-                         length=agents.length[keep], width=agents.width[keep], x=agents.x[keep], y=agents.y[keep],
-                         yaw=agents.yaw[keep], vx=agents.vx[keep], vy=agents.vy[keep], valid=agents.valid[keep])
-        lights = s.traffic_lights and TrafficLights(s.traffic_lights.lane_ids, s.traffic_lights.states[:STEPS])
-        ego = _cut(s.ego, STEPS)
+        agents = _cut(s.agents, STEPS, s.agents.valid[:, :STEPS].any(axis=1))
+        lights = None if s.traffic_lights is None else \
+            TrafficLights(s.traffic_lights.lane_ids, s.traffic_lights.states[:STEPS])
+        ego = _cut(s.ego, STEPS, np.ones(1, dtype=bool))
         goal = None if s.goal is None else np.array([ego.x[0, -1], ego.y[0, -1], ego.yaw[0, -1]])
         cut = replace(s, ego=ego, agents=agents, traffic_lights=lights, goal=goal)
         folders.append(save(cut, out / s.id))

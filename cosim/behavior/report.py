@@ -19,6 +19,7 @@ import numpy as np
 from cosim.behavior.cluster import kmeans
 from cosim.behavior.idm import PARAM_NAMES, FollowingData
 from cosim.scenario.model import Scenario
+from cosim.viz import pyplot
 
 SIGNIFICANCE = 0.05
 
@@ -30,17 +31,8 @@ def min_gaps(data: FollowingData) -> np.ndarray:
     return gaps[np.isfinite(gaps)]
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     top = max((float(np.percentile(g, 98)) for g in gaps.values() if len(g)), default=10.0)
     bins = np.linspace(0.0, max(top, 1.0), 30)
@@ -62,7 +54,7 @@ def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path) -> Path:
 def _tsne_plot(x: np.ndarray, cities: list[str], seed: int, out: Path) -> tuple[Path, int]:
     from sklearn.manifold import TSNE
 
-    plt = _plt()
+    plt = pyplot()
     z = (x - x.mean(axis=0)) / np.where(x.std(axis=0) > 0, x.std(axis=0), 1.0)
     perplexity = float(min(30.0, max(2.0, (len(z) - 1) / 3)))
     emb = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(z)

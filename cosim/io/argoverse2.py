@@ -100,7 +100,7 @@ def load_map(path: Path) -> LaneGraph:
     lanes: list[Lane] = []
     try:
         segments = {str(k): v for k, v in doc["lane_segments"].items() if v.get("lane_type") in ("VEHICLE", "BUS")}
-        centerlines = {}
+        centerlines, widths = {}, {}
         for seg_id, seg in segments.items():
             left, right = dedupe(_xy(seg["left_lane_boundary"])), dedupe(_xy(seg["right_lane_boundary"]))
             if len(left) < 2 or len(right) < 2:
@@ -109,24 +109,22 @@ def load_map(path: Path) -> LaneGraph:
             if seg.get("centerline"):
                 given = dedupe(_xy(seg["centerline"]))
                 center = given if len(given) >= 2 else center
-            centerlines[seg_id] = center
-            seg["_width"] = width
+            centerlines[seg_id], widths[seg_id] = center, width
+        direction = {k: math.atan2(*(c[-1] - c[0])[::-1]) for k, c in centerlines.items()}
+
+        def same_way(other, seg_id: str) -> str | None:
+            """The neighbour id where it is a vehicle lane driving the same way (AV2 links opposite lanes too)."""
+            other = None if other is None else str(other)
+            if other not in centerlines or angle_diff(direction[other], direction[seg_id]) >= math.pi / 3:
+                return None
+            return other
+
         for seg_id, seg in segments.items():
-            c = centerlines[seg_id]
-            direction = math.atan2(*(c[-1] - c[0])[::-1])
-
-            def same_way(other, direction=direction):
-                other = str(other) if other is not None else None
-                if other not in centerlines:
-                    return None
-                o = centerlines[other]
-                return other if angle_diff(math.atan2(*(o[-1] - o[0])[::-1]), direction) < math.pi / 3 else None
-
-            lanes.append(Lane(seg_id, c, max(seg["_width"], 1.5), DEFAULT_SPEED_LIMIT,
+            lanes.append(Lane(seg_id, centerlines[seg_id], max(widths[seg_id], 1.5), DEFAULT_SPEED_LIMIT,
                               tuple(str(p) for p in seg.get("predecessors") or ()),
                               tuple(str(s) for s in seg.get("successors") or ()),
-                              same_way(seg.get("left_neighbor_id")), same_way(seg.get("right_neighbor_id")),
-                              bool(seg.get("is_intersection"))))
+                              same_way(seg.get("left_neighbor_id"), seg_id),
+                              same_way(seg.get("right_neighbor_id"), seg_id), bool(seg.get("is_intersection"))))
         drivable = tuple(dedupe(_xy(a["area_boundary"])) for a in doc.get("drivable_areas", {}).values())
         crossings = tuple(np.vstack([_xy(c["edge1"]), _xy(c["edge2"])[::-1]])
                           for c in doc.get("pedestrian_crossings", {}).values())

@@ -88,6 +88,16 @@ def crop_lanes(lanes: list[Lane], tracks: list[Tracks], margin: float = CROP_MAR
     return consistent_lanes(kept)
 
 
+def predecessors_of(successors: dict[str, list[str]]) -> dict[str, list[str]]:
+    """The predecessor lists implied by successor lists (every lane id a key, order of first mention)."""
+    out: dict[str, list[str]] = {lane_id: [] for lane_id in successors}
+    for lane_id, succ in successors.items():
+        for s in succ:
+            if lane_id not in out[s]:
+                out[s].append(lane_id)
+    return out
+
+
 def infer_successors(centerlines: dict[str, np.ndarray]) -> dict[str, list[str]]:
     """Successors from geometry: B follows A where A's end meets B's start in position and direction."""
     ids = list(centerlines)
@@ -242,12 +252,9 @@ def lanes_from_paths(paths: list[np.ndarray], width: float, speed_limit: float, 
             pts_all = np.vstack([pts_all, run])
             dir_all = np.vstack([dir_all, tangent[a:b]])
     joins = infer_successors({lane.id: lane.centerline for lane in lanes})
-    out = []
-    for lane in lanes:  # chains also meet where one run ends at another's start
-        extra = tuple(s for s in joins[lane.id] if s not in lane.successors)
-        out.append(replace(lane, successors=lane.successors + extra))
-    preds: dict[str, list[str]] = {lane.id: [] for lane in out}
-    for lane in out:
-        for s in lane.successors:
-            preds[s].append(lane.id)
-    return [replace(lane, predecessors=tuple(dict.fromkeys(preds[lane.id]))) for lane in out]
+    # chains also meet where one run ends at another's start
+    successors = {lane.id: [*lane.successors, *(s for s in joins[lane.id] if s not in lane.successors)]
+                  for lane in lanes}
+    preds = predecessors_of(successors)
+    return [replace(lane, successors=tuple(successors[lane.id]), predecessors=tuple(preds[lane.id]))
+            for lane in lanes]

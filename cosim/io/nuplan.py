@@ -30,14 +30,13 @@ import itertools
 import json
 import math
 import sqlite3
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from cosim.errors import CosimError
-from cosim.io.common import consistent_lanes, crop_lanes, dedupe, lanes_from_paths, quaternion_yaw
+from cosim.io.common import CROP_MARGIN_M, consistent_lanes, crop_lanes, dedupe, lanes_from_paths, quaternion_yaw
 from cosim.scenario.model import (
     TL_GREEN,
     TL_RED,
@@ -86,7 +85,7 @@ class LogData:
     map_version: str
     frame_token: tuple[str, ...]  # (F,) hex
     timestamp_us: np.ndarray  # (F,)
-    ego: np.ndarray  # (F, 7): rear-axle x, y, yaw, local vx, vy, yaw rate, (unused) 0
+    ego: np.ndarray  # (F, 6): rear-axle x, y, yaw, local vx, vy, yaw rate
     box_frame: np.ndarray  # (B,) int
     box_track: tuple[str, ...]  # (B,) hex
     box_category: tuple[str, ...]
@@ -127,13 +126,14 @@ def read_log(path: str | Path) -> LogData:
         index = {t: i for i, t in enumerate(token)}
         raw = np.array([f[1:] for f in frames], dtype=np.float64)
         ego = np.column_stack([raw[:, 1], raw[:, 2], quaternion_yaw(*raw[:, 3:7].T), raw[:, 7], raw[:, 8],
-                               np.nan_to_num(raw[:, 9]), np.zeros(len(raw))])
+                               np.nan_to_num(raw[:, 9])])
         boxes = con.execute(
             "SELECT lb.lidar_pc_token, lb.track_token, c.name, lb.x, lb.y, lb.yaw, lb.vx, lb.vy, lb.length, lb.width "
             "FROM lidar_box AS lb JOIN track AS t ON t.token = lb.track_token "
             "JOIN category AS c ON c.token = t.category_token").fetchall()
-        kept = [b for b in boxes if bytes(b[0]).hex() in index]
-        box_frame = np.array([index[bytes(b[0]).hex()] for b in kept], dtype=np.int64)
+        frame_of = [index.get(bytes(b[0]).hex()) for b in boxes]
+        kept = [b for b, f in zip(boxes, frame_of, strict=True) if f is not None]
+        box_frame = np.array([f for f in frame_of if f is not None], dtype=np.int64)
         box_state = np.array([b[3:10] for b in kept], dtype=np.float64).reshape(-1, 7)
         tags: dict[int, str] = {}
         for lp, kind in con.execute("SELECT lidar_pc_token, type FROM scenario_tag"):
@@ -232,12 +232,6 @@ def _gpkg_geometry(blob: bytes):
     flags = blob[3]
     envelope = {0: 0, 1: 32, 2: 48, 3: 48, 4: 64}[(flags >> 1) & 0b111]
     return shapely.from_wkb(blob[8 + envelope:])
-
-
-def gpkg_header(blob: bytes) -> int:
-    """The spatial reference id of a GeoPackage geometry blob."""
-    little = bytes(blob)[3] & 1
-    return struct.unpack("<i" if little else ">i", bytes(blob)[4:8])[0]
 
 
 class GeoPackage:
@@ -425,7 +419,7 @@ def convert_nuplan(db_path: str | Path, map_root: str | Path | None, min_gap_s: 
     for first, kind, tag in windows:
         past_ego, past_agents, ego, agents = _window_tracks(log, first)
         cut.append((first, kind, tag, past_ego, past_agents, ego, agents))
-    margin = 60.0
+    margin = CROP_MARGIN_M
     xs = np.concatenate([np.r_[c[5].x.ravel(), c[6].x[c[6].valid]] for c in cut])
     ys = np.concatenate([np.r_[c[5].y.ravel(), c[6].y[c[6].valid]] for c in cut])
     if map_root is not None:

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import CosimError
-from cosim.io.common import CROP_MARGIN_M, consistent_lanes, dedupe, infer_neighbours, infer_successors
+from cosim.io.common import CROP_MARGIN_M, consistent_lanes, dedupe, infer_neighbours, infer_successors, predecessors_of
 from cosim.scenario.model import Lane, LaneGraph, Scenario, Tracks
 
 #: nuScenes maps have no speed limits; 50 km/h, the urban default of both Boston's and Singapore's road networks
@@ -78,8 +78,7 @@ def read_pickle(path: str | Path) -> dict:
 
 
 def is_scenarionet(path: Path) -> bool:
-    return path.is_file() and path.suffix == ".pkl" and path.name != "dataset_summary.pkl" \
-        and path.name != "dataset_mapping.pkl"
+    return path.is_file() and path.suffix == ".pkl" and path.name not in ("dataset_summary.pkl", "dataset_mapping.pkl")
 
 
 def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray) -> LaneGraph:
@@ -109,10 +108,7 @@ def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray) -> L
     if not centerlines:
         raise CosimError("the map has no lanes", path)
     successors = infer_successors(centerlines)
-    predecessors: dict[str, list[str]] = {i: [] for i in centerlines}
-    for lane_id, succ in successors.items():
-        for s in succ:
-            predecessors[s].append(lane_id)
+    predecessors = predecessors_of(successors)
     neighbours = infer_neighbours(centerlines, widths)
     branching = {i for i in centerlines if len(successors[i]) > 1 or len(predecessors[i]) > 1}
     connector = set()

@@ -300,9 +300,6 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
             uf.union(a, b)
             ends[b] = (ends[a][0] | ends[b][0], ends[a][1] | ends[b][1])
         links.append((lane, target, chain))
-    for gi in range(len(groups)):
-        uf.find(("s", gi))
-        uf.find(("e", gi))
 
     endpoints: dict = {}
     corners: dict = {}

@@ -16,6 +16,7 @@ import numpy as np
 from cosim.errors import CosimError
 from cosim.experiment.history import SimulationHistory
 from cosim.metrics.geometry import box_corners
+from cosim.viz import pyplot
 
 VIEW_M = 60.0
 LANE_FILL, LANE_LINE, EGO, AGENT, PLAN, PROPOSAL = "#cfe0f5", "#3b6fb6", "#f2c12e", "#8c8c8c", "#d9480f", "#f4a261"
@@ -96,10 +97,9 @@ def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bo
 def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int = 10) -> Path:
     """Write ``out`` (.png, .gif or .mp4) for one scenario folder of a run."""
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib import animation
+
+    plt = pyplot()
 
     run, out = Path(run), Path(out)
     kind = out.suffix.lower()

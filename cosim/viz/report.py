@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.errors import CosimError
+from cosim.viz import pyplot
 
 
 def _rows(source: Path) -> tuple[list[dict], int]:
@@ -61,11 +62,7 @@ def _table(rows: list[dict], by: str) -> list[str]:
 
 
 def _sensitivity(rows: list[dict], name: str, out: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     cities = ["all", *sorted({r["city"] for r in rows})]
     setups = sorted({_setup(r) for r in rows if name in r["overrides"]})
     fig, axes = plt.subplots(1, len(cities), figsize=(3.2 * len(cities), 3.2), sharey=True, squeeze=False)
@@ -95,11 +92,7 @@ def _sensitivity(rows: list[dict], name: str, out: Path) -> Path:
 
 
 def _heatmaps(rows: list[dict], a: str, b: str, out: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     setups = sorted({_setup(r) for r in rows if a in r["overrides"] and b in r["overrides"]})
     xs = sorted({r["overrides"][a] for r in rows if a in r["overrides"]})
     ys = sorted({r["overrides"][b] for r in rows if b in r["overrides"]})
