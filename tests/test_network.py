@@ -14,18 +14,20 @@ from cosim.sumo.network import SumoNetwork, convert, lane_graph_from_net, net_is
 
 
 def _hausdorff(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric Hausdorff distance between two polylines, densified to 0.2 m so segment interiors count."""
+    """Symmetric Hausdorff distance between two polylines: points every 0.2 m along each, measured to the other
+    polyline itself (not to its points, so that a collinear extra vertex costs nothing)."""
+    import shapely
 
     def dense(p):
         out = [p[0]]
         for s, e in itertools.pairwise(p):
             n = max(int(np.ceil(np.linalg.norm(e - s) / 0.2)), 1)
             out.extend(s + (e - s) * k / n for k in range(1, n + 1))
-        return np.array(out)
+        return shapely.points(np.array(out))
 
-    da, db = dense(np.asarray(a)), dense(np.asarray(b))
-    d = np.linalg.norm(da[:, None] - db[None], axis=2)
-    return float(max(d.min(axis=1).max(), d.min(axis=0).max()))
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return float(max(shapely.distance(dense(a), shapely.LineString(b)).max(),
+                     shapely.distance(dense(b), shapely.LineString(a)).max()))
 
 
 def _sumo_net(network):

@@ -31,8 +31,8 @@ class FollowingData:
 
     s_log (N, T): arc position along each agent's own path; v_log (N, T) speed; valid (N, T).
     leader (N, T) int: row of the leader (-1: none, -2: the ego), gap_log (N, T): logged net gap to it (m);
-    stop_gap (N, T): distance from the front bumper to the stop line of the nearest red or yellow signal ahead
-    (inf: none), stop_yellow (N, T): that signal shows yellow; next_limit, next_dist (N, T): the next lower speed
+    stop_gap (N, T): distance from the front bumper at step k to the stop line of the nearest signal ahead that is
+    red or yellow during the move from k to k+1 (inf: none); next_limit, next_dist (N, T): the next lower speed
     limit on the agent's path and the distance to where it starts (inf: none), which SUMO's drivers brake for ahead;
     lead_v_ego (T,) the ego's speed; limit (N, T): the speed limit of the lane the agent is on.
     start (N,) first valid step of each agent (it is placed there at its logged state).
@@ -49,7 +49,6 @@ class FollowingData:
     start: np.ndarray
     dt: float
     stop_gap: np.ndarray | None = None  # None: no signals (all inf)
-    stop_yellow: np.ndarray | None = None
     next_limit: np.ndarray | None = None  # None: no lower limit ahead (all inf)
     next_dist: np.ndarray | None = None
 
@@ -59,17 +58,15 @@ class FollowingData:
             return np.full(self.s_log.shape, np.inf), np.full(self.s_log.shape, np.inf)
         return self.next_limit, self.next_dist
 
-    def stops(self) -> tuple[np.ndarray, np.ndarray]:
-        """(stop_gap, stop_yellow) as arrays, also where the log has no signals."""
-        if self.stop_gap is None:
-            return np.full(self.s_log.shape, np.inf), np.zeros(self.s_log.shape, dtype=np.bool_)
-        return self.stop_gap, self.stop_yellow
+    def stops(self) -> np.ndarray:
+        """stop_gap as an array, also where the log has no signals."""
+        return np.full(self.s_log.shape, np.inf) if self.stop_gap is None else self.stop_gap
 
     def identifiable(self) -> np.ndarray:
         """(N,) agents that move and follow someone (or stop for a signal) at some valid step (the others cannot
         inform s0, T, b)."""
         moving = np.where(self.valid, self.v_log, 0.0).max(axis=1) > 0.5
-        following = (((self.leader != -1) | np.isfinite(self.stops()[0])) & self.valid).any(axis=1)
+        following = (((self.leader != -1) | np.isfinite(self.stops())) & self.valid).any(axis=1)
         return moving & following
 
 
@@ -118,7 +115,7 @@ def following_data(scenario: Scenario) -> FollowingData:
                 other = cand[best]
                 leader[i, k] = -2 if other == n else other
                 gap[i, k] = ahead[best] - (length[i] + others_len[other]) / 2
-    stop_gap, stop_yellow = _stop_lines(scenario, paths, s_log, valid, length)
+    stop_gap = _stop_lines(scenario, paths, s_log, valid, length)
     # speed limits of the matched lanes
     index = LaneIndex.build(scenario.lane_graph)
     limit = np.full((n, steps), np.inf)
@@ -132,11 +129,17 @@ def following_data(scenario: Scenario) -> FollowingData:
     start = np.where(valid.any(axis=1), np.argmax(valid, axis=1), steps)
     ego_v = scenario.ego.speed[0] if scenario.has_ego else np.zeros(steps)
     return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, ego_v, limit, start,
-                         scenario.dt, stop_gap, stop_yellow, next_limit, next_dist)
+                         scenario.dt, stop_gap, next_limit, next_dist)
 
 
 #: SUMO caps braking at the vType's emergencyDecel (cosim's vTypes: 9 m/s^2).
 EMERGENCY_DECEL = 9.0
+#: SUMO's --tls.yellow.min-decel (default 3 m/s^2): whether a driver can still stop at a yellow or red light is
+#: judged with max(this, its decel b), so a gentle-braking driver (small b) still stops where 3 m/s^2 suffice.
+YELLOW_MIN_DECEL = 3.0
+#: SUMO's jmStoplineGap (default 1 m): drivers halt this far before a red light's line, or as near to that as
+#: they can still brake.
+STOPLINE_GAP = 1.0
 
 
 PATH_SPACING_M = 0.5
@@ -176,34 +179,47 @@ def _midpoint(points: np.ndarray) -> np.ndarray:
     return np.array([np.interp(half, s, points[:, 0]), np.interp(half, s, points[:, 1])])
 
 
-def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> tuple[np.ndarray, np.ndarray]:
-    """Per agent and step, the distance to the stop line (the connector's start) of the nearest red or yellow
-    signal ahead on its path, and whether it is yellow. SUMO's drivers heed it besides their leader (the smaller
-    of the two accelerations), so the rollout does too; at yellow they stop only where they still can."""
+def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> np.ndarray:
+    """Per agent and step k, the distance to the stop line (the connector's start) of the nearest signal ahead on
+    its path that is red or yellow during the move from k to k+1 (the state recorded at k+1: SUMO switches its
+    signals before the vehicles move). SUMO's drivers heed it besides their leader (the smaller of the two
+    accelerations), so the rollout does too."""
     stop_gap = np.full(s_log.shape, np.inf)
-    stop_yellow = np.zeros(s_log.shape, dtype=bool)
     lights = scenario.traffic_lights
     if lights is None:
-        return stop_gap, stop_yellow
+        return stop_gap
     by_id = scenario.lane_graph.by_id
     starts = np.array([by_id[c].centerline[0] for c in lights.lane_ids])
     # a connector's middle tells the movements apart that share a stop line (straight on, turning)
     middles = np.array([_midpoint(by_id[c].centerline) for c in lights.lane_ids])
     stopping = (lights.states == TL_RED) | (lights.states == TL_YELLOW)  # (T, L)
+    stopping = np.vstack([stopping[1:], stopping[-1:]])  # row k: the state the move from k to k+1 sees
     for i, path in enumerate(paths):
         if path is None:
             continue
         line, lateral, _ = path.project(starts)  # stop lines along this path
         _, lateral_mid, _ = path.project(middles)
-        on_path = (np.abs(lateral) < 1.0) & (np.abs(lateral_mid) < 1.5)
+        at_line = np.abs(lateral) < 1.0
+        movement = at_line & (np.abs(lateral_mid) < 1.5)
+        known = movement.any()  # else the log ends before the agent crosses: its movement is unknown
         for k in np.flatnonzero(valid[i]):
             ahead = line - (s_log[i, k] + length[i] / 2)
-            cand = on_path & stopping[k] & (ahead > -0.5)
-            if cand.any():
-                nearest = np.flatnonzero(cand)[np.argmin(ahead[cand])]
-                stop_gap[i, k] = max(float(ahead[nearest]), 0.0)
-                stop_yellow[i, k] = lights.states[k, nearest] == TL_YELLOW
-    return stop_gap, stop_yellow
+            cand = (movement if known else at_line) & stopping[k] & (ahead > -0.5)
+            if not cand.any():
+                continue
+            nearest = float(ahead[cand].min())
+            if not known and (at_line & ~stopping[k] & (np.abs(ahead - nearest) < 0.5)).any():
+                continue  # some movement from that line has green: which one the agent takes is unknown
+            stop_gap[i, k] = max(nearest, 0.0)
+    return stop_gap
+
+
+@njit(cache=True)
+def _brake_gap(speed, decel, dt):
+    """SUMO's brakeGap (Euler steps, no headway): the distance covered while braking at ``decel`` to a halt."""
+    reduction = decel * dt
+    steps = np.floor(speed / reduction)
+    return dt * (steps * speed - reduction * steps * (steps + 1.0) / 2.0)
 
 
 @njit(cache=True)
@@ -221,7 +237,7 @@ def _safe_stop_speed(gap, decel, dt):
 
 @njit(cache=True)
 def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, start, simulated, leaders_log, dt,
-                    trace, window, stop_gap, stop_yellow, next_limit, next_dist):
+                    trace, window, stop_gap, next_limit, next_dist):
     """(G, N) summed squared position errors of every agent for every parameter row (v0, s0, T, a, b).
 
     simulated (N,) bool: agents driven by IDM; the others (and the ego) replay their log and act only as leaders.
@@ -273,13 +289,16 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                     acc = a_max * (free - (s_star / gap) ** 2)
                 new_v[i] = max(0.0, vi + max(acc, -EMERGENCY_DECEL) * dt)
                 stop = stop_gap[i, k - 1]
-                if stop < np.inf:  # a red or yellow signal ahead: SUMO's IDM stopSpeed, without s0
+                if stop < np.inf:  # a red or yellow signal ahead: SUMO's IDM stopSpeed
                     gap = stop - (s[i] - s_log[i, k - 1])
-                    if not (stop_yellow[i, k - 1] and vi * vi / (2.0 * b) > max(gap, 0.0)):  # yellow: if it can stop
+                    # SUMO's drivers stop for it only if they can at max(3 m/s^2, b), else drive on through
+                    brake_gap = _brake_gap(vi, max(min(YELLOW_MIN_DECEL, EMERGENCY_DECEL), b), dt)
+                    if gap >= brake_gap:
+                        gap = max(gap - STOPLINE_GAP, brake_gap)
                         if gap < 0.01:
                             v_stop = 0.0
                         else:
-                            s_star = s0 + vi * headway + vi * vi / root
+                            s_star = vi * headway + vi * vi / root  # stopSpeed leaves the minimum gap out
                             v_stop = max(0.0, vi + max(a_max * (free - (s_star / gap) ** 2), -EMERGENCY_DECEL) * dt)
                             if vi < 1e-6 and v_stop < 1e-6:  # SUMO creeps up to the line (Krauss' safe stop speed)
                                 v_stop = _safe_stop_speed(gap, b, dt)
@@ -323,4 +342,4 @@ def _run(params, data: FollowingData, simulated, leaders_from_log: bool, trace, 
     return _rollout_errors(np.ascontiguousarray(params, dtype=np.float64), data.s_log, data.v_log, data.valid,
                            data.leader, data.gap_log, data.ego_v, data.limit, data.start,
                            np.ascontiguousarray(simulated, dtype=np.bool_), leaders_from_log, data.dt, trace,
-                           int(window), *data.stops(), *data.limit_drops())
+                           int(window), data.stops(), *data.limit_drops())
