@@ -124,6 +124,8 @@ def _add_evaluate(sub) -> None:
 
 
 def _add_fit(sub) -> None:
+    from cosim.behavior import DEFAULT_WINDOW_S
+
     p = sub.add_parser("fit", help="fit IDM parameters to logs (the paper's Eq. 1)",
                        description="Fit IDM parameters (v0, s0, T, a, b) minimising the squared position error of "
                                    "IDM rollouts along the logged paths, per agent, per log or per city, and write "
@@ -134,8 +136,9 @@ def _add_fit(sub) -> None:
     p.add_argument("--report", type=Path, default=None, metavar="DIR",
                    help="also write city statistics: min-gap distributions (Fig. 1), the per-city table (Table I), "
                         "a t-SNE of per-log parameters (log/agent fits), as DIR/report.md + PNGs")
-    p.add_argument("--window-s", type=float, default=0.0,
-                   help="restart rollouts from the log every so many seconds (default 0: the whole log, Eq. 1)")
+    p.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
+                   help=f"restart rollouts from the logged states every so many seconds (default {DEFAULT_WINDOW_S:g}; "
+                        "0: one rollout over the whole log)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

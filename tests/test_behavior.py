@@ -186,26 +186,29 @@ def test_rollouts_at_the_true_parameters_reproduce_sumo_at_a_signal():
     mask = data.identifiable()
     truth = np.array([[log.metadata["truth"]["city"][k] for k in ("v0", "s0", "T", "a", "b")]])
     rmse = np.sqrt(rollout_errors(truth, data, mask, leaders_from_log=True)[0, mask] / data.valid[mask].sum(axis=1))
-    stop_gap, _ = data.stops()
+    stop_gap = data.stops()
     stopped = mask & np.isfinite(stop_gap).any(axis=1) & (np.where(data.valid, data.v_log, 9.0).min(axis=1) < 0.1)
     assert stopped.any() and np.median(rmse) < 0.08
     assert np.median(rmse[stopped[mask]]) < 0.15  # the vehicles that came to a halt at the signal
 
 
 def test_rollouts_brake_ahead_of_a_lower_limit_as_sumo_does():
-    # v8_33 of a shipped intersection log turns onto a connector limited to ~7 m/s: SUMO's drivers brake before it
-    # (its freeSpeed), so with the agent's true parameters the rollout follows the log closely
-    log = load(SHIPPED / "PIT" / "PIT-intersection-00")
-    data = following_data(log)
-    i = data.ids.index("v8_33")
-    slower, _ = data.limit_drops()
-    assert np.isfinite(slower[i]).any() and np.nanmin(np.where(np.isfinite(slower[i]), slower[i], np.nan)) < 8.0
-    truth = log.metadata["truth"]["agents"]["v8_33"]
-    only = np.zeros(len(data.ids), dtype=bool)
-    only[i] = True
-    error = rollout_errors(np.array([[truth[k] for k in ("v0", "s0", "T", "a", "b")]]), data, only,
-                           leaders_from_log=True)[0, i]
-    assert np.sqrt(error / data.valid[i].sum()) < 0.5
+    # turning vehicles of the shipped intersection logs meet connectors limited to ~7 m/s: SUMO's drivers brake
+    # before them (its freeSpeed), so with each agent's true parameters the rollouts follow the log closely
+    rmse = []
+    for folder in sorted(SHIPPED.glob("*/*-intersection-*")):
+        log = load(folder)
+        data = following_data(log)
+        slower, _ = data.limit_drops()
+        moving = np.where(data.valid, data.v_log, 0.0).max(axis=1) > 8.0
+        for i in np.flatnonzero(moving & (np.where(np.isfinite(slower), slower, 99.0).min(axis=1) < 8.0)):
+            truth = log.metadata["truth"]["agents"][data.ids[i]]
+            only = np.zeros(len(data.ids), dtype=bool)
+            only[i] = True
+            error = rollout_errors(np.array([[truth[k] for k in ("v0", "s0", "T", "a", "b")]]), data, only,
+                                   leaders_from_log=True)[0, i]
+            rmse.append(np.sqrt(error / data.valid[i].sum()))
+    assert len(rmse) >= 10 and np.median(rmse) < 0.5
 
 
 def test_signal_on_a_point_like_connector():
@@ -217,6 +220,6 @@ def test_signal_on_a_point_like_connector():
     s = scenario(LaneGraph((a, c, b)), track_from_speeds(20.0, 3.2, np.full(steps, 5.0)), ["v"],
                  [track_from_speeds(100.0, 0.0, np.full(steps, 8.0))],
                  traffic_lights=TrafficLights(("C",), np.full((steps, 1), TL_RED, dtype=np.int8)))
-    stop_gap, _ = following_data(s).stops()
+    stop_gap = following_data(s).stops()
     front = 100.0 + 4.5 / 2  # the agent's front bumper at step 0 (builders' 4.5 m boxes)
     assert stop_gap[0, 0] == pytest.approx(200.0 - front, abs=0.05)

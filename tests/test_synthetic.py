@@ -37,7 +37,7 @@ def test_set_covers_every_city_and_layout_within_budget(truth):
     assert set(by_city) == set(TABLE_I)
     for city, layouts in by_city.items():
         assert sum(s.city == city for s in scenarios) >= 10
-        assert layouts == {"straight3", "onramp", "intersection", "arterial"}
+        assert layouts == {"straight3", "onramp", "intersection", "arterial", "signal"}
     size = sum(p.stat().st_size for p in SHIPPED.rglob("*") if p.is_file())
     assert size < 20 * 2**20
     assert set(truth["logs"]) == {s.id for s in scenarios}
@@ -53,6 +53,8 @@ def test_ground_truth_is_consistent_and_agents_scatter_around_their_log(truth):
         for key in ("s0", "T", "a", "b"):  # log-normal scatter: every factor within 4 sigma of 1
             ratio = np.array([p[key] for p in meta["agents"].values()]) / meta["log"][key]
             assert np.all(np.abs(np.log(ratio)) < 4 * 0.10)
+        # the desired speed is the city's, for the log and every agent
+        assert {p["v0"] for p in [meta["log"], *meta["agents"].values()]} == {TABLE_I[s.city][0]}
 
 
 def test_seed_rebuilds_the_shipped_logs():

@@ -1,6 +1,6 @@
 """Realism audit: ADE/FDE of SUMO-simulated agents against their log for default, city, log and agent parameters.
 
-    python tools/audit_realism.py [SCENARIOS ...] [--workers 2] [--window-s 0]
+    python tools/audit_realism.py [SCENARIOS ...] [--workers 2] [--window-s 5]
 
 Fits IDM parameters at the city, log and agent level (``cosim fit``), then runs every scenario with the log-replay
 ego and SUMO's IDM agents under each parameter source (``--params default`` and ``file:PARAMS.json`` per level), and
@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
+    from cosim.behavior import DEFAULT_WINDOW_S
     from cosim.behavior.fit import fit
     from cosim.behavior.idm import following_data
     from cosim.experiment.runner import RunConfig, run_batches
@@ -28,7 +29,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("scenarios", nargs="*", type=Path, default=[ROOT / "scenarios" / "synthetic-cities"])
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--window-s", type=float, default=0.0, help="fit rollout window (default: whole log)")
+    parser.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
+                        help=f"fit rollout window in seconds (default {DEFAULT_WINDOW_S:g}; 0: the whole log)")
     args = parser.parse_args()
     folders = find_scenarios(args.scenarios)
     scenarios = [load(f) for f in folders]

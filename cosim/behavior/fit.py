@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cosim.behavior import DEFAULT_WINDOW_S
 from cosim.behavior.idm import PARAM_NAMES, FollowingData, following_data, rollout_errors
 from cosim.scenario.model import Scenario
 
@@ -109,12 +110,13 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID, window: int = 0) -> tuple
     return fits, int((~mask).sum())
 
 
-def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True, window_s: float = 0.0,
+def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True,
+        window_s: float = DEFAULT_WINDOW_S,
         datas: list[FollowingData] | None = None) -> dict:
     """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, error, n_agents}}, ...}.
 
     window_s > 0 restarts every rollout from the log every window_s seconds (errors then measure car following
-    over windows instead of the drift over a whole log); 0 is Eq. 1 as the paper states it. ``datas``: the
+    over windows instead of the drift over a whole log, see DEFAULT_WINDOW_S); 0: one rollout per log. ``datas``: the
     scenarios' following data where already computed.
     """
     from tqdm import tqdm

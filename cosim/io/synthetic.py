@@ -1,7 +1,9 @@
 """Synthetic city logs: SUMO IDM traffic with known per-vehicle parameters, recorded as canonical Scenarios.
 
 Each log: one built-in layout, traffic entering by a seeded Poisson process, every vehicle with its own IDM
-parameters = city profile (the paper's Table I) x a per-log style offset x per-agent noise (log-normal factors).
+parameters = city profile (the paper's Table I) x a per-log style offset x per-agent noise (log-normal factors on
+s0, T, a and b; the desired speed v0 is the city's, see SyntheticConfig). Signal programmes start at a random
+point of their cycle.
 After a warm-up, ``record_s`` seconds are recorded at the scenario step; one vehicle present throughout is the ego,
 and the agents are the vehicles that come within ``radius_m`` of it (valid while they are). Positions get Gaussian
 measurement noise. The true parameters (agent, log, city) stay in ``metadata["truth"]``.
@@ -46,11 +48,22 @@ LAYOUT_DEMAND: dict[str, list[tuple[tuple[str, ...], float]]] = {
         for b, rate in zip(turns, (0.06, 0.02, 0.02), strict=True)
     ],
     "arterial": [(("a1", "a2", "a3"), 0.40)],
+    "signal": [(("g1", "g2"), 0.30)],
 }
 
 
 @dataclass(frozen=True)
 class SyntheticConfig:
+    """How the logs are made. ``log_style_sigma`` and ``agent_noise_sigma`` are the log-normal spreads of the
+    per-log style and the per-agent noise, applied to the parameters in ``spread``.
+
+    v0 is left out of ``spread`` by default: a city's drivers share its desired speed, as cosim's own sessions give
+    every agent of one parameter set one speedFactor. A desired-speed spread makes any one-theta-per-log/city fit
+    (Eq. 1) trade a for speed persistence: with 8 %/10 % spread on v0 too, the city fits of the shipped layouts put
+    a at 0.4-1.0 in every city whatever its truth, since a small a keeps each simulated car near its own logged
+    speed instead of the shared v0 (see the README's fitting section).
+    """
+
     record_s: float = 20.0
     warmup_s: float = 80.0
     dt: float = 0.1
@@ -58,14 +71,15 @@ class SyntheticConfig:
     radius_m: float = 100.0
     log_style_sigma: float = 0.08
     agent_noise_sigma: float = 0.10
+    spread: tuple[str, ...] = ("s0", "T", "a", "b")
 
 
-def _perturb(base: IDMParams, sigma: float, rng: np.random.Generator) -> IDMParams:
-    """Multiply each parameter by a log-normal factor, clipped to the plausible ranges."""
-    values = {}
-    for name in ("v0", "s0", "T", "a", "b"):
+def _perturb(base: IDMParams, sigma: float, rng: np.random.Generator, names: tuple[str, ...]) -> IDMParams:
+    """Multiply each parameter in ``names`` by a log-normal factor, clipped to the plausible ranges."""
+    values = base.to_dict()
+    for name in names:
         lo, hi = LIMITS[name]
-        values[name] = float(np.clip(getattr(base, name) * math.exp(rng.normal(0.0, sigma)), lo, hi))
+        values[name] = float(np.clip(values[name] * math.exp(rng.normal(0.0, sigma)), lo, hi))
     return IDMParams(**values)
 
 
@@ -85,14 +99,14 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
     net_path = build_layout(layout, lefthand)
     graph = lane_graph_from_net(net_path)
     connectors = {lane.id for lane in graph.lanes if lane.is_connector}  # keyed by their first internal lane
-    log_params = _perturb(CITY_PROFILES[city], config.log_style_sigma, rng)
+    log_params = _perturb(CITY_PROFILES[city], config.log_style_sigma, rng, config.spread)
 
     total_s = config.warmup_s + config.record_s
     vehicles: list[tuple[str, tuple[str, ...], float, IDMParams, float, float]] = []
     for k, (edges, rate) in enumerate(LAYOUT_DEMAND[layout]):
         t = rng.exponential(1.0 / rate)
         while t < total_s:
-            params = _perturb(log_params, config.agent_noise_sigma, rng)
+            params = _perturb(log_params, config.agent_noise_sigma, rng, config.spread)
             length = float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
             vehicles.append((f"v{k}_{len(vehicles)}", edges, round(t, 1), params, length, 1.85))
             t += rng.exponential(1.0 / rate) + 0.5
@@ -112,6 +126,7 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
             libsumo.route.add(f"r_{veh_id}", list(edges))
             libsumo.vehicle.add(veh_id, f"r_{veh_id}", f"idm_{veh_id}", depart=f"{depart:.1f}", departLane="best",
                                 departSpeed="desired")
+        _shift_signals(rng)
         warm_steps = round(config.warmup_s / config.dt)
         rec_steps = round(config.record_s / config.dt)
         for _ in range(warm_steps):
@@ -185,6 +200,22 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
     return Scenario(scenario_id, "synthetic", city, f"synthetic_{layout}", config.dt, graph, ego, agents,
                     route=route, goal=np.array([ex[-1], ey[-1], eyaw[-1]]), traffic_lights=lights,
                     lefthand=lefthand, metadata=metadata)
+
+
+def _shift_signals(rng: np.random.Generator) -> None:
+    """Start every signal programme at a random point of its cycle, so that the logs of a layout (same warm-up) do
+    not all record the same phases."""
+    import libsumo
+
+    for tls in libsumo.trafficlight.getIDList():
+        durations = [phase.duration for phase in libsumo.trafficlight.getAllProgramLogics(tls)[0].phases]
+        at = float(rng.uniform(0.0, sum(durations)))
+        index = 0
+        while at >= durations[index]:
+            at -= durations[index]
+            index += 1
+        libsumo.trafficlight.setPhase(tls, index)
+        libsumo.trafficlight.setPhaseDuration(tls, durations[index] - at)
 
 
 def _types_xml(vehicles) -> str:

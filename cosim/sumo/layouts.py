@@ -15,10 +15,12 @@ from cosim.errors import CosimError
 from cosim.fileio import atomic_folder
 from cosim.sumo.network import cache_root, run_netconvert
 
-LAYOUTS = ("straight3", "onramp", "intersection", "arterial")
+LAYOUTS = ("straight3", "onramp", "intersection", "arterial", "signal")
 LAYOUT_FLAGS = ("--offset.disable-normalization", "true", "--precision", "3", "--no-turnarounds", "true",
-                "--tls.cycle.time", "40", "--junctions.corner-detail", "20", "--junctions.limit-turn-speed", "2.5",
-                "--no-warnings", "true")
+                # one protected green per approach: every stop is then explained by a signal or a leader (yielding
+                # to oncoming traffic is outside car following, so fits could not explain it)
+                "--tls.cycle.time", "60", "--tls.layout", "incoming",
+                "--junctions.corner-detail", "20", "--junctions.limit-turn-speed", "2.5", "--no-warnings", "true")
 
 
 def networks_dir() -> Path:
@@ -43,12 +45,12 @@ def _mirrored_xml(path: Path) -> bytes:
 
 
 def build_layout(name: str, lefthand: bool = False, source_dir: Path | None = None) -> Path:
-    """Path of the built .net.xml of layout ``name`` (``networks/<name>.{nod,edg,con}.xml``)."""
+    """Path of the built .net.xml of layout ``name`` (``networks/<name>.{nod,edg,con,tll}.xml``)."""
     src = source_dir or networks_dir()
-    parts = {kind: src / f"{name}.{kind}.xml" for kind in ("nod", "edg", "con")}
+    parts = {kind: src / f"{name}.{kind}.xml" for kind in ("nod", "edg", "con", "tll")}
     if not parts["nod"].is_file() or not parts["edg"].is_file():
         raise CosimError(f"unknown layout {name!r} (expected one of {', '.join(LAYOUTS)})", src)
-    texts = {k: (_mirrored_xml(p) if lefthand and k != "con" else p.read_bytes())
+    texts = {k: (_mirrored_xml(p) if lefthand and k in ("nod", "edg") else p.read_bytes())
              for k, p in parts.items() if p.is_file()}
     flags = [*LAYOUT_FLAGS, "--lefthand", "true" if lefthand else "false"]
     digest = hashlib.sha256(b"\0".join([*texts.values(), " ".join(flags).encode()])).hexdigest()[:20]
@@ -58,7 +60,7 @@ def build_layout(name: str, lefthand: bool = False, source_dir: Path | None = No
         return net
     with atomic_folder(folder, keep_existing=True) as tmp:
         args = []
-        for kind, flag in (("nod", "-n"), ("edg", "-e"), ("con", "-x")):
+        for kind, flag in (("nod", "-n"), ("edg", "-e"), ("con", "-x"), ("tll", "--tllogic-files")):
             if kind in texts:
                 (tmp / f"{name}.{kind}.xml").write_bytes(texts[kind])
                 args += [flag, str(tmp / f"{name}.{kind}.xml")]
