@@ -292,20 +292,28 @@ def _cmd_demo(args) -> int:
 
 def _demo_fit(folders) -> None:
     """City-level IDM fit of the demo's logs (Eq. 1) beside the true city parameters, where the logs have them."""
-    from cosim.behavior.fit import fit
+    from cosim.behavior.fit import RECOVERY_TOLERANCE, fit, recovered
     from cosim.behavior.idm import PARAM_NAMES
     from cosim.scenario import load
 
     scenarios = [load(f) for f in folders]
     doc = fit(scenarios, "city")
     truth = {s.city: s.metadata.get("truth", {}).get("city") for s in scenarios}
-    print(f"\nCity-level IDM fit (Eq. 1, {len(scenarios)} logs): fitted / true\n")
+    print(f"\nCity-level IDM fit (Eq. 1, {len(scenarios)} logs): fitted / true (* outside the tolerance)\n")
     print("| city | " + " | ".join(PARAM_NAMES) + " | RMSE m | agents |")
     print("|---" * (len(PARAM_NAMES) + 3) + "|")
+    within = []
     for city, p in sorted(doc["params"].items()):
         t = truth.get(city) or {}
-        cells = [f"{p[k]:.2f} / {t[k]:.2f}" if k in t else f"{p[k]:.2f}" for k in PARAM_NAMES]
+        ok = recovered(p, t) if t else {}
+        within += [all(ok.values())] if t else []
+        cells = [f"{p[k]:.2f} / {t[k]:.2f}{'' if ok[k] else ' *'}" if t else f"{p[k]:.2f}" for k in PARAM_NAMES]
         print(f"| {city} | " + " | ".join(cells) + f" | {p['error']:.2f} | {p['n_agents']} |")
+    if within:
+        units = {"s0": " m", "T": " s"}
+        bounds = ", ".join(f"{k} +-{v * 100:g} %" if kind == "relative" else f"{k} +-{v:g}{units[k]}"
+                           for k, (kind, v) in RECOVERY_TOLERANCE.items())
+        print(f"\n{sum(within)} of {len(within)} cities recovered within {bounds}")
 
 
 def _demo_sweep(root: Path, report_dir: Path, workers: int) -> None:

@@ -223,3 +223,13 @@ def test_signal_on_a_point_like_connector():
     stop_gap = following_data(s).stops()
     front = 100.0 + 4.5 / 2  # the agent's front bumper at step 0 (builders' 4.5 m boxes)
     assert stop_gap[0, 0] == pytest.approx(200.0 - front, abs=0.05)
+
+
+def test_recovery_tolerance_is_the_issue_s():
+    from cosim.behavior.fit import recovered
+
+    truth = {"v0": 10.0, "s0": 2.0, "T": 0.5, "a": 1.5, "b": 0.5}
+    inside = {"v0": 10.99, "s0": 1.51, "T": 0.74, "a": 1.06, "b": 0.64}  # 9.9 %, 0.49 m, 0.24 s, 29 %, 28 %
+    outside = {"v0": 11.1, "s0": 2.6, "T": 0.2, "a": 2.0, "b": 0.7}  # 11 %, 0.6 m, 0.3 s, 33 %, 40 %
+    assert all(recovered(inside, truth).values())
+    assert not any(recovered(outside, truth).values())

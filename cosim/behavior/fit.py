@@ -1,7 +1,8 @@
 """IDM parameters fitted to logs, the paper's Eq. 1: theta* = argmin sum of squared position errors.
 
-Three levels: ``agent`` (each agent its own theta, its leader replaying the log), ``log`` (one theta for all agents
-of a scenario, simulated together) and ``city`` (one theta for all logs of a city). The search is a full grid
+Three levels: ``agent`` (each agent its own theta, its leader replaying the log; its log's theta unless its own
+is clearly better, see fit_agents), ``log`` (one theta for all agents of a scenario, simulated together) and
+``city`` (one theta for all logs of a city). The search is a full grid
 (DEFAULT_GRID: 7,350 combinations around nuPlan's defaults) followed by REFINE_ROUNDS rounds of a 3^5 grid of half
 the spacing around the best point. Agents that never move or never follow anyone are left out and counted.
 """
@@ -25,7 +26,25 @@ DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "b": (0.5, 1.25, 2.0, 2.75, 3.5),
 }
 REFINE_ROUNDS = 2
+#: Agent-level fits: the log-normal prior around the log's theta (see fit_agents).
+PRIOR_SIGMA = 0.10
+PRIOR_WEIGHT = 0.10
 LEVELS = ("agent", "log", "city")
+
+
+#: How close a fit must come to known true parameters to count as recovering them: absolute for s0 (m) and T (s),
+#: relative for v0, a and b.
+RECOVERY_TOLERANCE = {"v0": ("relative", 0.10), "s0": ("absolute", 0.5), "T": ("absolute", 0.25),
+                      "a": ("relative", 0.30), "b": ("relative", 0.30)}
+
+
+def recovered(fitted: dict, truth: dict) -> dict[str, bool]:
+    """Per parameter, whether ``fitted`` lies within RECOVERY_TOLERANCE of ``truth``."""
+    out = {}
+    for name, (kind, tol) in RECOVERY_TOLERANCE.items():
+        bound = tol * abs(truth[name]) if kind == "relative" else tol
+        out[name] = abs(fitted[name] - truth[name]) <= bound + 1e-9
+    return out
 
 
 def grid_points(grid: dict[str, tuple[float, ...]]) -> np.ndarray:
@@ -87,26 +106,49 @@ def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID, window: int = 0) -> 
     return Fit(center, float(np.sqrt(value / max(steps, 1))), n), left_out
 
 
-def fit_agents(data: FollowingData, grid=DEFAULT_GRID, window: int = 0) -> tuple[dict[str, Fit], int]:
-    """Each identifiable agent its own theta, its leader replaying the log."""
+def fit_agents(data: FollowingData, grid=DEFAULT_GRID, prior: np.ndarray | None = None
+               ) -> tuple[dict[str, Fit], int]:
+    """Each identifiable agent its own theta, its leader replaying the log, one rollout over its whole track.
+
+    prior (5,): the log's theta, to which each agent's fit is drawn (a log-normal prior, MAP): the agent minimises
+    its squared error plus PRIOR_WEIGHT x (its squared error at the prior) x sum(((ln theta - ln prior) / PRIOR_SIGMA)
+    ** 2). One car's few seconds rarely pin all five parameters; the prior settles the directions its data leave
+    free, where an unconstrained fit takes any value that suits the recorded leader's motion and then drives worse
+    once SUMO simulates its leader too. Whole-track rollouts: the leader replays the log, so no other agent's
+    discrete event can shift this one, and a window would leave its long-run speed unseen.
+    """
     mask = data.identifiable()
     coarse = grid_points(grid)
-    all_errors = rollout_errors(coarse, data, mask, leaders_from_log=True, window=window)  # independent columns
+    all_errors = rollout_errors(coarse, data, mask, leaders_from_log=True)  # independent columns
+    if prior is not None:
+        prior = np.asarray(prior, dtype=np.float64)
+        prior_errors = rollout_errors(prior[None], data, mask, leaders_from_log=True)[0]
+
+    def penalty(points: np.ndarray, i: int) -> np.ndarray:
+        if prior is None:
+            return np.zeros(len(points))
+        z = (np.log(points) - np.log(prior)[None]) / PRIOR_SIGMA
+        return PRIOR_WEIGHT * prior_errors[i] * (z * z).sum(axis=1)
+
     fits = {}
     for i in np.flatnonzero(mask):
         only = np.zeros_like(mask)
         only[i] = True
-        best = int(np.argmin(all_errors[:, i]))
-        center, value = coarse[best], float(all_errors[best, i])
+        costs = all_errors[:, i] + penalty(coarse, i)
+        best = int(np.argmin(costs))
+        center, value, sse = coarse[best], float(costs[best]), float(all_errors[best, i])
+        if prior is not None and prior_errors[i] <= value:
+            center, value, sse = prior, float(prior_errors[i]), float(prior_errors[i])
         step = _spacing(grid) / 2
         for _ in range(REFINE_ROUNDS):
             points = _refined(center, step)
-            values = rollout_errors(points, data, only, leaders_from_log=True, window=window)[:, i]
-            j = int(np.argmin(values))
-            if values[j] < value:
-                center, value = points[j], float(values[j])
+            errors = rollout_errors(points, data, only, leaders_from_log=True)[:, i]
+            costs = errors + penalty(points, i)
+            j = int(np.argmin(costs))
+            if costs[j] < value:
+                center, value, sse = points[j], float(costs[j]), float(errors[j])
             step = step / 2
-        fits[data.ids[i]] = Fit(center, float(np.sqrt(value / max(int(data.valid[i].sum()), 1))), 1)
+        fits[data.ids[i]] = Fit(center, float(np.sqrt(sse / max(int(data.valid[i].sum()), 1))), 1)
     return fits, int((~mask).sum())
 
 
@@ -130,7 +172,7 @@ def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool
     if level == "agent":
         for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit agents", disable=not progress,
                          leave=False):
-            fits, out = fit_agents(d, grid, window)
+            fits, out = fit_agents(d, grid, prior=fit_logs([d], grid, window)[0].params)
             left_out += out
             params.update({f"{s.id}/{agent}": f.to_dict() for agent, f in fits.items()})
     elif level == "log":
