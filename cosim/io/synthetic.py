@@ -59,9 +59,9 @@ class SyntheticConfig:
 
     v0 is left out of ``spread`` by default: a city's drivers share its desired speed, as cosim's own sessions give
     every agent of one parameter set one speedFactor. A desired-speed spread makes any one-theta-per-log/city fit
-    (Eq. 1) trade a for speed persistence: with 8 %/10 % spread on v0 too, the city fits of the shipped layouts put
-    a at 0.4-1.0 in every city whatever its truth, since a small a keeps each simulated car near its own logged
-    speed instead of the shared v0 (see the README's fitting section).
+    (Eq. 1) trade a for speed persistence, since a small a keeps each simulated car near its own logged speed
+    instead of the shared v0: with the 8 %/10 % spread on v0 too, three seeds of the shipped layouts gave city fits
+    with a at 0.25-0.75 of its truth in 14 of 15 cities (1 of 15 recovered, against 15 of 15 without).
     """
 
     record_s: float = 20.0
