@@ -1,4 +1,4 @@
-"""Fitting benchmarks: a per-log fit of 50 agents x 200 steps, and the city-level fit of the shipped set.
+"""Fitting benchmarks: a per-log fit of 50 (fitted) agents x 200 steps, and the city-level fit of the shipped set.
 
     python tools/bench_behavior.py
 
@@ -30,7 +30,8 @@ SHIPPED = Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-cities"
 
 def main() -> int:
     print(f"machine: {os.cpu_count()} cores (benchmark pinned to one), python {sys.version.split()[0]}\n")
-    scenario = platoon_scenario(50, 200, speed=10.0, spacing=30.0, stagger=10.0, ego_x0=20.0, ego_size=(4.5, 1.8),
+    # 53 vehicles on three lanes: the three front ones follow nobody, so 50 are fitted
+    scenario = platoon_scenario(53, 200, speed=10.0, spacing=30.0, stagger=10.0, ego_x0=20.0, ego_size=(4.5, 1.8),
                                 road_speed=20.0, scenario_id="bench-fit")
     data = following_data(scenario)
     mask = data.identifiable()
