@@ -145,15 +145,14 @@ def _add_fit(sub) -> None:
 def _cmd_fit(args) -> int:
     import json
 
-    from cosim.behavior.fit import fit
-    from cosim.behavior.idm import following_data
+    from cosim.behavior.fit import fit, following_datas
     from cosim.fileio import atomic_write_text
     from cosim.scenario import find_scenarios, load
 
     if args.window_s < 0:
         raise CosimError(f"--window-s must not be negative, got {args.window_s}")
     scenarios = [load(f) for f in find_scenarios(args.scenarios)]
-    datas = [following_data(s) for s in scenarios]
+    datas = following_datas(scenarios, progress=not args.quiet)
     doc = fit(scenarios, args.level, progress=not args.quiet, window_s=args.window_s, datas=datas)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(doc, indent=1))

@@ -141,10 +141,10 @@ def test_min_gaps_count_vehicle_leaders_only():
     steps = 4
     data = FollowingData(
         ids=("a", "b", "c"), s_log=np.zeros((3, steps)), v_log=np.ones((3, steps)), valid=np.ones((3, steps), bool),
-        leader=np.array([[1, 1, 1, 1], [-1, -1, -1, -1], [-3, -3, -2, -2]]),
+        leader=np.array([[1, 1, 1, 1], [-1, -1, -1, -1], [-1, -1, -2, -2]]),
         gap_log=np.array([[5.0, 4.0, 3.0, 6.0], [0.0, 0.0, 0.0, 0.0], [0.5, 0.4, 7.0, 8.0]]),
         ego_v=np.ones(steps), limit=np.full((3, steps), 10.0), start=np.zeros(3, dtype=np.int64), dt=0.1)
-    # a follows b (min 3 m); b follows nobody; c's stop-line gaps do not count, its gaps behind the ego do (7 m)
+    # a follows b (min 3 m); b follows nobody; c follows nobody (gaps unset there), then the ego (7 m)
     assert sorted(min_gaps(data).tolist()) == [3.0, 7.0]
 
 

@@ -21,8 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     from cosim.behavior import DEFAULT_WINDOW_S
-    from cosim.behavior.fit import fit
-    from cosim.behavior.idm import following_data
+    from cosim.behavior.fit import fit, following_datas
     from cosim.experiment.runner import RunConfig, run_batches
     from cosim.scenario import find_scenarios, load
 
@@ -34,7 +33,7 @@ def main() -> None:
     args = parser.parse_args()
     folders = find_scenarios(args.scenarios)
     scenarios = [load(f) for f in folders]
-    datas = [following_data(s) for s in scenarios]
+    datas = following_datas(scenarios)
     has_truth = all("truth" in s.metadata for s in scenarios)
     with tempfile.TemporaryDirectory(prefix="cosim-audit-") as tmp:
         tmp = Path(tmp)

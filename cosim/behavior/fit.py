@@ -1,7 +1,7 @@
 """IDM parameters fitted to logs, the paper's Eq. 1: theta* = argmin sum of squared position errors.
 
-Three levels: ``agent`` (each agent its own theta, its leader replaying the log; its log's theta unless its own
-is clearly better, see fit_agents), ``log`` (one theta for all agents of a scenario, simulated together) and
+Three levels: ``agent`` (each agent its own theta, its leader replaying the log, drawn to its log's theta by a
+prior, see fit_agents), ``log`` (one theta for all agents of a scenario, simulated together) and
 ``city`` (one theta for all logs of a city). The search is a full grid
 (DEFAULT_GRID: 7,350 combinations around nuPlan's defaults) followed by REFINE_ROUNDS rounds of a 3^5 grid of half
 the spacing around the best point. Agents that never move or never follow anyone are left out and counted.
@@ -152,6 +152,13 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID, prior: np.ndarray | None 
     return fits, int((~mask).sum())
 
 
+def following_datas(scenarios: list[Scenario], progress: bool = True) -> list[FollowingData]:
+    """Every scenario's following data (the fits' input, also what ``--report`` reads), with a progress bar."""
+    from tqdm import tqdm
+
+    return [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress, leave=False)]
+
+
 def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True,
         window_s: float = DEFAULT_WINDOW_S,
         datas: list[FollowingData] | None = None) -> dict:
@@ -164,8 +171,7 @@ def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool
     from tqdm import tqdm
 
     if datas is None:
-        datas = [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress,
-                                                 leave=False)]
+        datas = following_datas(scenarios, progress)
     window = round(window_s / scenarios[0].dt) if scenarios and window_s > 0 else 0
     params: dict[str, dict] = {}
     left_out = 0

@@ -34,7 +34,7 @@ class FollowingData:
     stop_gap (N, T): distance from the front bumper at step k to the stop line of the nearest signal ahead that is
     red or yellow during the move from k to k+1 (inf: none); next_limit, next_dist (N, T): the next lower speed
     limit on the agent's path and the distance to where it starts (inf: none), which SUMO's drivers brake for ahead;
-    lead_v_ego (T,) the ego's speed; limit (N, T): the speed limit of the lane the agent is on.
+    ego_v (T,) the ego's speed; limit (N, T): the speed limit of the lane the agent is on.
     start (N,) first valid step of each agent (it is placed there at its logged state).
     """
 
@@ -215,6 +215,13 @@ def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> np.ndarray:
 
 
 @njit(cache=True)
+def _idm_speed(speed, a_max, free, s_star, gap, dt):
+    """Speed after one Euler step of IDM: a (free - (s*/gap)^2), braking capped at emergencyDecel, never negative
+    (s_star 0 on a free road)."""
+    return max(0.0, speed + max(a_max * (free - (s_star / gap) ** 2), -EMERGENCY_DECEL) * dt)
+
+
+@njit(cache=True)
 def _brake_gap(speed, decel, dt):
     """SUMO's brakeGap (Euler steps, no headway): the distance covered while braking at ``decel`` to a halt."""
     reduction = decel * dt
@@ -252,6 +259,7 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
     for g in range(g_count):
         v0, s0, headway, a_max, b = params[g, 0], params[g, 1], params[g, 2], params[g, 3], params[g, 4]
         root = 2.0 * np.sqrt(a_max * b)
+        stop_decel = max(min(YELLOW_MIN_DECEL, EMERGENCY_DECEL), b)  # SUMO judges stopping at a light with it
         s = s_log[:, 0].copy()
         v = v_log[:, 0].copy()
         new_s = s.copy()
@@ -275,7 +283,7 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                 desired = min(v0, limit[i, k - 1])
                 free = 1.0 - (vi / desired) ** 4
                 if j == -1:
-                    acc = a_max * free
+                    new_v[i] = _idm_speed(vi, a_max, free, 0.0, 1.0, dt)
                 else:
                     if j == -2:
                         lead_v, lead_drift = ego_v[k - 1], 0.0
@@ -286,20 +294,19 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                     gap = gap_log[i, k - 1] + lead_drift - (s[i] - s_log[i, k - 1])
                     gap = max(gap, 1e-3)
                     s_star = s0 + max(0.0, vi * headway + vi * (vi - lead_v) / root)
-                    acc = a_max * (free - (s_star / gap) ** 2)
-                new_v[i] = max(0.0, vi + max(acc, -EMERGENCY_DECEL) * dt)
+                    new_v[i] = _idm_speed(vi, a_max, free, s_star, gap, dt)
                 stop = stop_gap[i, k - 1]
                 if stop < np.inf:  # a red or yellow signal ahead: SUMO's IDM stopSpeed
                     gap = stop - (s[i] - s_log[i, k - 1])
                     # SUMO's drivers stop for it only if they can at max(3 m/s^2, b), else drive on through
-                    brake_gap = _brake_gap(vi, max(min(YELLOW_MIN_DECEL, EMERGENCY_DECEL), b), dt)
+                    brake_gap = _brake_gap(vi, stop_decel, dt)
                     if gap >= brake_gap:
                         gap = max(gap - STOPLINE_GAP, brake_gap)
                         if gap < 0.01:
                             v_stop = 0.0
                         else:
                             s_star = vi * headway + vi * vi / root  # stopSpeed leaves the minimum gap out
-                            v_stop = max(0.0, vi + max(a_max * (free - (s_star / gap) ** 2), -EMERGENCY_DECEL) * dt)
+                            v_stop = _idm_speed(vi, a_max, free, s_star, gap, dt)
                             if vi < 1e-6 and v_stop < 1e-6:  # SUMO creeps up to the line (Krauss' safe stop speed)
                                 v_stop = _safe_stop_speed(gap, b, dt)
                         new_v[i] = min(new_v[i], v_stop)
@@ -308,8 +315,7 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                     seen = next_dist[i, k - 1] - (s[i] - s_log[i, k - 1])
                     secure = slower * headway + slower * slower / root
                     gap = max(seen, secure)
-                    s_star = vi * headway + vi * vi / root
-                    v_free = max(0.0, vi + max(a_max * (free - (s_star / gap) ** 2), -EMERGENCY_DECEL) * dt)
+                    v_free = _idm_speed(vi, a_max, free, vi * headway + vi * vi / root, gap, dt)
                     if seen < secure:
                         v_free = min(v_free, slower)
                     new_v[i] = min(new_v[i], v_free)

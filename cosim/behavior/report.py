@@ -26,7 +26,7 @@ SIGNIFICANCE = 0.05
 
 def min_gaps(data: FollowingData) -> np.ndarray:
     """Per agent that follows a vehicle (another agent or the ego) at some step, its minimum logged net gap."""
-    following = data.valid & ((data.leader >= 0) | (data.leader == -2))
+    following = data.valid & (data.leader != -1)
     gaps = np.where(following, data.gap_log, np.inf).min(axis=1)
     return gaps[np.isfinite(gaps)]
 
