@@ -21,7 +21,7 @@ def _shipped_scenarios() -> Path:
 
 
 def _add_convert(sub) -> None:
-    from cosim.io.sources import FORMATS
+    from cosim.io import FORMATS
 
     p = sub.add_parser("convert", help="turn recorded logs into canonical scenarios",
                        description="Convert recorded logs (files, or folders searched recursively) into scenario "
@@ -157,7 +157,7 @@ def _cmd_fit(args) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(doc, indent=1))
     if args.report is not None:
-        from cosim.behavior.report import write_fit_report
+        from cosim.viz.fit_report import write_fit_report
 
         print(f"report -> {write_fit_report(doc, scenarios, datas, args.report)}")
     print(f"{len(doc['params'])} {args.level} fits of {len(scenarios)} scenarios -> {args.out} "
@@ -215,12 +215,14 @@ def _add_demo(sub) -> None:
 
 
 def _cmd_run(args) -> int:
-    from cosim.experiment.runner import RunConfig, prepare_network, run_many
+    from cosim.core.run import RunConfig
+    from cosim.env import prepare_network
+    from cosim.experiment.runner import check_config, run_many
     from cosim.scenario import find_scenarios, load
 
     config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed,
                        corrected_metrics=args.corrected_metrics)
-    config.check()
+    check_config(config)
     if args.workers < 1:
         raise CosimError(f"--workers must be at least 1, got {args.workers}")
     folders = find_scenarios(args.scenarios)
@@ -240,20 +242,12 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_evaluate(args) -> int:
-    import json
-
+    from cosim.core.run import RunResult
     from cosim.metrics import evaluate, format_table
 
     if not args.run_dir.is_dir():
         raise CosimError("no such run folder", args.run_dir)
-    results = []
-    for path in sorted(args.run_dir.glob("*/result.json")):
-        try:
-            results.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as err:
-            raise CosimError(f"corrupt result file: {err}", path) from None
-        if "metrics" not in results[-1]:
-            raise CosimError("result has no metrics (written by an older cosim?)", path)
+    results = [RunResult.load(path) for path in sorted(args.run_dir.glob("*/result.json"))]
     if not results:
         raise CosimError("no results found (no */result.json)", args.run_dir)
     print(format_table(evaluate(results, args.by), args.format, args.by))
@@ -261,8 +255,9 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from cosim.experiment.report import demo_table, planner_table
-    from cosim.experiment.runner import RunConfig, run_batches
+    from cosim.core.run import RunConfig
+    from cosim.experiment.runner import run_batches
+    from cosim.experiment.tables import demo_table, planner_table
     from cosim.scenario import find_scenarios
 
     folders = find_scenarios([args.scenarios or _shipped_scenarios()])
@@ -292,7 +287,7 @@ def _cmd_demo(args) -> int:
 def _demo_fit(folders) -> None:
     """City-level IDM fit of the demo's logs (Eq. 1) beside the true city parameters, where the logs have them."""
     from cosim.behavior.fit import RECOVERY_TOLERANCE, fit, recovered
-    from cosim.behavior.idm import PARAM_NAMES
+    from cosim.core.params import PARAM_NAMES
     from cosim.scenario import load
 
     scenarios = [load(f) for f in folders]
@@ -319,7 +314,7 @@ def _demo_sweep(root: Path, report_dir: Path, workers: int) -> None:
     """The demo's closing sweep: cosim sweep --example (s0 and T of the true IDM parameters scaled), reported."""
     from cosim.sweep.config import example_text, load_config
     from cosim.sweep.execute import run_sweep
-    from cosim.viz.report import write_report
+    from cosim.viz.sweep_report import write_report
 
     config_path = root / "sweep.toml"
     config_path.write_text(example_text())
@@ -345,13 +340,14 @@ def main(argv: list[str] | None = None) -> int:
     _add_fit(sub)
     _add_cluster(sub)
     _add_demo(sub)
-    from cosim.sweep.commands import add_parsers
+    from cosim.sweep import commands as sweep_commands
+    from cosim.viz import commands as viz_commands
 
-    sweep_commands = add_parsers(sub)
+    extra = {**sweep_commands.add_parsers(sub), **viz_commands.add_parsers(sub)}
     args = parser.parse_args(argv)
     try:
         commands = {"convert": _cmd_convert, "run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit,
-                    "cluster": _cmd_cluster, "demo": _cmd_demo, **sweep_commands}
+                    "cluster": _cmd_cluster, "demo": _cmd_demo, **extra}
         return commands[args.command](args)
     except CosimError as err:
         print(f"cosim: error: {err}", file=sys.stderr)

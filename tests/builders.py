@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.scenario import Lane, LaneGraph, Scenario, Tracks
+from cosim.core import Lane, LaneGraph, Scenario, Tracks
 
 DT = 0.1
 #: The real recorded data beside the checkout (or where $COSIM_SHARED_DATA points).

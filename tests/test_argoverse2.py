@@ -69,8 +69,8 @@ def test_sensor_log_boxes_are_moved_to_the_city_frame():
 def test_real_logs_replay_in_sumo_without_teleports(convert, folder):
     s = convert(folder)
     result, _ = simulate(s, RunConfig("log-replay", "log", "default"))
-    assert result["validity"]["teleports"] == 0 and result["validity"]["max_placement_error_m"] <= 0.5
-    assert result["realism"]["n_agents"] > 5
+    assert result.validity["teleports"] == 0 and result.validity["max_placement_error_m"] <= 0.5
+    assert result.realism["n_agents"] > 5
 
 
 def test_bad_files_give_one_line_errors(tmp_path):

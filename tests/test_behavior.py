@@ -10,12 +10,12 @@ from builders import DT, scenario, straight_road, track_from_speeds
 from conftest import SHIPPED
 from test_idm import LENGTH, Road, _run
 
-from cosim.agents.params import IDMParams, parse_source
-from cosim.behavior.fit import fit
+from cosim.agents.sources import parse_source
+from cosim.behavior.fit import fit, min_gaps
 from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
-from cosim.behavior.report import min_gaps
+from cosim.core import TL_RED, IDMParams, Lane, LaneGraph, TrafficLights
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
-from cosim.scenario import TL_RED, Lane, LaneGraph, TrafficLights, find_scenarios, load
+from cosim.scenario import find_scenarios, load
 
 
 def test_vectorised_idm_matches_sumo_step_by_step(tmp_path):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from builders import scenario, straight_road, track_from_speeds
 
-from cosim.scenario import Lane, LaneGraph, save
+from cosim.core import Lane, LaneGraph
+from cosim.scenario import save
 
 
 def _cosim(*args):
@@ -79,7 +80,7 @@ CASES = {
                               "unknown parameter source"),
     "truth without truth": (lambda tmp: _good(tmp).parent, ["--agents", "idm", "--params", "truth"],
                             "needs ground-truth"),
-    "unknown planner": (lambda tmp: _good(tmp).parent, ["--planner", "adaptive-city"], "not supported yet"),
+    "unknown planner": (lambda tmp: _good(tmp).parent, ["--planner", "adaptive-city"], "unknown planner"),
     "ego off the map": (lambda tmp: _ego_off_the_map(tmp).parent, [], "the ego's path does not match"),
 }
 

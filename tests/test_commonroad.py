@@ -31,8 +31,8 @@ def test_real_files_convert_and_replay_exactly(name):
     widths = np.array([lane.width for lane in s.lane_graph.lanes])
     assert ((widths > 2.0) & (widths < 8.0)).all()  # Lankershim has a 6.7-m turning lanelet
     result, history = simulate(s, RunConfig(agents="log"))
-    assert result["validity"]["teleports"] == 0
-    assert result["validity"]["max_placement_error_m"] < 0.5
+    assert result.validity["teleports"] == 0
+    assert result.validity["max_placement_error_m"] < 0.5
     assert np.abs(history.ego[:, 0] - s.ego.x[0]).max() < 1e-3
 
 

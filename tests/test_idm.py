@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from builders import straight_road
 
-from cosim.agents.params import IDMParams
+from cosim.core import IDMParams
 from cosim.sumo.network import convert
 from cosim.sumo.routes import RoutePlan, VehiclePlan, vtype_id, write_types_file
 from cosim.sumo.session import SumoSession

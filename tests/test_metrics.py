@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from builders import DT, curved_road, straight_road
 
-from cosim.experiment.history import SimulationHistory
+from cosim.core import RunConfig, RunResult, Scenario, Tracks
+from cosim.core.history import SimulationHistory
 from cosim.metrics import MetricOptions, compute_metrics, evaluate, scenario_score
 from cosim.metrics.closed_loop import COMFORT_BOUNDS, comfort_score, comfort_signals
-from cosim.scenario import Scenario, Tracks
 
 L, W = 5.0, 2.0  # ego box
 STEPS = 100
@@ -258,7 +258,7 @@ def test_evaluate_groups_and_final_mean():
                                  "ego_progress_along_expert_route", "time_to_collision_within_bound",
                                  "speed_limit_compliance", "ego_is_comfortable"), 1.0)
         metrics["score"] = s
-        return {"scenario_type": kind, "city": city, "metrics": metrics}
+        return RunResult(f"{kind}-{city}", "test", city, kind, RunConfig(), {}, {}, {}, metrics, {})
 
     results = [result("A", "X", 1.0), result("A", "Y", 0.5), result("B", "X", 0.2)]
     by_type = evaluate(results, "type")

@@ -7,8 +7,8 @@ import pytest
 import sumolib
 from builders import curved_road, straight_road
 
+from cosim.core import Lane, LaneGraph
 from cosim.errors import CosimError
-from cosim.scenario import Lane, LaneGraph
 from cosim.sumo.layouts import LAYOUTS, build_layout
 from cosim.sumo.network import SumoNetwork, convert, lane_graph_from_net, net_is_lefthand, run_netconvert
 

@@ -10,10 +10,11 @@ import pytest
 from builders import SHARED_DATA, needs_data
 from nuplan_fixture import corridor_map
 
+from cosim.core import TL_RED
 from cosim.errors import CosimError
 from cosim.experiment.runner import RunConfig, simulate
 from cosim.io.nuplan import DEFAULT_SPEED_LIMIT, REAR_AXLE_TO_CENTER_M, convert_nuplan, read_log, read_map
-from cosim.scenario import TL_RED, load, save
+from cosim.scenario import load, save
 
 DB = SHARED_DATA / "nuplan_db"
 SINGAPORE = DB / "2021.09.29.01.04.10_veh-49_00808_00872.db"
@@ -87,7 +88,7 @@ def test_untagged_log_is_cut_on_a_stride_and_replays_in_sumo(tmp_path):
     assert all(s.scenario_type == "untagged" for s in scenarios)
     assert np.all(np.diff(starts) == 400) and len(scenarios) >= 2
     result, _ = simulate(scenarios[0], RunConfig("log-replay", "log", "default"))
-    assert result["validity"]["teleports"] == 0 and result["validity"]["max_placement_error_m"] <= 0.5
+    assert result.validity["teleports"] == 0 and result.validity["max_placement_error_m"] <= 0.5
 
 
 @needs_db
@@ -141,7 +142,7 @@ def test_inferred_map_follows_the_recorded_paths_and_replays(tmp_path):
     chained = [lane for lane in s.lane_graph.lanes if lane.successors]
     assert chained  # long paths are chains of linked pieces
     result, _ = simulate(s, RunConfig("log-replay", "log", "default"))
-    assert result["validity"]["teleports"] == 0
+    assert result.validity["teleports"] == 0
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(SINGAPORE), "--infer-map", "--map-root",
                            str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert proc.returncode == 2 and "exclude each other" in proc.stderr

@@ -8,8 +8,9 @@ import pytest
 from builders import DT, scenario, straight_road, track_from_speeds
 
 from cosim.experiment.runner import RunConfig, simulate
-from cosim.planning import Observation, PlannerInit, make_planner
-from cosim.planning.control import EgoController, TrackerParams, VehicleGeometry
+from cosim.geometry import VehicleGeometry
+from cosim.planning.base import Observation, PlannerInit, make_planner
+from cosim.planning.control import EgoController, TrackerParams
 from cosim.planning.pdm import PDMClosedPlanner, PDMParams, _idm_unroll, make_forecast
 
 GEOMETRY = VehicleGeometry.scaled(5.176, 2.297)  # nuPlan's Pacifica exactly

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from builders import DT, arc, curved_road, straight_road, tracks
 
+from cosim.geometry.lanes import LaneIndex, lane_sequence, match_tracks
 from cosim.sumo.network import convert
-from cosim.sumo.routes import LaneIndex, lane_sequence, match_tracks, plan_vehicle
+from cosim.sumo.routes import plan_vehicle
 
 
 def _along(points: np.ndarray, speed: float, steps: int):

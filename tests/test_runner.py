@@ -11,7 +11,7 @@ from builders import DT, scenario, straight_road, track_from_speeds
 from conftest import SHIPPED
 from defusedxml import ElementTree
 
-from cosim.experiment.history import SimulationHistory
+from cosim.core.history import SimulationHistory
 from cosim.experiment.runner import RunConfig, run_many, run_scenario, simulate
 from cosim.scenario import find_scenarios, load, save
 
@@ -49,8 +49,8 @@ def test_follower_brakes_when_the_replayed_ego_brakes():
     assert speed[-1] < 0.05
     gap = history.ego[:, 0] - f[:, 0] - 4.5
     assert gap.min() > 0.8 * params["s0"]
-    assert result["validity"]["collisions"] == []
-    assert result["validity"]["teleports"] == 0
+    assert result.validity["collisions"] == []
+    assert result.validity["teleports"] == 0
     # the ego was placed exactly on its log
     assert np.abs(history.ego[:, 0] - s.ego.x[0]).max() < 1e-3
 
@@ -61,7 +61,7 @@ def test_log_mode_replays_agents_exactly():
     valid = s.agents.valid[0]
     assert np.array_equal(history.agent_present[0], valid)  # appears and leaves as its valid mask says
     assert np.abs(history.agent_states[0, valid, 0] - s.agents.x[0, valid]).max() < 1e-3
-    assert result["realism"]["ade_m"] < 1e-3
+    assert result.realism["ade_m"] < 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -112,9 +112,9 @@ def test_outputs_and_bundle_open_in_sumo(tmp_path, shipped_subset):
     assert len(steps) == load(folder).num_steps and {v.get("id") for v in steps[0]} >= {"ego"}
     for key in ("teleports", "collisions", "insertion_failures", "max_placement_error_m", "emergency_brakes",
                 "unmatched_agents"):
-        assert key in result["validity"]
-    assert set(result["timing"]) >= {"wall_s", "steps", "sim_ms_per_step"}
-    assert set(result["realism"]) >= {"ade_m", "fde_m"}
+        assert key in result.validity
+    assert set(result.timing) >= {"wall_s", "steps", "sim_ms_per_step"}
+    assert set(result.realism) >= {"ade_m", "fde_m"}
     # the same loader sumo-gui uses: the converted network and routes run in plain sumo
     proc = subprocess.run([sumolib.checkBinary("sumo"), "-n", str(out / "network.net.xml"), "-r",
                            str(out / "routes.rou.xml"), "--end", "20", "--no-step-log", "true"],
@@ -124,7 +124,7 @@ def test_outputs_and_bundle_open_in_sumo(tmp_path, shipped_subset):
                             capture_output=True, text=True)
     assert replay.returncode == 0, replay.stderr  # the config SUMO's fcdReplay.py opens in sumo-gui
     vehicles = ElementTree.parse(out / "routes.rou.xml").getroot().findall("vehicle")
-    assert len(vehicles) == 1 + result["realism"]["n_agents"] and vehicles[0].get("depart") == "0.00"
+    assert len(vehicles) == 1 + result.realism["n_agents"] and vehicles[0].get("depart") == "0.00"
 
 
 def test_cli_run_writes_summary(tmp_path, shipped_subset):
@@ -143,7 +143,7 @@ def test_save_roundtrip_of_generated_scenario_runs(tmp_path):
     s, _ = _braking_ego_scenario()
     folder = save(s, tmp_path / "hand")
     result = run_scenario(folder, RunConfig(agents="idm", params="default"), tmp_path / "out")
-    assert result["realism"]["n_agents"] == 1
+    assert result.realism["n_agents"] == 1
 
 
 def test_cli_evaluate_tables(tmp_path, shipped_subset):
@@ -172,9 +172,9 @@ def test_cli_evaluate_tables(tmp_path, shipped_subset):
 
 def test_corrected_metrics_switch_is_recorded(tmp_path, shipped_subset):
     result = run_scenario(shipped_subset[0], RunConfig(corrected_metrics=True), tmp_path)
-    assert result["metric_details"]["variant"] == "corrected"
-    assert result["metric_details"]["collision_sources_agree"]
-    assert set(result["metrics"]) == {"no_ego_at_fault_collisions", "drivable_area_compliance",
+    assert result.metric_details["variant"] == "corrected"
+    assert result.metric_details["collision_sources_agree"]
+    assert set(result.metrics) == {"no_ego_at_fault_collisions", "drivable_area_compliance",
                                       "driving_direction_compliance", "ego_is_making_progress",
                                       "ego_progress_along_expert_route", "time_to_collision_within_bound",
                                       "speed_limit_compliance", "ego_is_comfortable", "score"}

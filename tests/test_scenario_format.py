@@ -8,8 +8,9 @@ import pytest
 from builders import curved_road, scenario, straight_road, track_from_speeds, tracks
 from conftest import SHIPPED
 
+from cosim.core import Lane, LaneGraph, Tracks, TrafficLights
 from cosim.errors import CosimError
-from cosim.scenario import FORMAT_VERSION, Lane, LaneGraph, Tracks, TrafficLights, load, save
+from cosim.scenario import FORMAT_VERSION, load, save
 
 
 def _sample():

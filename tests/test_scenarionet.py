@@ -105,4 +105,4 @@ def test_real_scenes_convert_and_replay(scene, lefthand):
             assert np.linalg.norm(lane.centerline[-1] - by_id[succ].centerline[0]) <= 1.0
     assert sum(bool(lane.successors) for lane in lanes) > 0.5 * len(lanes)
     result, _ = simulate(s, RunConfig("log-replay", "log", "default"))
-    assert result["validity"]["teleports"] == 0 and result["validity"]["max_placement_error_m"] <= 0.5
+    assert result.validity["teleports"] == 0 and result.validity["max_placement_error_m"] <= 0.5

@@ -12,8 +12,8 @@ import pytest
 from conftest import ROOT, SHIPPED
 from sweep_helpers import misbehaving_job
 
+from cosim.core.history import SimulationHistory
 from cosim.errors import CosimError
-from cosim.experiment.history import SimulationHistory
 from cosim.experiment.runner import RunConfig, simulate
 from cosim.scenario import load
 from cosim.sweep.config import example_text, load_config
@@ -53,7 +53,7 @@ def test_jobs_expand_as_the_product_and_log_agents_skip_the_grid(tmp_path):
     ({}, "headway = [1.0]", "unknown grid parameter 'headway'"),
     ({}, 'mode = "relative"\ns0 = [1.0]', "grid mode must be absolute or scale"),
     ({}, "s0 = [-3.0]", "outside the plausible range"),
-    ({"planners": '["teleporter"]'}, "", "not supported yet"),
+    ({"planners": '["teleporter"]'}, "", "unknown planner"),
     ({"scenario_paths": '["nowhere/*"]'}, "", "no such file or folder"),
     ({"seeds": "[1.5]"}, "", "'seeds' must be a non-empty list of integers"),
 ])
@@ -76,8 +76,8 @@ def test_rows_hold_the_run_and_a_rerun_skips_them(tmp_path):
     assert len(rows) == 4 and {r["status"] for r in rows} == {"done"}
     row = next(r for r in rows if r["planner"] == "idm" and '"s0": 3.0' in r["overrides"])
     direct, _ = simulate(load(PIT), RunConfig("idm", "idm", "truth", 0, False, (("s0", 3.0),)))
-    assert row["score"] == pytest.approx(float(direct["metrics"]["score"]))
-    assert row["ade_m"] == pytest.approx(direct["realism"]["ade_m"])
+    assert row["score"] == pytest.approx(float(direct.metrics["score"]))
+    assert row["ade_m"] == pytest.approx(direct.realism["ade_m"])
     assert run_sweep(load_config(path), db, workers=2, progress=False)["skipped"] == 4
     assert sqlite3.connect(db).execute("PRAGMA journal_mode").fetchone()[0] == "wal"
 

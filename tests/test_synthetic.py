@@ -72,7 +72,7 @@ def test_recorded_motion_is_sumo_idm_with_the_true_parameters():
     """Where an agent follows a recorded leader on a straight lane, its logged acceleration is textbook IDM."""
     from test_idm import idm_accel
 
-    from cosim.agents.params import IDMParams
+    from cosim.core import IDMParams
 
     s = load(next(SHIPPED.glob("*/PIT-straight3-00")))
     a = s.agents

@@ -25,9 +25,8 @@ from pathlib import Path
 
 from benchscenes import platoon_scenario, road
 
-from cosim.agents.params import IDMParams
+from cosim.core import IDMParams, Scenario
 from cosim.experiment.runner import RunConfig, simulate
-from cosim.scenario import Scenario
 from cosim.sumo.layouts import build_layout
 from cosim.sumo.network import NETCONVERT_FLAGS, convert, lane_graph_from_net, plan_plain_xml, run_netconvert
 from cosim.sumo.routes import RoutePlan, VehiclePlan, write_types_file
@@ -123,7 +122,7 @@ def bench_metrics(repeats: int) -> tuple[float, float]:
         t0 = time.perf_counter()
         compute_metrics(scenario, history, "idm", metric_map=MetricMap(scenario.lane_graph))
         ours.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(ours), result["timing"]["sim_ms_per_step"] * scenario.num_steps
+    return statistics.median(ours), result.timing["sim_ms_per_step"] * scenario.num_steps
 
 
 def bench_conversion(repeats: int) -> tuple[float, float, int]:

@@ -57,6 +57,7 @@ def _run_one(job):
     scenario = load(folder)
     try:
         result, _ = simulate(scenario, RunConfig("log-replay", agents, "default"))
+        result = result.to_dict()
     except Exception as err:  # every failure is reported with its reason
         return scenario.id, None, f"{type(err).__name__}: {err}"
     return scenario.id, result, None

@@ -23,12 +23,12 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from benchscenes import platoon_scenario, road  # noqa: E402
 
+from cosim.core import Scenario  # noqa: E402
 from cosim.experiment.runner import RunConfig, simulate  # noqa: E402
-from cosim.planning import Observation, PlannerInit  # noqa: E402
-from cosim.planning.control import VehicleGeometry  # noqa: E402
+from cosim.geometry import VehicleGeometry  # noqa: E402
+from cosim.planning.base import Observation, PlannerInit  # noqa: E402
 from cosim.planning.idm_planner import IDMPlanner  # noqa: E402
 from cosim.planning.pdm import PDMClosedPlanner  # noqa: E402
-from cosim.scenario import Scenario  # noqa: E402
 
 DT = 0.1
 

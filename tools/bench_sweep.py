@@ -33,8 +33,8 @@ def _cut(tracks, steps: int, rows: np.ndarray):
 
 
 def _fifteen_second_set(out: Path, count: int) -> list[Path]:
+    from cosim.core.scenario import TrafficLights
     from cosim.scenario import find_scenarios, load, save
-    from cosim.scenario.model import TrafficLights
 
     folders = []
     for folder in find_scenarios([SHIPPED])[:count]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.scenario import Lane, LaneGraph, Scenario, Tracks
+from cosim.core import Lane, LaneGraph, Scenario, Tracks
 
 DT = 0.1
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.behavior.idm import PARAM_NAMES
+from cosim.core.params import PARAM_NAMES
 from cosim.errors import CosimError
 
 

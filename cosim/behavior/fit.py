@@ -15,8 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosim.behavior import DEFAULT_WINDOW_S
-from cosim.behavior.idm import PARAM_NAMES, FollowingData, following_data, rollout_errors
-from cosim.scenario.model import Scenario
+from cosim.behavior.idm import FollowingData, following_data, rollout_errors
+from cosim.core.params import PARAM_NAMES
+from cosim.core.scenario import Scenario
 
 DEFAULT_GRID: dict[str, tuple[float, ...]] = {
     "v0": (6.0, 8.0, 10.0, 12.0, 14.0, 16.0),
@@ -150,6 +151,13 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID, prior: np.ndarray | None 
             step = step / 2
         fits[data.ids[i]] = Fit(center, float(np.sqrt(sse / max(int(data.valid[i].sum()), 1))), 1)
     return fits, int((~mask).sum())
+
+
+def min_gaps(data: FollowingData) -> np.ndarray:
+    """Per agent that follows a vehicle (another agent or the ego) at some step, its minimum logged net gap."""
+    following = data.valid & (data.leader != -1)
+    gaps = np.where(following, data.gap_log, np.inf).min(axis=1)
+    return gaps[np.isfinite(gaps)]
 
 
 def following_datas(scenarios: list[Scenario], progress: bool = True) -> list[FollowingData]:

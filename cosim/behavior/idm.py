@@ -15,12 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from cosim.planning.centerline import Path
-from cosim.scenario.model import TL_RED, TL_YELLOW, Scenario, Tracks
-from cosim.sumo.routes import LaneIndex, match_tracks
+from cosim.core.params import SUMO_EMERGENCY_DECEL
+from cosim.core.scenario import TL_RED, TL_YELLOW, Scenario, Tracks
+from cosim.geometry.lanes import LaneIndex, match_tracks
+from cosim.geometry.paths import Path
 
-#: Column order of parameter arrays.
-PARAM_NAMES = ("v0", "s0", "T", "a", "b")
 LEADER_RANGE_M = 100.0
 EXTENSION_M = 100.0
 
@@ -132,8 +131,6 @@ def following_data(scenario: Scenario) -> FollowingData:
                          scenario.dt, stop_gap, next_limit, next_dist)
 
 
-#: SUMO caps braking at the vType's emergencyDecel (cosim's vTypes: 9 m/s^2).
-EMERGENCY_DECEL = 9.0
 #: SUMO's --tls.yellow.min-decel (default 3 m/s^2): whether a driver can still stop at a yellow or red light is
 #: judged with max(this, its decel b), so a gentle-braking driver (small b) still stops where 3 m/s^2 suffice.
 YELLOW_MIN_DECEL = 3.0
@@ -218,7 +215,7 @@ def _stop_lines(scenario: Scenario, paths, s_log, valid, length) -> np.ndarray:
 def _idm_speed(speed, a_max, free, s_star, gap, dt):
     """Speed after one Euler step of IDM: a (free - (s*/gap)^2), braking capped at emergencyDecel, never negative
     (s_star 0 on a free road)."""
-    return max(0.0, speed + max(a_max * (free - (s_star / gap) ** 2), -EMERGENCY_DECEL) * dt)
+    return max(0.0, speed + max(a_max * (free - (s_star / gap) ** 2), -SUMO_EMERGENCY_DECEL) * dt)
 
 
 @njit(cache=True)
@@ -259,7 +256,7 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
     for g in range(g_count):
         v0, s0, headway, a_max, b = params[g, 0], params[g, 1], params[g, 2], params[g, 3], params[g, 4]
         root = 2.0 * np.sqrt(a_max * b)
-        stop_decel = max(min(YELLOW_MIN_DECEL, EMERGENCY_DECEL), b)  # SUMO judges stopping at a light with it
+        stop_decel = max(min(YELLOW_MIN_DECEL, SUMO_EMERGENCY_DECEL), b)  # SUMO judges stopping at a light with it
         s = s_log[:, 0].copy()
         v = v_log[:, 0].copy()
         new_s = s.copy()

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.core.scenario import Lane, LaneGraph, Scenario, Tracks
 from cosim.errors import CosimError
 from cosim.io.common import angle_diff, centerline_from_bounds, consistent_lanes, dedupe, velocity_from_positions
-from cosim.scenario.model import Lane, LaneGraph, Scenario, Tracks
 
 DT = 0.1
 #: AV2 maps carry no speed limits; 35 mph, a common urban US limit, stands in for them.

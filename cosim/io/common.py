@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from cosim.scenario.model import Lane, Tracks
+from cosim.core.scenario import Lane, Tracks
 
 #: Lanes whose centerline comes within this distance of any recorded position are kept when cropping a map.
 CROP_MARGIN_M = 60.0

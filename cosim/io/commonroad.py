@@ -19,9 +19,9 @@ import numpy as np
 from defusedxml import ElementTree
 from defusedxml.common import DefusedXmlException
 
+from cosim.core.scenario import Lane, LaneGraph, Scenario, Tracks
 from cosim.errors import CosimError
 from cosim.io.common import centerline_from_bounds
-from cosim.scenario.model import Lane, LaneGraph, Scenario, Tracks
 
 DEFAULT_SPEED_LIMIT = 13.41  # 30 mph
 HIGHWAY_SPEED_LIMIT = 29.06  # 65 mph

@@ -3,7 +3,7 @@
 Database (one ``.db`` per log; schema in ``shared/specs/nuplan_closed_loop.md`` section 4.1): lidar frames at 20 Hz
 are sampled every second frame, giving 0.1-s steps. Scenarios are 15-s windows (151 steps, both ends included)
 that start 3 s before a scenario tag (nuPlan's extraction offset) with 2 s of history before them (stored as the
-scenario's :class:`~cosim.scenario.model.History`). A frame with several tags takes the greatest type (nuPlan's
+scenario's :class:`~cosim.core.scenario.History`). A frame with several tags takes the greatest type (nuPlan's
 MAX(type)); of the tagged frames of one type, a scenario is taken at most every ``min_gap_s`` seconds (15, so that
 scenarios of one type do not overlap). A log without tags is cut on a fixed ``stride_s`` with type ``untagged``.
 The scenario id is the tag's lidar_pc token (nuPlan's scenario token).
@@ -35,9 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import CosimError
-from cosim.io.common import CROP_MARGIN_M, consistent_lanes, crop_lanes, dedupe, lanes_from_paths, quaternion_yaw
-from cosim.scenario.model import (
+from cosim.core.scenario import (
     TL_GREEN,
     TL_RED,
     TL_UNKNOWN,
@@ -49,6 +47,9 @@ from cosim.scenario.model import (
     Tracks,
     TrafficLights,
 )
+from cosim.errors import CosimError
+from cosim.geometry.frames import PACIFICA_LENGTH, PACIFICA_REAR_AXLE_TO_CENTER, PACIFICA_WIDTH
+from cosim.io.common import CROP_MARGIN_M, consistent_lanes, crop_lanes, dedupe, lanes_from_paths, quaternion_yaw
 
 DT = 0.1
 FRAME_STRIDE = 2  # 20-Hz lidar frames -> 0.1-s steps
@@ -56,7 +57,7 @@ SCENARIO_STEPS = 151  # 15 s, both ends included
 HISTORY_STEPS = 20  # 2 s
 TAG_OFFSET_STEPS = 30  # a scenario starts 3 s before its tag
 #: The Chrysler Pacifica of nuPlan's fleet (its vehicle parameters).
-EGO_LENGTH, EGO_WIDTH, REAR_AXLE_TO_CENTER_M = 5.176, 2.297, 1.461
+EGO_LENGTH, EGO_WIDTH, REAR_AXLE_TO_CENTER_M = PACIFICA_LENGTH, PACIFICA_WIDTH, PACIFICA_REAR_AXLE_TO_CENTER
 #: Lanes without a speed limit in the map (35 mph).
 DEFAULT_SPEED_LIMIT = 15.65
 DEFAULT_CONNECTOR_WIDTH = 3.5

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.core.scenario import Lane, LaneGraph, Scenario, Tracks
 from cosim.errors import CosimError
 from cosim.io.common import CROP_MARGIN_M, consistent_lanes, dedupe, infer_neighbours, infer_successors, predecessors_of
-from cosim.scenario.model import Lane, LaneGraph, Scenario, Tracks
 
 #: nuScenes maps have no speed limits; 50 km/h, the urban default of both Boston's and Singapore's road networks
 #: for unposted streets in practice (Boston's 25 mph is lower), stands in for them.

@@ -11,14 +11,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from cosim.core.scenario import Scenario
 from cosim.errors import CosimError
+from cosim.io import FORMATS
 from cosim.io.argoverse2 import is_forecasting, is_sensor_log
 from cosim.io.commonroad import is_commonroad
 from cosim.io.nuplan import is_nuplan_db
 from cosim.io.scenarionet import is_scenarionet
-from cosim.scenario.model import Scenario
-
-FORMATS = ("nuplan", "av2", "commonroad", "scenarionet")
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.agents.params import LIMITS, IDMParams
+from cosim.core.params import LIMITS, IDMParams
+from cosim.core.scenario import TL_GREEN, TL_RED, TL_UNKNOWN, TL_YELLOW, Scenario, Tracks, TrafficLights
 from cosim.errors import CosimError
-from cosim.scenario.model import TL_GREEN, TL_RED, TL_UNKNOWN, TL_YELLOW, Scenario, Tracks, TrafficLights
+from cosim.geometry.frames import box_centre, sumo_angle_to_yaw
 from cosim.sumo.layouts import build_layout
 from cosim.sumo.network import lane_graph_from_net
 from cosim.sumo.routes import idm_vtype_xml
@@ -138,10 +139,9 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
             frame = {}
             for veh_id in libsumo.vehicle.getIDList():
                 xf, yf = libsumo.vehicle.getPosition(veh_id)
-                yaw = math.radians(90.0 - libsumo.vehicle.getAngle(veh_id))
-                half = size[veh_id][0] / 2
-                frame[veh_id] = (xf - half * math.cos(yaw), yf - half * math.sin(yaw), yaw,
-                                 libsumo.vehicle.getSpeed(veh_id), libsumo.vehicle.getLaneID(veh_id))
+                yaw = sumo_angle_to_yaw(libsumo.vehicle.getAngle(veh_id))
+                frame[veh_id] = (*box_centre(xf, yf, yaw, size[veh_id][0]), yaw, libsumo.vehicle.getSpeed(veh_id),
+                                 libsumo.vehicle.getLaneID(veh_id))
             frames.append(frame)
             tl = {}
             for tls in libsumo.trafficlight.getIDList():

@@ -8,26 +8,26 @@ import json
 
 import numpy as np
 
+from cosim.core.run import RunResult
 from cosim.metrics.closed_loop import METRIC_NAMES
 
 
-def _block(results: list[dict]) -> dict:
+def _block(results: list[RunResult]) -> dict:
     """n, score and per-metric means, on the 0-100 scale (score = mean of the scenario scores, as nuPlan's final
     row; nuPlan's type rows sum the metric columns, here every column is a mean)."""
-    out = {"n": len(results), "score": round(100 * float(np.mean([r["metrics"]["score"] for r in results])), 2)}
+    out = {"n": len(results), "score": round(100 * float(np.mean([r.score for r in results])), 2)}
     for name in METRIC_NAMES:
-        out[name] = round(100 * float(np.mean([r["metrics"][name] for r in results])), 2)
+        out[name] = round(100 * float(np.mean([r.metrics[name] for r in results])), 2)
     return out
 
 
-def evaluate(results: list[dict], by: str | None = None) -> dict:
+def evaluate(results: list[RunResult], by: str | None = None) -> dict:
     """``{"overall": {...}, "groups": {NAME: {...}}}`` grouped by ``city`` or scenario ``type`` (or not at all)."""
-    scored = [r for r in results if "metrics" in r]
-    doc = {"overall": _block(scored) if scored else {"n": 0}, "groups": {}}
+    doc = {"overall": _block(results) if results else {"n": 0}, "groups": {}}
     if by:
         key = "city" if by == "city" else "scenario_type"
-        for name in sorted({r[key] for r in scored}):
-            doc["groups"][name] = _block([r for r in scored if r[key] == name])
+        for name in sorted({getattr(r, key) for r in results}):
+            doc["groups"][name] = _block([r for r in results if getattr(r, key) == name])
     return doc
 
 

@@ -14,16 +14,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
-from scipy.signal import savgol_filter
 
-from cosim.experiment.history import SimulationHistory
-from cosim.metrics.geometry import box_corners, boxes_intersect, obb_intersect, segment_as_box
-from cosim.metrics.map import MetricMap
+from cosim.core.history import SimulationHistory
+from cosim.core.scenario import Scenario
+from cosim.geometry.boxes import box_corners, boxes_intersect, obb_intersect, segment_as_box
+from cosim.geometry.comfort import COMFORT_BOUNDS, savgol_matrix
+from cosim.geometry.frames import REAR_AXLE_FRACTION
+from cosim.geometry.map import MetricMap
 from cosim.metrics.route import corners_route, get_route, get_route_simplified, in_common_or_connected
-from cosim.scenario.model import Scenario
 
 MULTIPLIERS = ("no_ego_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
                "ego_is_making_progress")
@@ -31,15 +31,11 @@ WEIGHTS = {"ego_progress_along_expert_route": 5.0, "time_to_collision_within_bou
            "speed_limit_compliance": 4.0, "ego_is_comfortable": 2.0}
 METRIC_NAMES = (*MULTIPLIERS, *WEIGHTS)
 
-#: nuPlan's ego (Chrysler Pacifica): rear axle 1.461 m behind the box centre on a 5.176 m box; scaled to the ego.
-REAR_AXLE_FRACTION = 1.461 / 5.176
 STOPPED_SPEED = 0.05
 DRIVABLE_TOLERANCE_M = 0.3
 DIRECTION_COMPLIANT_M, DIRECTION_VIOLATION_M = 2.0, 6.0
 TTC_BOUND_S, TTC_HORIZON_S, TTC_STEP_S = 0.95, 3.0, 0.1
 OVERSPEED_REF = 2.23
-COMFORT_BOUNDS = {"lon_acceleration": (-4.05, 2.40), "lat_acceleration": (-4.89, 4.89), "jerk": (-8.37, 8.37),
-                  "lon_jerk": (-4.13, 4.13), "yaw_rate": (-0.95, 0.95), "yaw_acceleration": (-1.93, 1.93)}
 COLLISION_THRESHOLDS = {"vru": 0, "vehicle": 0, "object": 1}
 _AGENT_CLASS = {"pedestrian": "vru", "bicycle": "vru", "vehicle": "vehicle", "static": "object"}
 
@@ -295,16 +291,6 @@ def time_to_collision(ego, ego_length, ego_width, rear_axle, agents: Observed, f
 
 
 # --------------------------------------------------------------------------------------------------- comfort
-@lru_cache(maxsize=64)
-def savgol_matrix(n: int, window: int, poly: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
-    """(n, n) matrix M with M @ x == savgol_filter(x, window, poly, deriv, delta, mode="interp") for length-n x.
-
-    The filter is linear in x, so one application to the identity gives it; cached because every scenario and every
-    PDM call filters signals of the same few lengths.
-    """
-    return savgol_filter(np.eye(n), window, poly, deriv=deriv, delta=delta, mode="interp", axis=0)
-
-
 def _savgol(x: np.ndarray, window: int, poly: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
     window = min(window, len(x))
     if window <= poly:

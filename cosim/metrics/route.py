@@ -1,6 +1,6 @@
 """Which lanes the ego (and each of its corners) is on at every sample, as nuPlan's route extractor decides it.
 
-Route entries are tuples of lane indices of a :class:`~cosim.metrics.map.MetricMap` (empty: off the lane graph).
+Route entries are tuples of lane indices of a :class:`~cosim.geometry.map.MetricMap` (empty: off the lane graph).
 """
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
-from cosim.metrics.map import MetricMap
+from cosim.geometry.map import MetricMap
 
 Entry = tuple[int, ...]
 

@@ -1,10 +1,18 @@
-"""Planners and the contract they share."""
+"""Planners and the contract they share (cosim.planning.base: an Observation in, a Trajectory out, every step).
+
+The names of the planners (PLANNERS) and their factory load nothing heavy: a planner's numerical code (numba
+kernels, the metric map) is imported when one is made.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 from cosim.errors import CosimError
-from cosim.planning.base import Observation, Planner, PlannerInit, Trajectory
-from cosim.planning.control import EgoController, VehicleGeometry
-from cosim.planning.log_replay import LogReplayPlanner
-from cosim.scenario.model import Scenario
+
+if TYPE_CHECKING:
+    from cosim.core.scenario import Scenario
+    from cosim.planning.base import Planner
 
 PLANNERS = ("log-replay", "idm", "pdm-closed")
 
@@ -12,16 +20,21 @@ PLANNERS = ("log-replay", "idm", "pdm-closed")
 def check_planner(name: str) -> None:
     """A one-line error unless ``name`` is a planner cosim has."""
     if name not in PLANNERS:
-        raise CosimError(f"planner {name!r} is not supported yet (available: {', '.join(PLANNERS)})")
+        raise CosimError(f"unknown planner {name!r} (available: {', '.join(PLANNERS)})")
 
 
 def make_planner(name: str, scenario: Scenario) -> Planner:
     """The planner called ``name`` for one scenario. Only log replay (the expert) reads the scenario's log; the
-    others get the map, route, goal and step (a PlannerInit) and then observations."""
+    others get the map, route, goal, step and the scenario's names (a PlannerInit) and then observations."""
     check_planner(name)
     if name == "log-replay":
+        from cosim.planning.log_replay import LogReplayPlanner
+
         return LogReplayPlanner(scenario)
-    init = PlannerInit(scenario.lane_graph, scenario.route, scenario.goal, scenario.dt)
+    from cosim.geometry.frames import VehicleGeometry
+    from cosim.planning.base import PlannerInit
+
+    init = PlannerInit(scenario.lane_graph, scenario.route, scenario.goal, scenario.dt, scenario.city, scenario.id)
     geometry = VehicleGeometry.scaled(float(scenario.ego.length[0]), float(scenario.ego.width[0]))
     if name == "idm":
         from cosim.planning.idm_planner import IDMPlanner
@@ -32,15 +45,4 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
     return PDMClosedPlanner(init, geometry)
 
 
-__all__ = [
-    "PLANNERS",
-    "EgoController",
-    "LogReplayPlanner",
-    "Observation",
-    "Planner",
-    "PlannerInit",
-    "Trajectory",
-    "VehicleGeometry",
-    "check_planner",
-    "make_planner",
-]
+__all__ = ["PLANNERS", "check_planner", "make_planner"]

@@ -11,17 +11,26 @@ from typing import Protocol
 
 import numpy as np
 
-from cosim.scenario.model import LaneGraph
+from cosim.core.scenario import LaneGraph
 
 HORIZON_S = 8.0
 
 
 @dataclass(frozen=True)
 class PlannerInit:
+    """What a planner knows of its scenario before the first step: the map, the ego's route (lane ids) and goal
+    ((3,) x, y, yaw or None), the step.
+
+    city and scenario_id name the scenario. Only oracle world models (which by definition read the scenario's own
+    fitted or true behaviour) may use them; a planner that keys anything else on them is cheating.
+    """
+
     lane_graph: LaneGraph
     route: tuple[str, ...]
     goal: np.ndarray | None
     dt: float
+    city: str = ""
+    scenario_id: str = ""
 
 
 @dataclass(frozen=True)
@@ -32,6 +41,9 @@ class Observation:
     agent_ids (M,), agent_kinds (M,), agent_states (M, 4) x, y, yaw, speed, agent_sizes (M, 2) length, width: the
     agents present now.
     traffic_lights: source connector id -> TL_* code at this step.
+    agent_history (M, 20, 4): each present agent's last 2 s (x, y, yaw, speed, oldest first, now last; before step
+    0 the scenario's logged history where it has one), NaN where agent_history_valid (M, 20) is False (the agent
+    was absent, or the time was before the recording).
     """
 
     step: int
@@ -42,6 +54,8 @@ class Observation:
     agent_states: np.ndarray
     agent_sizes: np.ndarray
     traffic_lights: dict[str, int]
+    agent_history: np.ndarray
+    agent_history_valid: np.ndarray
 
 
 @dataclass(frozen=True)

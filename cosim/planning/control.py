@@ -15,39 +15,9 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from cosim.geometry.frames import VehicleGeometry, wrap_angle
+
 X, Y, YAW, V, A, DELTA, DELTA_RATE = range(7)
-
-#: nuPlan's ego (Chrysler Pacifica), metres; scaled to the ego's length where the scenario's ego is another car.
-PACIFICA_LENGTH, PACIFICA_WHEEL_BASE, PACIFICA_REAR_AXLE_TO_CENTER = 5.176, 3.089, 1.461
-
-
-@dataclass(frozen=True)
-class VehicleGeometry:
-    """Where the rear axle sits: ``rear_axle_to_center`` metres behind the box centre; ``wheel_base`` metres."""
-
-    length: float
-    width: float
-    wheel_base: float
-    rear_axle_to_center: float
-
-    @staticmethod
-    def scaled(length: float, width: float) -> VehicleGeometry:
-        k = length / PACIFICA_LENGTH
-        return VehicleGeometry(length, width, PACIFICA_WHEEL_BASE * k, PACIFICA_REAR_AXLE_TO_CENTER * k)
-
-    def rear_to_center(self, states: np.ndarray) -> np.ndarray:
-        """(..., >=3) rear-axle x, y, heading -> the same with box-centre x, y."""
-        out = np.array(states, dtype=np.float64, copy=True)
-        out[..., 0] += self.rear_axle_to_center * np.cos(out[..., 2])
-        out[..., 1] += self.rear_axle_to_center * np.sin(out[..., 2])
-        return out
-
-    def center_to_rear(self, states: np.ndarray) -> np.ndarray:
-        out = np.array(states, dtype=np.float64, copy=True)
-        out[..., 0] -= self.rear_axle_to_center * np.cos(out[..., 2])
-        out[..., 1] -= self.rear_axle_to_center * np.sin(out[..., 2])
-        return out
-
 
 @dataclass(frozen=True)
 class TrackerParams:
@@ -67,10 +37,6 @@ class TrackerParams:
     accel_time_constant: float = 0.2
     steering_time_constant: float = 0.05
     max_steering: float = np.pi / 3
-
-
-def _wrap(angle):
-    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 @lru_cache(maxsize=16)
@@ -97,7 +63,7 @@ def fit_profiles(poses: np.ndarray, p: TrackerParams) -> tuple[np.ndarray, np.nd
     velocity_map, lower, q_mat = _fit_constants(m, dt, p.jerk_penalty, p.curvature_rate_penalty,
                                                 p.initial_curvature_penalty)
     dxy = np.diff(poses[..., :2], axis=1)  # (B, M, 2)
-    dyaw = _wrap(np.diff(poses[..., 2], axis=1))  # (B, M)
+    dyaw = wrap_angle(np.diff(poses[..., 2], axis=1))  # (B, M)
     heading = poses[:, :-1, 2]
     # velocity: displacement_k = dir(heading_k) * (v0 dt + dt^2 sum_{j<k} a_j); unknowns [v0, a_0 .. a_{M-2}]
     along = np.cos(heading) * dxy[..., 0] + np.sin(heading) * dxy[..., 1]

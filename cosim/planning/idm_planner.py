@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.metrics.map import MetricMap
+from cosim.geometry.frames import VehicleGeometry
+from cosim.geometry.map import MetricMap
+from cosim.geometry.paths import Path
 from cosim.planning.base import Observation, PlannerInit, Trajectory
-from cosim.planning.centerline import Path, centerline
-from cosim.planning.control import VehicleGeometry
+from cosim.planning.centerline import centerline
 from cosim.planning.pdm import PDMParams, make_forecast, unroll
 
 #: nuPlan's idm_planner.yaml: min gap 1 m, headway 1.5 s, a 1.0 m/s^2, b 3.0 m/s^2, exponent 4; leader every step.

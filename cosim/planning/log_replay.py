@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from cosim.core.scenario import Scenario
 from cosim.planning.base import HORIZON_S, Observation, Trajectory
-from cosim.scenario.model import Scenario
 
 
 class LogReplayPlanner:

@@ -18,13 +18,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from cosim.metrics.closed_loop import COMFORT_BOUNDS, savgol_matrix
-from cosim.metrics.geometry import box_corners, boxes_intersect, obb_intersect, segment_as_box
-from cosim.metrics.map import MetricMap
+from cosim.core.scenario import TL_RED
+from cosim.geometry.boxes import box_corners, boxes_intersect, obb_intersect, segment_as_box
+from cosim.geometry.comfort import COMFORT_BOUNDS, savgol_matrix
+from cosim.geometry.frames import VehicleGeometry
+from cosim.geometry.map import MetricMap
+from cosim.geometry.paths import Path
 from cosim.planning.base import Observation, PlannerInit, Trajectory
-from cosim.planning.centerline import Path, centerline, route_lanes
-from cosim.planning.control import TrackerParams, VehicleGeometry, simulate_batch
-from cosim.scenario.model import TL_RED
+from cosim.planning.centerline import centerline, route_lanes
+from cosim.planning.control import TrackerParams, simulate_batch
 
 
 @dataclass(frozen=True)

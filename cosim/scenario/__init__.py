@@ -1,20 +1,5 @@
-"""Canonical Scenario model and its versioned on-disk format."""
+"""The versioned on-disk scenario format: load, save, validate, find. The types themselves live in cosim.core."""
 
 from cosim.scenario.format import FORMAT_VERSION, find_scenarios, load, save, validate
-from cosim.scenario.model import (
-    TL_GREEN,
-    TL_RED,
-    TL_UNKNOWN,
-    TL_YELLOW,
-    History,
-    Lane,
-    LaneGraph,
-    Scenario,
-    Tracks,
-    TrafficLights,
-)
 
-__all__ = [
-    "FORMAT_VERSION", "TL_GREEN", "TL_RED", "TL_UNKNOWN", "TL_YELLOW", "History", "Lane", "LaneGraph", "Scenario",
-    "Tracks", "TrafficLights", "find_scenarios", "load", "save", "validate",
-]
+__all__ = ["FORMAT_VERSION", "find_scenarios", "load", "save", "validate"]

@@ -10,7 +10,7 @@ A scenario is a folder holding two files:
 * ``arrays.npz`` (no pickles): ``lane_points`` (P, 2) with ``lane_offsets`` (n_lanes + 1,) delimiting each lane's
   centerline, ``lane_width``, ``lane_speed_limit`` (n_lanes,), ``crosswalk_points``/``crosswalk_offsets`` and
   ``drivable_points``/``drivable_offsets`` for polygons, ``ego_*`` and ``agent_*`` for the fields of
-  :class:`~cosim.scenario.model.Tracks` (``*_length``/``*_width`` (N,), the rest (N, T)), ``tl_states`` (T, L), and
+  :class:`~cosim.core.scenario.Tracks` (``*_length``/``*_width`` (N,), the rest (N, T)), ``tl_states`` (T, L), and
   ``history_ego_*``/``history_agent_*`` ((N, H)) where the scenario has a logged past.
 
 Every array keeps its dtype, so a save/load round trip is exact. Saving writes to a temporary folder and renames it,
@@ -26,9 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.errors import CosimError
-from cosim.fileio import atomic_folder
-from cosim.scenario.model import (
+from cosim.core.scenario import (
     AGENT_TYPES,
     History,
     Lane,
@@ -37,6 +35,8 @@ from cosim.scenario.model import (
     Tracks,
     TrafficLights,
 )
+from cosim.errors import CosimError
+from cosim.fileio import atomic_folder
 
 FORMAT_NAME = "cosim-scenario"
 FORMAT_VERSION = 1

@@ -23,9 +23,9 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from cosim.core.scenario import Lane, LaneGraph
 from cosim.errors import CosimError
 from cosim.fileio import atomic_folder
-from cosim.scenario.model import Lane, LaneGraph
 
 NETCONVERT_FLAGS = (
     "--offset.disable-normalization", "true", "--precision", "3", "--default.junctions.radius", "0",

@@ -1,221 +1,25 @@
-"""Logged paths to SUMO routes: map matching, departure states and the route file.
+"""Logged paths to SUMO routes: departure states, per-step lane hints and the route and vType files.
 
-Map matching is a Viterbi search over the lanes near a track: the emission cost of a lane at a step is the distance
-to its centerline plus a heading penalty, the transition cost is zero for staying, small for moving to a successor or
-a lateral neighbour, and large otherwise. The matched lane sequence, with gaps bridged by the shortest path through
-the lane graph, becomes the SUMO edge list.
+Each track is matched to the lane graph (cosim.geometry.lanes); the matched lane sequence, with gaps bridged by
+the shortest path through the lane graph, becomes the SUMO edge list.
 """
 
 from __future__ import annotations
 
-import math
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from cosim.agents.params import IDMParams
+from cosim.core.params import SUMO_EMERGENCY_DECEL, IDMParams
+from cosim.core.scenario import LaneGraph, Scenario, Tracks
 from cosim.errors import CosimError
 from cosim.fileio import atomic_write_text
-from cosim.scenario.model import LaneGraph, Scenario, Tracks
+from cosim.geometry.lanes import LaneIndex, LaneMatch, lane_sequence, match_tracks
 from cosim.sumo.network import SumoNetwork
 
-HEADING_WEIGHT_M_PER_RAD = 3.0
-MAX_MATCH_DISTANCE_M = 4.0
 ROUTE_EXTENSION_M = 150.0
-_STAY, _NEXT, _SIDE = 0.0, 0.5, 1.5
-MAX_TRANSITION = 25.0
-MAX_CANDIDATES = 24
-
-
-@dataclass(frozen=True)
-class LaneIndex:
-    """All lane segments of a lane graph as flat arrays (S segments, stored lane by lane) for vectorised projection.
-
-    transitions: per lane index, the Viterbi cost of moving to each lane reachable in one step (sparse, so that maps
-    with thousands of lanes stay small); staying costs 0 and every other move MAX_TRANSITION.
-    """
-
-    lane_ids: tuple[str, ...]
-    seg_lane: np.ndarray  # (S,) int index into lane_ids
-    seg_start: np.ndarray  # (S, 2)
-    seg_vec: np.ndarray  # (S, 2)
-    seg_s0: np.ndarray  # (S,) arc length of the segment start within its lane
-    seg_heading: np.ndarray  # (S,)
-    seg_lo: np.ndarray  # (S, 2) bounding-box corners of each segment
-    seg_hi: np.ndarray  # (S, 2)
-    transitions: tuple[dict[int, float], ...]
-
-    @staticmethod
-    def build(graph: LaneGraph) -> LaneIndex:
-        lanes = graph.lanes
-        ids = tuple(lane.id for lane in lanes)
-        pos = {lane_id: i for i, lane_id in enumerate(ids)}
-        starts, vecs, s0s, owner = [], [], [], []
-        transitions = []
-        for i, lane in enumerate(lanes):
-            pts = lane.centerline
-            vec = np.diff(pts, axis=0)
-            seg_len = np.linalg.norm(vec, axis=1)
-            starts.append(pts[:-1])
-            vecs.append(vec)
-            s0s.append(np.concatenate([[0.0], np.cumsum(seg_len)[:-1]]))
-            owner.append(np.full(len(vec), i))
-            moves: dict[int, float] = {}
-            for succ in lane.successors:
-                for succ2 in graph.by_id[succ].successors:  # a short connector may be crossed within one step
-                    moves[pos[succ2]] = 2 * _NEXT
-                moves[pos[succ]] = _NEXT
-            for side in (lane.left, lane.right):
-                if side is not None:
-                    moves[pos[side]] = _SIDE
-            moves[i] = _STAY
-            transitions.append(moves)
-        start, vec = np.concatenate(starts), np.concatenate(vecs)
-        return LaneIndex(ids, np.concatenate(owner), start, vec, np.concatenate(s0s),
-                         np.arctan2(vec[:, 1], vec[:, 0]), np.minimum(start, start + vec),
-                         np.maximum(start, start + vec), tuple(transitions))
-
-    def project(self, xy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Lanes near the points and, per point and such lane, the match cost, distance and arc position.
-
-        Returns lanes (L,) lane indices, cost, dist, arc (K, L). Only segments whose bounding box lies within
-        MAX_MATCH_DISTANCE_M of the points' bounding box are considered.
-        """
-        margin = MAX_MATCH_DISTANCE_M + 1.0
-        near = np.all((self.seg_hi >= xy.min(axis=0) - margin) & (self.seg_lo <= xy.max(axis=0) + margin), axis=1)
-        seg = np.flatnonzero(near)
-        if len(seg) == 0:
-            empty = np.zeros((len(xy), 0))
-            return np.zeros(0, dtype=np.int64), empty, empty, empty
-        start, vec, owner = self.seg_start[seg], self.seg_vec[seg], self.seg_lane[seg]
-        rel = xy[:, None, :] - start[None]
-        sq = np.maximum((vec ** 2).sum(axis=1), 1e-12)
-        t = np.clip((rel * vec[None]).sum(axis=2) / sq, 0.0, 1.0)
-        dist = np.linalg.norm(rel - t[..., None] * vec[None], axis=2)
-        dh = np.abs((yaw[:, None] - self.seg_heading[seg][None] + np.pi) % (2 * np.pi) - np.pi)
-        cost = dist + HEADING_WEIGHT_M_PER_RAD * dh
-        arc = self.seg_s0[seg][None] + t * np.sqrt(sq)[None]
-        # segments are stored lane by lane, so per-lane minima are reductions over contiguous column blocks
-        first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-        best_cost = np.minimum.reduceat(cost, first, axis=1)
-        column = np.cumsum(np.r_[True, owner[1:] != owner[:-1]]) - 1
-        at_min = cost == best_cost[:, column]
-        best_dist = np.minimum.reduceat(np.where(at_min, dist, np.inf), first, axis=1)
-        best_arc = np.minimum.reduceat(np.where(at_min, arc, np.inf), first, axis=1)
-        return owner[first], best_cost, best_dist, best_arc
-
-
-@dataclass(frozen=True)
-class LaneMatch:
-    """Matched lane per valid step of one track (K steps): lane index, arc position, distance to the centerline."""
-
-    steps: np.ndarray  # (K,) step indices
-    lane: np.ndarray  # (K,) index into LaneIndex.lane_ids
-    arc: np.ndarray  # (K,)
-    dist: np.ndarray  # (K,)
-
-
-def match_tracks(index: LaneIndex, tracks: Tracks, fronts: bool = True) -> list[LaneMatch | None]:
-    """Viterbi lane matching of every track at once; None for a track whose points are mostly far from every lane.
-
-    fronts: match the front-bumper points (SUMO's reference point) rather than the box centres. The Viterbi
-    recursion runs over steps with all tracks batched, each over its own MAX_CANDIDATES nearest lanes.
-    """
-    n = tracks.num
-    per_track = []
-    for row in range(n):
-        steps = np.flatnonzero(tracks.valid[row])
-        if len(steps) == 0:
-            per_track.append(None)
-            continue
-        yaw = tracks.yaw[row, steps]
-        half = 0.5 * tracks.length[row] if fronts else 0.0
-        xy = np.column_stack([tracks.x[row, steps] + half * np.cos(yaw), tracks.y[row, steps] + half * np.sin(yaw)])
-        lanes, cost, dist, arc = index.project(xy, yaw)
-        if len(lanes) == 0 or np.mean(dist.min(axis=1) > MAX_MATCH_DISTANCE_M) > 0.5:
-            per_track.append(None)
-            continue
-        keep = np.argsort(cost.min(axis=0), kind="stable")[:MAX_CANDIDATES]
-        per_track.append((steps, lanes[keep], cost[:, keep], dist[:, keep], arc[:, keep]))
-    live = [i for i, item in enumerate(per_track) if item is not None]
-    results: list[LaneMatch | None] = [None] * n
-    if not live:
-        return results
-    k_max = max(len(per_track[i][0]) for i in live)
-    m = max(len(per_track[i][1]) for i in live)
-    emission = np.zeros((len(live), k_max, m))
-    trans = np.full((len(live), m, m), MAX_TRANSITION)
-    length = np.array([len(per_track[i][0]) for i in live])
-    for j, i in enumerate(live):
-        steps, lanes, cost, _, _ = per_track[i]
-        emission[j, :len(steps), :len(lanes)] = cost
-        emission[j, :, len(lanes):] = np.inf  # padding lanes are never chosen
-        local = {lane: c for c, lane in enumerate(lanes.tolist())}
-        for a, lane in enumerate(lanes.tolist()):
-            for target, value in index.transitions[lane].items():
-                if target in local:
-                    trans[j, a, local[target]] = value
-    stay = np.full((m, m), np.inf)
-    np.fill_diagonal(stay, 0.0)
-    acc = emission[:, 0].copy()
-    back = np.zeros((k_max, len(live), m), dtype=np.int64)
-    for k in range(1, k_max):
-        total = acc[:, :, None] + np.where((k < length)[:, None, None], trans, stay)  # tracks past their end stay
-        back[k] = np.argmin(total, axis=1)
-        acc = np.take_along_axis(total, back[k][:, None, :], axis=1)[:, 0] + emission[:, k]
-    path = np.zeros((len(live), k_max), dtype=np.int64)
-    path[:, -1] = np.argmin(acc, axis=1)
-    for k in range(k_max - 1, 0, -1):
-        path[:, k - 1] = np.take_along_axis(back[k], path[:, k][:, None], axis=1)[:, 0]
-    for j, i in enumerate(live):
-        steps, lanes, _, dist, arc = per_track[i]
-        chosen = path[j, :len(steps)]
-        rows = np.arange(len(steps))
-        results[i] = LaneMatch(steps, lanes[chosen], arc[rows, chosen], dist[rows, chosen])
-    return results
-
-
-def _shortest_lane_path(graph: LaneGraph, start: str, goal: str, limit: int = 12) -> list[str] | None:
-    """BFS over successors and lateral neighbours; the path excludes ``start`` and includes ``goal``."""
-    prev: dict[str, str | None] = {start: None}
-    queue = deque([start])
-    while queue:
-        cur = queue.popleft()
-        if cur == goal:
-            path = []
-            while cur != start:
-                path.append(cur)
-                cur = prev[cur]
-            return path[::-1]
-        lane = graph.by_id[cur]
-        for nxt in (*lane.successors, lane.left, lane.right):
-            if nxt is not None and nxt not in prev:
-                prev[nxt] = cur
-                queue.append(nxt)
-        if len(prev) > limit * 50:
-            break
-    return None
-
-
-def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch) -> list[str]:
-    """Distinct matched lanes in driving order, gaps bridged through the lane graph.
-
-    The sequence ends where a gap cannot be bridged (a map hole, a U-turn the map does not have): the vehicle
-    still follows its log there, since replayed vehicles are placed freely, but its SUMO route stops.
-    """
-    raw = [index.lane_ids[i] for i in match.lane]
-    seq = [raw[0]]
-    for lane_id in raw[1:]:
-        if lane_id == seq[-1]:
-            continue
-        bridge = _shortest_lane_path(graph, seq[-1], lane_id)
-        if bridge is None:
-            break
-        seq.extend(bridge)
-    return seq
 
 
 # --------------------------------------------------------------------------------------------------- routes
@@ -376,7 +180,8 @@ def idm_vtype_xml(type_id: str, p: IDMParams, length: float, width: float) -> st
     max_speed = NO_SPEED_CAP if p.v0 is None else p.v0
     return (f'<vType id={quoteattr(type_id)} carFollowModel="IDM" delta="4" speedDev="0" speedFactor="1" '
             f'accel="{p.a!r}" decel="{p.b!r}" tau="{p.T!r}" minGap="{p.s0!r}" maxSpeed="{max_speed!r}" '
-            f'emergencyDecel="9" length="{length!r}" width="{width!r}" lcSpeedGain="0" lcKeepRight="0"/>')
+            f'emergencyDecel="{SUMO_EMERGENCY_DECEL:g}" length="{length!r}" width="{width!r}" lcSpeedGain="0" '
+            'lcKeepRight="0"/>')
 
 
 def vtype_id(veh: VehiclePlan) -> str:
@@ -393,7 +198,8 @@ def vtypes_xml(plan: RoutePlan, params: dict[str, IDMParams]) -> list[str]:
         else:
             color = "1,1,0" if veh.kind == "ego" else "0.6,0.6,0.6"
             out.append(f'<vType id={quoteattr(vtype_id(veh))} speedDev="0" maxSpeed="{NO_SPEED_CAP}" '
-                       f'emergencyDecel="9" color="{color}" length="{veh.length!r}" width="{veh.width!r}"/>')
+                       f'emergencyDecel="{SUMO_EMERGENCY_DECEL:g}" color="{color}" length="{veh.length!r}" '
+                       f'width="{veh.width!r}"/>')
     return out
 
 
@@ -413,8 +219,3 @@ def write_route_file(path: Path, plan: RoutePlan, params: dict[str, IDMParams], 
             f'departSpeed="{veh.depart_speed:.3f}"><route edges="{" ".join(veh.edges)}"/></vehicle>')
     lines.append("</routes>\n")
     atomic_write_text(path, "\n".join(lines))
-
-
-def heading_to_sumo_angle(yaw: float) -> float:
-    """Math heading (rad, CCW from +x) to SUMO's navigation angle (deg, 0 = north, clockwise)."""
-    return (90.0 - math.degrees(yaw)) % 360.0

@@ -6,15 +6,15 @@ open :class:`SumoSession`; parallel runs use processes.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from cosim.errors import CosimError
+from cosim.geometry.frames import front_bumper, yaw_to_sumo_angle
 from cosim.sumo.network import SumoNetwork
-from cosim.sumo.routes import VehiclePlan, heading_to_sumo_angle, vtype_id
+from cosim.sumo.routes import VehiclePlan, vtype_id
 
 _TL_CHARS = {0: "G", 1: "y", 2: "r", 3: "O"}
 _SPEED_MODE_EXACT = 0  # setSpeed is obeyed without safety checks: replayed and planned vehicles go exactly there
@@ -98,10 +98,9 @@ class SumoSession:
         lane_hint: the SUMO lane the front bumper is on, where known; it resolves overlapping lanes (the starts of
         the internal lanes of a junction), which would otherwise put vehicles on foe lanes and report collisions.
         """
-        xf = x + 0.5 * length * math.cos(yaw)
-        yf = y + 0.5 * length * math.sin(yaw)
+        xf, yf = front_bumper(x, y, yaw, length)
         edge, index = (SumoNetwork.edge_of(lane_hint), SumoNetwork.index_of(lane_hint)) if lane_hint else ("", -1)
-        self.sumo.vehicle.moveToXY(veh_id, edge, index, xf, yf, heading_to_sumo_angle(yaw), 2)
+        self.sumo.vehicle.moveToXY(veh_id, edge, index, xf, yf, yaw_to_sumo_angle(yaw), 2)
         self.sumo.vehicle.setSpeed(veh_id, max(speed, 0.0))
 
     def remove(self, veh_id: str) -> None:

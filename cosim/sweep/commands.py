@@ -1,4 +1,4 @@
-"""The ``cosim sweep``, ``cosim export``, ``cosim report`` and ``cosim render`` commands."""
+"""The ``cosim sweep`` and ``cosim export`` commands (parsers load nothing beyond the standard library)."""
 
 from __future__ import annotations
 
@@ -32,22 +32,7 @@ def add_parsers(sub) -> dict:
     p.add_argument("--format", choices=("parquet", "csv"), default="csv", help="output format (default csv)")
     p.add_argument("--out", type=Path, required=True, help="the file to write")
 
-    p = sub.add_parser("report", help="Markdown and PNG report of a sweep or a run folder",
-                       description="Sensitivity curves of the score against every swept parameter per planner and "
-                                   "city (mean and spread over scenarios), heatmaps of two-parameter sweeps, "
-                                   "per-city tables, as DIR/report.md plus PNGs.")
-    p.add_argument("source", type=Path, metavar="RESULTS.sqlite|RUN_DIR")
-    p.add_argument("--out", type=Path, required=True, help="the report folder")
-
-    p = sub.add_parser("render", help="bird's-eye picture or animation of one run",
-                       description="Draw a run's scenario (lanes blue, ego yellow, agents grey, time stamps) as a "
-                                   "PNG (a strip of frames), a GIF or an MP4 (MP4 needs: pip install 'cosim[video]').")
-    p.add_argument("run", type=Path, metavar="RUN_DIR/<scenario_id>", help="one scenario folder of a cosim run")
-    p.add_argument("--out", type=Path, required=True, help="FILE.png, FILE.gif or FILE.mp4")
-    p.add_argument("--plans", action="store_true",
-                   help="also draw the planner's trajectory at each step, and the proposals it weighed (PDM-Closed)")
-    p.add_argument("--fps", type=int, default=10, help="animation frames per second (default 10: real time)")
-    return {"sweep": cmd_sweep, "export": cmd_export, "report": cmd_report, "render": cmd_render}
+    return {"sweep": cmd_sweep, "export": cmd_export}
 
 
 def cmd_sweep(args) -> int:
@@ -87,20 +72,4 @@ def cmd_export(args) -> int:
         pq.write_table(pa.Table.from_pylist(rows) if rows else pa.table({c: [] for c in COLUMNS}), tmp)
     os.replace(tmp, args.out)
     print(f"{len(rows)} rows -> {args.out}")
-    return 0
-
-
-def cmd_report(args) -> int:
-    from cosim.viz.report import write_report
-
-    path = write_report(args.source, args.out)
-    print(f"report -> {path}")
-    return 0
-
-
-def cmd_render(args) -> int:
-    from cosim.viz.render import render_run
-
-    render_run(args.run, args.out, plans=args.plans, fps=args.fps)
-    print(f"render -> {args.out}")
     return 0

@@ -1,6 +1,6 @@
 """Sweep configuration (TOML) and its expansion into jobs.
 
-A job is one closed-loop run: one scenario folder under one :class:`~cosim.experiment.runner.RunConfig` (planner,
+A job is one closed-loop run: one scenario folder under one :class:`~cosim.core.RunConfig` (planner,
 agent mode, parameter source, overrides, seed). Its hash, over the scenario folder's path and the run configuration,
 is its identity in the results store, so a rerun finds what is already done.
 """
@@ -16,9 +16,11 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from cosim.agents.params import LIMITS, OVERRIDE_MODES
+from cosim.agents.sources import OVERRIDE_MODES
+from cosim.core.params import LIMITS
+from cosim.core.run import RunConfig
 from cosim.errors import CosimError
-from cosim.experiment.runner import RunConfig
+from cosim.experiment.runner import check_config
 from cosim.scenario import find_scenarios
 
 if sys.version_info >= (3, 11):
@@ -154,7 +156,7 @@ def load_config(path: str | Path) -> SweepConfig:
                          bool(doc.get("corrected_metrics", False)))
     try:
         for run_config in {job.config for job in config.jobs()}:
-            run_config.check()
+            check_config(run_config)
     except CosimError as err:
         raise CosimError(str(err), path) from None
     return config

@@ -14,7 +14,9 @@ import time
 from collections.abc import Callable
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures import as_completed
+from dataclasses import replace
 
+from cosim.core.run import RunResult
 from cosim.errors import CosimError
 from cosim.sweep.config import Job, SweepConfig
 from cosim.sweep.store import ResultStore
@@ -22,17 +24,16 @@ from cosim.sweep.store import ResultStore
 BACKENDS = ("local", "ray")
 
 
-def run_job(job: Job) -> dict:
+def run_job(job: Job) -> RunResult:
     """One job: the run's result record (metrics, validity, realism, timing)."""
     from cosim.experiment.runner import simulate
     from cosim.scenario import load
 
     result, _ = simulate(load(job.scenario), job.config)
-    result.pop("metric_details", None)
-    return result
+    return replace(result, metric_details={})  # the store keeps no details: smaller messages between processes
 
 
-def _timed(job_fn: Callable[[Job], dict], job: Job) -> tuple[dict, float]:
+def _timed(job_fn: Callable[[Job], RunResult], job: Job) -> tuple[RunResult, float]:
     t0 = time.perf_counter()
     result = job_fn(job)
     return result, time.perf_counter() - t0
@@ -103,7 +104,7 @@ def _run_ray(jobs, job_fn, workers: int, timeout: float, on_done, address: str |
 
 
 def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = "local", address: str | None = None,
-              retry_failed: bool = False, progress: bool = True, job_fn: Callable[[Job], dict] = run_job) -> dict:
+              retry_failed: bool = False, progress: bool = True, job_fn: Callable[[Job], RunResult] = run_job) -> dict:
     """Run every job of ``config`` not yet in the store (and the failed ones with ``retry_failed``); counts."""
     from tqdm import tqdm
 
@@ -119,7 +120,7 @@ def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = 
         counts = {"jobs": len(jobs), "skipped": len(jobs) - len(todo), "done": 0, "failed": 0}
         bar = tqdm(total=len(todo), desc=f"sweep {config.name}", unit="job", disable=not progress, smoothing=0.1)
 
-        def on_done(job: Job, result: dict | None, error: str | None, wall: float) -> None:
+        def on_done(job: Job, result: RunResult | None, error: str | None, wall: float) -> None:
             store.record(job, result, error, wall)
             counts["failed" if error else "done"] += 1
             bar.set_postfix(failed=counts["failed"], refresh=False)

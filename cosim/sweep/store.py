@@ -16,9 +16,9 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
-from dataclasses import asdict
 from pathlib import Path
 
+from cosim.core.run import RunResult
 from cosim.errors import CosimError
 from cosim.sweep.config import Job
 
@@ -53,26 +53,26 @@ class ResultStore:
         """job hash -> status of every recorded job."""
         return dict(self.con.execute("SELECT job, status FROM jobs"))
 
-    def record(self, job: Job, result: dict | None, error: str | None, wall_s: float) -> None:
+    def record(self, job: Job, result: RunResult | None, error: str | None, wall_s: float) -> None:
         """Write one finished job (done with its result, or failed with its error), in its own transaction."""
         attempts = (self.con.execute("SELECT attempts FROM jobs WHERE job = ?", (job.key,)).fetchone() or (0,))[0]
         c = job.config
         row = {"job": job.key, "status": "done" if error is None else "failed", "error": error,
-               "config": json.dumps({"scenario": job.scenario, **asdict(c)}, sort_keys=True),
+               "config": json.dumps({"scenario": job.scenario, **c.to_dict()}, sort_keys=True),
                "scenario": job.scenario, "planner": c.planner, "agents": c.agents, "params": c.params,
                "seed": c.seed, "overrides": json.dumps(dict(c.overrides), sort_keys=True),
                "override_mode": c.override_mode, "wall_s": round(wall_s, 4), "finished_at": time.time(),
                "attempts": attempts + 1}
         if result is not None:
-            validity = result["validity"]
-            row.update({"scenario_id": result["scenario_id"], "city": result["city"],
-                        "scenario_type": result["scenario_type"],
-                        **{m: float(result["metrics"][m]) for m in METRICS},
-                        "ade_m": result["realism"]["ade_m"], "fde_m": result["realism"]["fde_m"],
+            validity = result.validity
+            row.update({"scenario_id": result.scenario_id, "city": result.city,
+                        "scenario_type": result.scenario_type,
+                        **{m: float(result.metrics[m]) for m in METRICS},
+                        "ade_m": result.realism["ade_m"], "fde_m": result.realism["fde_m"],
                         "teleports": validity["teleports"], "collisions": len(validity["collisions"]),
                         "insertion_failures": validity["insertion_failures"],
                         "emergency_brakes": validity["emergency_brakes"], "validity": json.dumps(validity),
-                        "realism": json.dumps(result["realism"]), "timing": json.dumps(result["timing"])})
+                        "realism": json.dumps(result.realism), "timing": json.dumps(result.timing)})
         names = list(row)
         self.con.execute(f"INSERT OR REPLACE INTO jobs ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})",
                          [row[n] for n in names])

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.core.history import SimulationHistory
 from cosim.errors import CosimError
-from cosim.experiment.history import SimulationHistory
-from cosim.metrics.geometry import box_corners
+from cosim.geometry.boxes import box_corners
+from cosim.geometry.frames import PACIFICA_LENGTH, PACIFICA_WIDTH
 from cosim.viz import pyplot
 
 VIEW_M = 60.0
@@ -33,7 +34,7 @@ def _inputs(run: Path):
     history = SimulationHistory.load(history_path)
     scenario_path = Path(result.get("files", {}).get("scenario", ""))
     sizes = np.tile([4.5, 1.8], (len(history.agent_ids), 1))
-    ego_size = (5.176, 2.297)
+    ego_size = (PACIFICA_LENGTH, PACIFICA_WIDTH)
     if scenario_path.is_dir():
         from cosim.scenario import load
 

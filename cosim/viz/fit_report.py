@@ -17,18 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from cosim.behavior.cluster import kmeans
-from cosim.behavior.idm import PARAM_NAMES, FollowingData
-from cosim.scenario.model import Scenario
+from cosim.behavior.fit import min_gaps
+from cosim.behavior.idm import FollowingData
+from cosim.core.params import PARAM_NAMES
+from cosim.core.scenario import Scenario
 from cosim.viz import pyplot
 
 SIGNIFICANCE = 0.05
-
-
-def min_gaps(data: FollowingData) -> np.ndarray:
-    """Per agent that follows a vehicle (another agent or the ego) at some step, its minimum logged net gap."""
-    following = data.valid & (data.leader != -1)
-    gaps = np.where(following, data.gap_log, np.inf).min(axis=1)
-    return gaps[np.isfinite(gaps)]
 
 
 def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path) -> Path:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.core.run import RunResult
 from cosim.errors import CosimError
 from cosim.viz import pyplot
 
@@ -23,14 +24,10 @@ def _rows(source: Path) -> tuple[list[dict], int]:
     if source.is_dir():
         rows = []
         for path in sorted(source.glob("*/result.json")):
-            try:
-                r = json.loads(path.read_text())
-            except (OSError, json.JSONDecodeError) as err:
-                raise CosimError(f"corrupt result file: {err}", path) from None
-            c = r.get("config", {})
-            rows.append({"status": "done", "scenario_id": r["scenario_id"], "city": r["city"],
-                         "planner": c.get("planner"), "agents": c.get("agents"), "params": c.get("params"),
-                         "overrides": dict(c.get("overrides") or []), "score": float(r["metrics"]["score"])})
+            r = RunResult.load(path)
+            c = r.config
+            rows.append({"status": "done", "scenario_id": r.scenario_id, "city": r.city, "planner": c.planner,
+                         "agents": c.agents, "params": c.params, "overrides": dict(c.overrides), "score": r.score})
         if not rows:
             raise CosimError("no results found (no */result.json)", source)
         return rows, 0

@@ -19,7 +19,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 
-from cosim.scenario.model import LaneGraph
+from cosim.core.scenario import LaneGraph
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,99 @@
+"""What a closed-loop run is asked to do (:class:`RunConfig`) and what it reports (:class:`RunResult`)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from cosim.errors import CosimError
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One closed-loop set-up. Names are checked where they are resolved (``cosim.experiment.check_config``).
+
+    planner: a planner name (``cosim.planning.PLANNERS``); agents: ``log`` (replayed) or ``idm`` (SUMO's IDM);
+    params: a parameter-source spec (``cosim.agents.sources``); overrides: sweep values on top of the source, e.g.
+    (("s0", 2.0),), set (``absolute``) or multiplied (``scale``); corrected_metrics: nuPlan's quirks fixed (see
+    ``cosim.metrics.closed_loop``).
+    """
+
+    planner: str = "log-replay"
+    agents: str = "log"
+    params: str = "default"
+    seed: int = 0
+    corrected_metrics: bool = False
+    overrides: tuple[tuple[str, float], ...] = ()
+    override_mode: str = "absolute"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(doc: dict) -> RunConfig:
+        fields = dict(doc)
+        fields["overrides"] = tuple((str(k), float(v)) for k, v in fields.get("overrides") or ())
+        return RunConfig(**fields)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The record of one scenario's run, as ``result.json`` stores it (keys in this order).
+
+    validity: teleports, collisions (SUMO's reports), insertion_failures, placement errors, emergency_brakes,
+    unmatched_agents. timing: steps, sim_ms_per_step, planner_ms_median/p95, metrics_ms, wall_s, conversion_s.
+    realism: ADE/FDE of the simulated agents against their log. metrics: the nuPlan metrics and ``score`` (0-1);
+    metric_details: what the metrics found (collisions, progress, ...). files: the run folder's files, once written.
+    """
+
+    scenario_id: str
+    dataset: str
+    city: str
+    scenario_type: str
+    config: RunConfig
+    validity: dict[str, Any]
+    timing: dict[str, Any]
+    realism: dict[str, Any]
+    metrics: dict[str, float]
+    metric_details: dict[str, Any]
+    files: dict[str, str] | None = None
+
+    @property
+    def score(self) -> float:
+        """nuPlan's closed-loop score of the scenario (0-1): NR-CLS with log agents, R-CLS with IDM agents."""
+        return float(self.metrics["score"])
+
+    def to_dict(self) -> dict:
+        doc = {"scenario_id": self.scenario_id, "dataset": self.dataset, "city": self.city,
+               "scenario_type": self.scenario_type, "config": self.config.to_dict(), "validity": self.validity,
+               "timing": self.timing, "realism": self.realism, "metrics": self.metrics,
+               "metric_details": self.metric_details}
+        if self.files is not None:
+            doc["files"] = self.files
+        return doc
+
+    @staticmethod
+    def from_dict(doc: dict, where: str | Path | None = None) -> RunResult:
+        try:
+            return RunResult(doc["scenario_id"], doc["dataset"], doc["city"], doc["scenario_type"],
+                             RunConfig.from_dict(doc["config"]), doc["validity"], doc["timing"], doc["realism"],
+                             doc["metrics"], doc["metric_details"], doc.get("files"))
+        except KeyError as err:
+            raise CosimError(f"not a run result: no {err.args[0]!r} (written by an older cosim?)", where) from None
+        except (TypeError, ValueError) as err:
+            raise CosimError(f"not a run result: {err}", where) from None
+
+    @staticmethod
+    def load(path: str | Path) -> RunResult:
+        """A ``result.json``; a one-line error naming the file if it is missing or corrupt."""
+        try:
+            doc = json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise CosimError("no such result file", path) from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise CosimError(f"corrupt result file: {err}", path) from None
+        if not isinstance(doc, dict):
+            raise CosimError("corrupt result file: not a JSON object", path)
+        return RunResult.from_dict(doc, path)

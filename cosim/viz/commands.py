@@ -1,0 +1,40 @@
+"""The ``cosim report`` and ``cosim render`` commands (parsers load nothing beyond the standard library)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_parsers(sub) -> dict:
+    p = sub.add_parser("report", help="Markdown and PNG report of a sweep or a run folder",
+                       description="Sensitivity curves of the score against every swept parameter per planner and "
+                                   "city (mean and spread over scenarios), heatmaps of two-parameter sweeps, "
+                                   "per-city tables, as DIR/report.md plus PNGs.")
+    p.add_argument("source", type=Path, metavar="RESULTS.sqlite|RUN_DIR")
+    p.add_argument("--out", type=Path, required=True, help="the report folder")
+
+    p = sub.add_parser("render", help="bird's-eye picture or animation of one run",
+                       description="Draw a run's scenario (lanes blue, ego yellow, agents grey, time stamps) as a "
+                                   "PNG (a strip of frames), a GIF or an MP4 (MP4 needs: pip install 'cosim[video]').")
+    p.add_argument("run", type=Path, metavar="RUN_DIR/<scenario_id>", help="one scenario folder of a cosim run")
+    p.add_argument("--out", type=Path, required=True, help="FILE.png, FILE.gif or FILE.mp4")
+    p.add_argument("--plans", action="store_true",
+                   help="also draw the planner's trajectory at each step, and the proposals it weighed (PDM-Closed)")
+    p.add_argument("--fps", type=int, default=10, help="animation frames per second (default 10: real time)")
+    return {"report": cmd_report, "render": cmd_render}
+
+
+def cmd_report(args) -> int:
+    from cosim.viz.sweep_report import write_report
+
+    path = write_report(args.source, args.out)
+    print(f"report -> {path}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from cosim.viz.render import render_run
+
+    render_run(args.run, args.out, plans=args.plans, fps=args.fps)
+    print(f"render -> {args.out}")
+    return 0

@@ -1,0 +1,122 @@
+"""Digests of closed-loop runs, to prove a refactoring changed no result.
+
+Runs ``cosim run`` (the command line only, so the same script measures any two versions of the code) over a matrix
+of planners x agent set-ups on a scenario set and writes one SHA-256 per scenario and set-up: of its result.json
+without the fields that legitimately differ between runs (``timing``, ``files``), and of every array of its
+history.npz. ``compare`` prints the set-ups whose digests differ and exits non-zero if any do.
+
+    python tools/check_identical.py record --out before.json                     # on the old code
+    python tools/check_identical.py record --out after.json                      # on the new code
+    python tools/check_identical.py compare before.json after.json
+    python tools/check_identical.py record --ngsim ../shared/data/commonroad_ngsim --out ngsim.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "scenarios" / "synthetic-cities"
+#: Every planner under log agents (NR), IDM agents with nuPlan's defaults and with the true parameters (R).
+MATRIX = tuple((planner, agents, params) for planner in ("log-replay", "idm", "pdm-closed")
+               for agents, params in (("log", "default"), ("idm", "default"), ("idm", "truth")))
+VOLATILE = ("timing", "files")
+
+
+def digest_run(folder: Path) -> dict[str, str]:
+    """SHA-256 of the stable part of result.json and of each array of history.npz of one scenario's run folder."""
+    result = json.loads((folder / "result.json").read_text())
+    for key in VOLATILE:
+        result.pop(key, None)
+    out = {"result": hashlib.sha256(json.dumps(result, sort_keys=False).encode()).hexdigest()}
+    with np.load(folder / "history.npz", allow_pickle=False) as npz:
+        for name in sorted(npz.files):
+            array = npz[name]
+            buf = io.BytesIO()
+            buf.write(str(array.dtype).encode() + str(array.shape).encode())
+            buf.write(np.ascontiguousarray(array).tobytes())
+            out[name] = hashlib.sha256(buf.getvalue()).hexdigest()
+    return out
+
+
+def _run(scenarios: Path, planner: str, agents: str, params: str, out: Path, workers: int) -> None:
+    cmd = [sys.executable, "-m", "cosim.cli", "run", str(scenarios), "--planner", planner, "--agents", agents,
+           "--params", params, "--out", str(out), "--workers", str(workers), "--quiet"]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+
+
+def record(scenarios: Path, matrix, workers: int) -> dict:
+    doc: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory(prefix="cosim-identical-") as tmp:
+        for planner, agents, params in matrix:
+            key = f"{planner}/{agents}/{params}"
+            t0 = time.perf_counter()
+            out = Path(tmp) / key.replace("/", "-")
+            _run(scenarios, planner, agents, params, out, workers)
+            doc[key] = {p.parent.name: digest_run(p.parent) for p in sorted(out.glob("*/result.json"))}
+            print(f"{key}: {len(doc[key])} runs in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    return doc
+
+
+def _convert_ngsim(source: Path, out: Path) -> Path:
+    cmd = [sys.executable, "-m", "cosim.cli", "convert", str(source), "--format", "commonroad", "--out", str(out),
+           "--quiet"]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return out
+
+
+def compare(before: dict, after: dict) -> int:
+    differ = 0
+    total = 0
+    for key in sorted(set(before) | set(after)):
+        a, b = before.get(key, {}), after.get(key, {})
+        for scenario in sorted(set(a) | set(b)):
+            total += 1
+            if a.get(scenario) != b.get(scenario):
+                differ += 1
+                parts = sorted(k for k in set(a.get(scenario, {})) | set(b.get(scenario, {}))
+                               if a.get(scenario, {}).get(k) != b.get(scenario, {}).get(k))
+                print(f"differs: {key} {scenario}: {', '.join(parts)}")
+    print(f"{total - differ} of {total} runs identical")
+    return 1 if differ else 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("record", help="run the matrix and write the digests")
+    p.add_argument("--scenarios", type=Path, default=SHIPPED, help="scenario set (default: the shipped one)")
+    p.add_argument("--ngsim", type=Path, default=None,
+                   help="instead: convert this CommonRoad/NGSIM folder and digest its log replay (log agents)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, required=True)
+    p = sub.add_parser("compare", help="compare two digest files")
+    p.add_argument("before", type=Path)
+    p.add_argument("after", type=Path)
+    args = parser.parse_args()
+    if args.command == "compare":
+        return compare(json.loads(args.before.read_text()), json.loads(args.after.read_text()))
+    if args.ngsim is not None:
+        with tempfile.TemporaryDirectory(prefix="cosim-ngsim-") as tmp:
+            scenarios = _convert_ngsim(args.ngsim, Path(tmp) / "ngsim")
+            doc = record(scenarios, [("log-replay", "log", "default"), ("log-replay", "idm", "default")],
+                         args.workers)
+    else:
+        doc = record(args.scenarios, MATRIX, args.workers)
+    args.out.write_text(json.dumps(doc, indent=1, sort_keys=True))
+    print(f"{sum(len(v) for v in doc.values())} runs -> {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
