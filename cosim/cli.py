@@ -215,6 +215,8 @@ def _add_demo(sub) -> None:
 
 
 def _cmd_run(args) -> int:
+    if args.workers < 1:  # before anything heavy loads
+        raise CosimError(f"--workers must be at least 1, got {args.workers}")
     from cosim.core.run import RunConfig
     from cosim.env import prepare_network
     from cosim.experiment.runner import check_config, run_many
@@ -223,8 +225,6 @@ def _cmd_run(args) -> int:
     config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed,
                        corrected_metrics=args.corrected_metrics)
     check_config(config)
-    if args.workers < 1:
-        raise CosimError(f"--workers must be at least 1, got {args.workers}")
     folders = find_scenarios(args.scenarios)
     ids = {}
     for folder in folders:  # load, validate and convert everything before writing anything

@@ -9,7 +9,8 @@ from builders import DT, scenario, straight_road, track_from_speeds
 
 from cosim.experiment.runner import RunConfig, simulate
 from cosim.geometry import VehicleGeometry
-from cosim.planning.base import Observation, PlannerInit, make_planner
+from cosim.planning import make_planner
+from cosim.planning.base import Observation, PlannerInit
 from cosim.planning.control import EgoController, TrackerParams
 from cosim.planning.pdm import PDMClosedPlanner, PDMParams, _idm_unroll, make_forecast
 
@@ -91,7 +92,9 @@ def _obs(ego_center, agents=(), step=0):
     kinds = tuple(a[1] for a in agents)
     states = np.array([a[2:6] for a in agents], dtype=float).reshape(len(agents), 4)
     sizes = np.array([a[6:8] for a in agents], dtype=float).reshape(len(agents), 2)
-    return Observation(step, step * DT, history, ids, kinds, states, sizes, {})
+    past = np.full((len(ids), 20, 4), np.nan)  # only the present state known
+    past[:, -1] = states
+    return Observation(step, step * DT, history, ids, kinds, states, sizes, {}, past, ~np.isnan(past[..., 0]))
 
 
 def test_proposal_geometry_offsets_and_speed_fractions():

@@ -40,8 +40,10 @@ def observation(n_agents: int, step: int, rng: np.random.Generator) -> Observati
     lane = rng.integers(0, 3, n_agents)
     x = np.where((lane == 0) & (np.abs(x - ego[0]) < 8.0), x + 16.0, x)  # nobody inside the ego
     states = np.column_stack([x, 3.2 * lane, np.zeros(n_agents), rng.uniform(6.0, 12.0, n_agents)])
+    past = np.repeat(states[:, None], 20, axis=1)  # standing still for 2 s
     return Observation(step, step * DT, np.array([ego - [1.0, 0, 0, 0], ego]), tuple(f"a{i}" for i in range(n_agents)),
-                       ("vehicle",) * n_agents, states, np.tile([4.5, 1.9], (n_agents, 1)), {})
+                       ("vehicle",) * n_agents, states, np.tile([4.5, 1.9], (n_agents, 1)), {}, past,
+                       np.ones((n_agents, 20), dtype=bool))
 
 
 def latency(planner_cls, n_agents: int, calls: int) -> tuple[float, float]:

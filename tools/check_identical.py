@@ -9,6 +9,10 @@ history.npz. ``compare`` prints the set-ups whose digests differ and exits non-z
     python tools/check_identical.py record --out after.json                      # on the new code
     python tools/check_identical.py compare before.json after.json
     python tools/check_identical.py record --ngsim ../shared/data/commonroad_ngsim --out ngsim.json
+
+tests/golden/closed_loop_digests.json holds such digests of five shipped scenarios, recorded before the package
+restructuring; tests/test_identical_results.py checks the current code against them. A change that is meant to
+alter results records them anew (``record --only ...``, the ids and set-ups that file lists) and says why.
 """
 
 from __future__ import annotations
@@ -49,13 +53,13 @@ def digest_run(folder: Path) -> dict[str, str]:
     return out
 
 
-def _run(scenarios: Path, planner: str, agents: str, params: str, out: Path, workers: int) -> None:
-    cmd = [sys.executable, "-m", "cosim.cli", "run", str(scenarios), "--planner", planner, "--agents", agents,
+def _run(scenarios: list[Path], planner: str, agents: str, params: str, out: Path, workers: int) -> None:
+    cmd = [sys.executable, "-m", "cosim.cli", "run", *map(str, scenarios), "--planner", planner, "--agents", agents,
            "--params", params, "--out", str(out), "--workers", str(workers), "--quiet"]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
 
 
-def record(scenarios: Path, matrix, workers: int) -> dict:
+def record(scenarios: list[Path], matrix, workers: int) -> dict:
     doc: dict[str, dict] = {}
     with tempfile.TemporaryDirectory(prefix="cosim-identical-") as tmp:
         for planner, agents, params in matrix:
@@ -98,6 +102,7 @@ def main() -> int:
     p.add_argument("--scenarios", type=Path, default=SHIPPED, help="scenario set (default: the shipped one)")
     p.add_argument("--ngsim", type=Path, default=None,
                    help="instead: convert this CommonRoad/NGSIM folder and digest its log replay (log agents)")
+    p.add_argument("--only", default=None, metavar="ID,ID", help="only these scenario ids of the set")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, required=True)
     p = sub.add_parser("compare", help="compare two digest files")
@@ -109,10 +114,14 @@ def main() -> int:
     if args.ngsim is not None:
         with tempfile.TemporaryDirectory(prefix="cosim-ngsim-") as tmp:
             scenarios = _convert_ngsim(args.ngsim, Path(tmp) / "ngsim")
-            doc = record(scenarios, [("log-replay", "log", "default"), ("log-replay", "idm", "default")],
+            doc = record([scenarios], [("log-replay", "log", "default"), ("log-replay", "idm", "default")],
                          args.workers)
     else:
-        doc = record(args.scenarios, MATRIX, args.workers)
+        chosen = [args.scenarios]
+        if args.only:
+            names = set(args.only.split(","))
+            chosen = [p.parent for p in sorted(args.scenarios.rglob("scenario.json")) if p.parent.name in names]
+        doc = record(chosen, MATRIX, args.workers)
     args.out.write_text(json.dumps(doc, indent=1, sort_keys=True))
     print(f"{sum(len(v) for v in doc.values())} runs -> {args.out}", file=sys.stderr)
     return 0

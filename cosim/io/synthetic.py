@@ -91,8 +91,6 @@ def _tl_code(char: str) -> int:
 def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: SyntheticConfig = SyntheticConfig()
                  ) -> Scenario:
     """Simulate and record one synthetic log."""
-    import libsumo
-
     if city not in CITY_PROFILES:
         raise CosimError(f"unknown city profile {city!r} (expected one of {', '.join(CITY_PROFILES)})")
     rng = np.random.default_rng(seed)
@@ -101,9 +99,47 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
     graph = lane_graph_from_net(net_path)
     connectors = {lane.id for lane in graph.lanes if lane.is_connector}  # keyed by their first internal lane
     log_params = _perturb(CITY_PROFILES[city], config.log_style_sigma, rng, config.spread)
+    vehicles = _draw_vehicles(layout, log_params, config, rng)
+    truth = {v[0]: v[3].to_dict() for v in vehicles}
+    size = {v[0]: (v[4], v[5]) for v in vehicles}
+    frames, tl_frames = _record(net_path, vehicles, size, connectors, seed, config, rng)
 
+    ego_id = _pick_ego(frames, rng)
+    if ego_id is None:
+        raise CosimError(f"no vehicle was present during the whole recording of {scenario_id}")
+    agents = _agent_tracks(frames, ego_id, size, config, rng)
+    steps = len(frames)
+    ego_rows = np.array([frames[t][ego_id][:4] for t in range(steps)]).T
+    ego_noise = rng.normal(0.0, config.noise_sigma_m, size=(2, steps)) if config.noise_sigma_m > 0 else 0.0
+    ego_rows[:2] += ego_noise
+    ex, ey, eyaw, espeed = ego_rows
+    ego = Tracks(("ego",), ("vehicle",), np.array([size[ego_id][0]]), np.array([size[ego_id][1]]), ex[None],
+                 ey[None], eyaw[None], (espeed * np.cos(eyaw))[None], (espeed * np.sin(eyaw))[None],
+                 np.ones((1, steps), dtype=bool))
+    route = _lane_route([frames[t][ego_id][4] for t in range(steps)], graph)
+    lights = None
+    if tl_frames and tl_frames[0]:
+        tl_ids = tuple(sorted(tl_frames[0]))
+        lights = TrafficLights(tl_ids, np.array([[f[c] for c in tl_ids] for f in tl_frames], dtype=np.int8))
+    metadata = {
+        "layout": layout, "seed": seed, "noise_sigma_m": config.noise_sigma_m, "ego_source_id": ego_id,
+        "truth": {"city": CITY_PROFILES[city].to_dict(), "log": log_params.to_dict(),
+                  "ego": truth[ego_id], "agents": {v: truth[v] for v in agents.ids}},
+    }
+    return Scenario(scenario_id, "synthetic", city, f"synthetic_{layout}", config.dt, graph, ego, agents,
+                    route=route, goal=np.array([ex[-1], ey[-1], eyaw[-1]]), traffic_lights=lights,
+                    lefthand=lefthand, metadata=metadata)
+
+
+#: A vehicle of a synthetic log: id, route edges, departure time (s), parameters, length, width.
+Vehicle = tuple[str, tuple[str, ...], float, IDMParams, float, float]
+
+
+def _draw_vehicles(layout: str, log_params: IDMParams, config: SyntheticConfig, rng: np.random.Generator
+                   ) -> list[Vehicle]:
+    """Poisson arrivals on every route of the layout's demand, each driver drawn around the log's parameters."""
     total_s = config.warmup_s + config.record_s
-    vehicles: list[tuple[str, tuple[str, ...], float, IDMParams, float, float]] = []
+    vehicles: list[Vehicle] = []
     for k, (edges, rate) in enumerate(LAYOUT_DEMAND[layout]):
         t = rng.exponential(1.0 / rate)
         while t < total_s:
@@ -112,8 +148,15 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
             vehicles.append((f"v{k}_{len(vehicles)}", edges, round(t, 1), params, length, 1.85))
             t += rng.exponential(1.0 / rate) + 0.5
     vehicles.sort(key=lambda v: (v[2], v[0]))
-    truth = {v[0]: v[3].to_dict() for v in vehicles}
-    size = {v[0]: (v[4], v[5]) for v in vehicles}
+    return vehicles
+
+
+def _record(net_path: Path, vehicles: list[Vehicle], size: dict[str, tuple[float, float]], connectors: set[str],
+            seed: int, config: SyntheticConfig, rng: np.random.Generator
+            ) -> tuple[list[dict[str, tuple[float, float, float, float, str]]], list[dict[str, int]]]:
+    """SUMO's IDM traffic after the warm-up: per recorded step each vehicle's box centre, yaw, speed and lane, and
+    the signal state of every connector."""
+    import libsumo
 
     with tempfile.TemporaryDirectory() as tmp:
         types_file = Path(tmp) / "types.add.xml"
@@ -128,13 +171,11 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
             libsumo.vehicle.add(veh_id, f"r_{veh_id}", f"idm_{veh_id}", depart=f"{depart:.1f}", departLane="best",
                                 departSpeed="desired")
         _shift_signals(rng)
-        warm_steps = round(config.warmup_s / config.dt)
-        rec_steps = round(config.record_s / config.dt)
-        for _ in range(warm_steps):
+        for _ in range(round(config.warmup_s / config.dt)):
             libsumo.simulationStep()
         frames: list[dict[str, tuple[float, float, float, float, str]]] = []
         tl_frames: list[dict[str, int]] = []
-        for _ in range(rec_steps):
+        for _ in range(round(config.record_s / config.dt)):
             libsumo.simulationStep()
             frame = {}
             for veh_id in libsumo.vehicle.getIDList():
@@ -153,10 +194,12 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
             tl_frames.append(tl)
     finally:
         libsumo.close()
+    return frames, tl_frames
 
-    ego_id = _pick_ego(frames, rng)
-    if ego_id is None:
-        raise CosimError(f"no vehicle was present during the whole recording of {scenario_id}")
+
+def _agent_tracks(frames, ego_id: str, size: dict[str, tuple[float, float]], config: SyntheticConfig,
+                  rng: np.random.Generator) -> Tracks:
+    """Every other vehicle while within the recording radius of the ego, with measurement noise on positions."""
     steps = len(frames)
     ego_xy = np.array([f[ego_id][:2] for f in frames])
     ids = sorted({v for f in frames for v in f if v != ego_id}, key=lambda v: (int(v.split("_")[1]), v))
@@ -177,29 +220,8 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
     noise = rng.normal(0.0, config.noise_sigma_m, size=(2, *valid.shape)) if config.noise_sigma_m > 0 else 0.0
     arr[:2] += noise
     arr[:, ~valid] = 0.0
-    agents = Tracks(tuple(ids), ("vehicle",) * len(ids), np.array([size[v][0] for v in ids]),
-                    np.array([size[v][1] for v in ids]), arr[0], arr[1], arr[2], arr[3], arr[4], valid)
-
-    ego_rows = np.array([frames[t][ego_id][:4] for t in range(steps)]).T
-    ego_noise = rng.normal(0.0, config.noise_sigma_m, size=(2, steps)) if config.noise_sigma_m > 0 else 0.0
-    ego_rows[:2] += ego_noise
-    ex, ey, eyaw, espeed = ego_rows
-    ego = Tracks(("ego",), ("vehicle",), np.array([size[ego_id][0]]), np.array([size[ego_id][1]]), ex[None],
-                 ey[None], eyaw[None], (espeed * np.cos(eyaw))[None], (espeed * np.sin(eyaw))[None],
-                 np.ones((1, steps), dtype=bool))
-    route = _lane_route([frames[t][ego_id][4] for t in range(steps)], graph)
-    lights = None
-    if tl_frames and tl_frames[0]:
-        tl_ids = tuple(sorted(tl_frames[0]))
-        lights = TrafficLights(tl_ids, np.array([[f[c] for c in tl_ids] for f in tl_frames], dtype=np.int8))
-    metadata = {
-        "layout": layout, "seed": seed, "noise_sigma_m": config.noise_sigma_m, "ego_source_id": ego_id,
-        "truth": {"city": CITY_PROFILES[city].to_dict(), "log": log_params.to_dict(),
-                  "ego": truth[ego_id], "agents": {v: truth[v] for v in ids}},
-    }
-    return Scenario(scenario_id, "synthetic", city, f"synthetic_{layout}", config.dt, graph, ego, agents,
-                    route=route, goal=np.array([ex[-1], ey[-1], eyaw[-1]]), traffic_lights=lights,
-                    lefthand=lefthand, metadata=metadata)
+    return Tracks(tuple(ids), ("vehicle",) * len(ids), np.array([size[v][0] for v in ids]),
+                  np.array([size[v][1] for v in ids]), arr[0], arr[1], arr[2], arr[3], arr[4], valid)
 
 
 def _shift_signals(rng: np.random.Generator) -> None:

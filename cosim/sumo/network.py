@@ -312,6 +312,14 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
     signalised_nodes = {uf.find(("e", group_of_lane[lane.id]))
                         for lane, _, chain in links if set(chain) & tls_connectors}
 
+    nodes = _nodes_xml(endpoints, corners, node_id, signalised_nodes)
+    edges = _edges_xml(groups, edge_of_group, node_id, uf)
+    conns, chains = _connections_xml(graph, groups, links, lane_of_source, group_of_lane, edge_of_group)
+    return _Plan(nodes, edges, conns, lane_of_source, chains)
+
+
+def _nodes_xml(endpoints: dict, corners: dict, node_id: dict, signalised_nodes: set) -> str:
+    """The plain-XML nodes: one per joined group of edge ends, at their mean, shaped by their cross-sections."""
     nodes = ['<nodes>']
     for root, pts in endpoints.items():
         x, y = np.mean(pts, axis=0)
@@ -319,7 +327,11 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
         shape = _node_shape(corners[root])
         nodes.append(f'  <node id="{node_id[root]}" x="{x:.4f}" y="{y:.4f}" type="{kind}"{shape}/>')
     nodes.append("</nodes>")
+    return "\n".join(nodes)
 
+
+def _edges_xml(groups: list[list[Lane]], edge_of_group: list[str], node_id: dict, uf: _UnionFind) -> str:
+    """The plain-XML edges: one per group of lateral neighbours, every lane with its source centerline."""
     edges = ["<edges>"]
     for gi, group in enumerate(groups):
         mean_shape = _edge_shape(group)
@@ -333,7 +345,13 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
                 f'shape="{_fmt_shape(lane.centerline)}"><param key="origId" value={quoteattr(lane.id)}/></lane>')
         edges.append("  </edge>")
     edges.append("</edges>")
+    return "\n".join(edges)
 
+
+def _connections_xml(graph: LaneGraph, groups: list[list[Lane]], links, lane_of_source: dict[str, str],
+                     group_of_lane: dict[str, int], edge_of_group: list[str]
+                     ) -> tuple[str, dict[tuple[str, str], tuple[str, ...]]]:
+    """The plain-XML connections (shaped by their connector chains) and the chain of every SUMO lane pair."""
     by_id = graph.by_id
     conns = ["<connections>"]
     chains: dict[tuple[str, str], tuple[str, ...]] = {}
@@ -354,7 +372,7 @@ def plan_plain_xml(graph: LaneGraph, lefthand: bool = False, tls_connectors: fro
         if gi not in has_out:  # stop netconvert from guessing connections the source does not have
             conns.append(f'  <connection from="{edge_of_group[gi]}"/>')
     conns.append("</connections>")
-    return _Plan("\n".join(nodes), "\n".join(edges), "\n".join(conns), lane_of_source, chains)
+    return "\n".join(conns), chains
 
 
 # --------------------------------------------------------------------------------------------------- convert
