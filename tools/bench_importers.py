@@ -36,14 +36,14 @@ def _nuplan_fixture_maps(db_folder: Path, root: Path) -> dict[str, Path]:
     """Per log, a MAP_ROOT holding a corridor map along its ego path (MAP_ROOT/<location>/<version>/map.gpkg)."""
     from nuplan_fixture import corridor_map
 
+    from cosim.geometry import along_heading
     from cosim.io.nuplan import REAR_AXLE_TO_CENTER_M, read_log
 
     for db in sorted(db_folder.glob("*.db")):
         log = read_log(db)
         epsg = sqlite3.connect(db).execute("SELECT epsg FROM ego_pose LIMIT 1").fetchone()[0]
         e = log.ego[::2]
-        route = np.column_stack([e[:, 0] + REAR_AXLE_TO_CENTER_M * np.cos(e[:, 2]),
-                                 e[:, 1] + REAR_AXLE_TO_CENTER_M * np.sin(e[:, 2])])
+        route = np.column_stack(along_heading(e[:, 0], e[:, 1], e[:, 2], REAR_AXLE_TO_CENTER_M))
         route = route[np.r_[True, np.linalg.norm(np.diff(route, axis=0), axis=1) > 0.5]]
         corridor_map(root / db.stem / log.map_version / "fixture" / "map.gpkg", int(epsg), route)
     return {db.stem: root / db.stem for db in sorted(db_folder.glob("*.db"))}

@@ -1,0 +1,1 @@
+"""Background agents: where their IDM parameters come from (sources) and who moves them in SUMO (controllers)."""

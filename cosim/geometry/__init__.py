@@ -10,6 +10,7 @@ from cosim.geometry.boxes import box_corners, boxes_intersect, obb_intersect, se
 from cosim.geometry.frames import (
     REAR_AXLE_FRACTION,
     VehicleGeometry,
+    along_heading,
     box_centre,
     front_bumper,
     sumo_angle_to_yaw,
@@ -19,6 +20,6 @@ from cosim.geometry.frames import (
 from cosim.geometry.paths import Path
 
 __all__ = [
-    "REAR_AXLE_FRACTION", "Path", "VehicleGeometry", "box_centre", "box_corners", "boxes_intersect", "front_bumper",
-    "obb_intersect", "segment_as_box", "sumo_angle_to_yaw", "wrap_angle", "yaw_to_sumo_angle",
+    "REAR_AXLE_FRACTION", "Path", "VehicleGeometry", "along_heading", "box_centre", "box_corners", "boxes_intersect",
+    "front_bumper", "obb_intersect", "segment_as_box", "sumo_angle_to_yaw", "wrap_angle", "yaw_to_sumo_angle",
 ]

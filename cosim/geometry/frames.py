@@ -45,18 +45,21 @@ def sumo_angle_to_yaw(angle_deg):
     return np.radians(90.0 - np.asarray(angle_deg))
 
 
+def along_heading(x, y, yaw, distance):
+    """(x, y) moved ``distance`` metres along the heading yaw (backwards where negative): between a vehicle's
+    reference points (a log's rear axle and the box centre, say)."""
+    cos, sin = _trig(yaw)
+    return x + distance * cos, y + distance * sin
+
+
 def front_bumper(x, y, yaw, length):
     """(x, y) of the front bumper of boxes centred at (x, y): SUMO's reference point."""
-    cos, sin = _trig(yaw)
-    half = 0.5 * length
-    return x + half * cos, y + half * sin
+    return along_heading(x, y, yaw, 0.5 * length)
 
 
 def box_centre(x_front, y_front, yaw, length):
     """(x, y) of the box centre of vehicles whose front bumper is at (x_front, y_front)."""
-    cos, sin = _trig(yaw)
-    half = 0.5 * length
-    return x_front - half * cos, y_front - half * sin
+    return along_heading(x_front, y_front, yaw, -(0.5 * length))
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ import numpy as np
 
 from cosim.core.scenario import Lane, LaneGraph, Scenario, Tracks
 from cosim.errors import CosimError
+from cosim.geometry.frames import along_heading
 from cosim.io.common import angle_diff, centerline_from_bounds, consistent_lanes, dedupe, velocity_from_positions
 
 DT = 0.1
@@ -236,8 +237,7 @@ def convert_sensor_log(folder: str | Path) -> Scenario:
     rot_ego = _rotation(*(pose[k][nearest] for k in quat))  # (T, 3, 3)
     trans_ego = np.stack([np.interp(sweeps, t_pose, pose[k][order]) for k in ("tx_m", "ty_m", "tz_m")], -1)
     ego_yaw = np.arctan2(rot_ego[:, 1, 0], rot_ego[:, 0, 0])
-    ego_x = trans_ego[:, 0] + EGO_REAR_AXLE_TO_CENTER_M * np.cos(ego_yaw)
-    ego_y = trans_ego[:, 1] + EGO_REAR_AXLE_TO_CENTER_M * np.sin(ego_yaw)
+    ego_x, ego_y = along_heading(trans_ego[:, 0], trans_ego[:, 1], ego_yaw, EGO_REAR_AXLE_TO_CENTER_M)
 
     step = np.searchsorted(sweeps, ann["timestamp_ns"])
     uuids = ann["track_uuid"].astype(str)

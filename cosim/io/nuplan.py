@@ -48,7 +48,7 @@ from cosim.core.scenario import (
     TrafficLights,
 )
 from cosim.errors import CosimError
-from cosim.geometry.frames import PACIFICA_LENGTH, PACIFICA_REAR_AXLE_TO_CENTER, PACIFICA_WIDTH
+from cosim.geometry.frames import PACIFICA_LENGTH, PACIFICA_REAR_AXLE_TO_CENTER, PACIFICA_WIDTH, along_heading
 from cosim.io.common import CROP_MARGIN_M, consistent_lanes, crop_lanes, dedupe, lanes_from_paths, quaternion_yaw
 
 DT = 0.1
@@ -186,7 +186,7 @@ def _window_tracks(log: LogData, first: int) -> tuple[Tracks, Tracks, Tracks, Tr
     steps = HISTORY_STEPS + SCENARIO_STEPS
     frames = first + FRAME_STRIDE * np.arange(steps)
     x, y, yaw, vx_l, vy_l, rate = (log.ego[frames, k] for k in range(6))
-    cx, cy = x + REAR_AXLE_TO_CENTER_M * np.cos(yaw), y + REAR_AXLE_TO_CENTER_M * np.sin(yaw)
+    cx, cy = along_heading(x, y, yaw, REAR_AXLE_TO_CENTER_M)
     vy_c = vy_l + rate * REAR_AXLE_TO_CENTER_M  # v_centre = v_rear + omega x r
     vx, vy = vx_l * np.cos(yaw) - vy_c * np.sin(yaw), vx_l * np.sin(yaw) + vy_c * np.cos(yaw)
     ego = Tracks(("ego",), ("vehicle",), np.array([EGO_LENGTH]), np.array([EGO_WIDTH]), cx[None], cy[None],
@@ -387,8 +387,7 @@ def inferred_map(log: LogData) -> LaneGraph:
     """An approximate lane graph from the log's own recorded paths (ego and moving vehicles; see
     :func:`~cosim.io.common.lanes_from_paths` for its limits), for logs whose map is not at hand."""
     e = log.ego[::FRAME_STRIDE]
-    paths = [np.column_stack([e[:, 0] + REAR_AXLE_TO_CENTER_M * np.cos(e[:, 2]),
-                              e[:, 1] + REAR_AXLE_TO_CENTER_M * np.sin(e[:, 2])])]
+    paths = [np.column_stack(along_heading(e[:, 0], e[:, 1], e[:, 2], REAR_AXLE_TO_CENTER_M))]
     rows: dict[str, list[int]] = {}
     for i, (track, category) in enumerate(zip(log.box_track, log.box_category, strict=True)):
         if category == "vehicle":

@@ -21,7 +21,7 @@ from cosim.core.history import SimulationHistory
 from cosim.core.scenario import Scenario
 from cosim.geometry.boxes import box_corners, boxes_intersect, obb_intersect, segment_as_box
 from cosim.geometry.comfort import COMFORT_BOUNDS, savgol_matrix
-from cosim.geometry.frames import REAR_AXLE_FRACTION
+from cosim.geometry.frames import REAR_AXLE_FRACTION, along_heading
 from cosim.geometry.map import MetricMap
 from cosim.metrics.route import corners_route, get_route, get_route_simplified, in_common_or_connected
 
@@ -359,8 +359,7 @@ def compute_metrics(scenario: Scenario, history: SimulationHistory, agents_mode:
     ego = history.ego
     length, width = float(scenario.ego.length[0]), float(scenario.ego.width[0])
     centre = ego[:, :2]
-    heading = np.stack([np.cos(ego[:, 2]), np.sin(ego[:, 2])], axis=-1)
-    rear_axle = centre - REAR_AXLE_FRACTION * length * heading
+    rear_axle = np.column_stack(along_heading(ego[:, 0], ego[:, 1], ego[:, 2], -(REAR_AXLE_FRACTION * length)))
     corners = box_corners(ego[:, 0], ego[:, 1], ego[:, 2], length, width)
     ego_route = get_route(m, centre)
     corner_routes = corners_route(m, corners)

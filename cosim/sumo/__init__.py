@@ -1,0 +1,1 @@
+"""SUMO: lane graph -> plain XML -> netconvert (cached), routes and vTypes, the libsumo session."""
