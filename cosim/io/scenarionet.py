@@ -1,7 +1,7 @@
 """ScenarioNet pickles (here: nuScenes v1.0-mini) to canonical Scenarios.
 
-A pickle can run arbitrary code when loaded, so files are read only through :class:`RestrictedUnpickler`, which
-admits the builtin containers and the few numpy reconstructors these files use and refuses everything else.
+A pickle can run arbitrary code when loaded, so files are read only through :func:`cosim.io.safepickle.load_plain`,
+which admits plain data and plain numpy arrays, within size and depth limits, and refuses everything else.
 
 ScenarioNet's lane features (``LANE_SURFACE_STREET``) carry a centerline and a polygon but no connectivity, no
 neighbours and no speed limits, so the lane graph is inferred from geometry (see :mod:`cosim.io.common`): a lane
@@ -16,8 +16,6 @@ Logged traffic-light states (``dynamic_map_states``) are not converted yet: nuSc
 
 from __future__ import annotations
 
-import io
-import pickle
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +23,7 @@ import numpy as np
 from cosim.core.scenario import Lane, LaneGraph, Scenario, Tracks
 from cosim.errors import CosimError
 from cosim.io.common import CROP_MARGIN_M, consistent_lanes, dedupe, infer_neighbours, infer_successors, predecessors_of
+from cosim.io.safepickle import load_plain
 
 #: nuScenes maps have no speed limits; 50 km/h, the urban default of both Boston's and Singapore's road networks
 #: for unposted streets in practice (Boston's 25 mph is lower), stands in for them.
@@ -36,42 +35,9 @@ _KINDS = {"VEHICLE": "vehicle", "PEDESTRIAN": "pedestrian", "CYCLIST": "bicycle"
 _LEFTHAND_LOCATIONS = ("singapore",)
 
 
-class RestrictedUnpickler(pickle.Unpickler):
-    """Loads only plain data: builtins containers and numpy arrays, dtypes and scalars."""
-
-    def __init__(self, data: bytes, path: Path):
-        super().__init__(io.BytesIO(data))
-        self.path = path
-
-    def find_class(self, module: str, name: str):
-        if (module, name) in _ALLOWED:
-            return _ALLOWED[(module, name)]
-        raise CosimError(f"refused to load {module}.{name} from a pickle (only plain data and numpy arrays are "
-                         "admitted)", self.path)
-
-
-# numpy's array and scalar reconstructors, under their numpy 1.x and 2.x module names (taken from numpy's own
-# reduce output rather than imported, since numpy 2 deprecates the numpy.core path)
-_ALLOWED = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype}
-for _core in ("numpy.core.multiarray", "numpy._core.multiarray"):
-    _ALLOWED[(_core, "_reconstruct")] = np.zeros(0).__reduce__()[0]
-    _ALLOWED[(_core, "scalar")] = np.float64(0.0).__reduce__()[0]
-
-
 def read_pickle(path: str | Path) -> dict:
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise CosimError("no such file", path) from None
-    except OSError as err:
-        raise CosimError(f"unreadable file: {err}", path) from None
-    try:
-        doc = RestrictedUnpickler(data, path).load()
-    except CosimError:
-        raise
-    except Exception as err:  # a corrupt pickle raises any of a dozen types
-        raise CosimError(f"corrupt pickle: {type(err).__name__}: {err}", path) from None
+    doc = load_plain(path)
     if not isinstance(doc, dict) or not {"tracks", "map_features", "metadata"} <= set(doc):
         raise CosimError("not a ScenarioNet scenario (a dict with tracks, map_features and metadata)", path)
     return doc
