@@ -160,8 +160,11 @@ def _cmd_fit(args) -> int:
         from cosim.viz.fit_report import write_fit_report
 
         print(f"report -> {write_fit_report(doc, scenarios, datas, args.report)}")
-    print(f"{len(doc['params'])} {args.level} fits of {len(scenarios)} scenarios -> {args.out} "
+    print(f"{len(doc['params'])} {args.level} entries of {len(scenarios)} scenarios -> {args.out} "
           f"({doc['left_out_agents']} agents left out: stationary or never following)")
+    if doc["unfitted"] or doc["unreliable"]:
+        print(f"{doc['unfitted']} entries without a fit (no identifiable agent; --params file: uses nuPlan's "
+              f"defaults for them), {doc['unreliable']} unreliable ({doc['reliable_rule']})")
     return 0
 
 
@@ -294,20 +297,25 @@ def _demo_fit(folders) -> None:
     doc = fit(scenarios, "city")
     truth = {s.city: s.metadata.get("truth", {}).get("city") for s in scenarios}
     print(f"\nCity-level IDM fit (Eq. 1, {len(scenarios)} logs): fitted / true (* outside the tolerance)\n")
-    print("| city | " + " | ".join(PARAM_NAMES) + " | RMSE m | agents |")
-    print("|---" * (len(PARAM_NAMES) + 3) + "|")
+    print("| city | " + " | ".join(PARAM_NAMES) + " | RMSE m | agents | reliable |")
+    print("|---" * (len(PARAM_NAMES) + 4) + "|")
     within = []
     for city, p in sorted(doc["params"].items()):
+        if not p["fitted"]:
+            print(f"| {city} | " + " | ".join("-" for _ in PARAM_NAMES) + " | no fit | 0 | no |")
+            continue
         t = truth.get(city) or {}
         ok = recovered(p, t) if t else {}
         within += [all(ok.values())] if t else []
         cells = [f"{p[k]:.2f} / {t[k]:.2f}{'' if ok[k] else ' *'}" if t else f"{p[k]:.2f}" for k in PARAM_NAMES]
-        print(f"| {city} | " + " | ".join(cells) + f" | {p['error']:.2f} | {p['n_agents']} |")
+        reliable = "yes" if p["reliable"] else "no" + (f" (at the grid's edge: {', '.join(p['at_bound'])})"
+                                                       if p["at_bound"] else "")
+        print(f"| {city} | " + " | ".join(cells) + f" | {p['error']:.2f} | {p['n_agents']} | {reliable} |")
     if within:
         units = {"s0": " m", "T": " s"}
         bounds = ", ".join(f"{k} +-{v * 100:g} %" if kind == "relative" else f"{k} +-{v:g}{units[k]}"
                            for k, (kind, v) in RECOVERY_TOLERANCE.items())
-        print(f"\n{sum(within)} of {len(within)} cities recovered within {bounds}")
+        print(f"\n{sum(within)} of {len(within)} cities recovered within {bounds}; {doc['reliable_rule']}")
 
 
 def _demo_sweep(root: Path, report_dir: Path, workers: int) -> None:

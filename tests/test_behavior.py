@@ -102,7 +102,7 @@ def test_cluster_document_and_its_errors():
     assert out["centroids"][slow_label]["v0"] == pytest.approx(8.15) and out["centroids"][slow_label]["T"] == 2.0
     with pytest.raises(CosimError, match="per-log"):
         cluster_fit_file({**doc, "level": "city"}, 2)
-    with pytest.raises(CosimError, match="cannot make 9 clusters of 8"):
+    with pytest.raises(CosimError, match="8 fitted logs cannot make 9 clusters"):
         cluster_fit_file(doc, 9)
 
 
@@ -121,7 +121,8 @@ def test_fit_cli_writes_a_file_that_runs_and_clusters(tmp_path):
     doc = json.loads(out.read_text())
     assert doc["level"] == "log" and len(doc["params"]) == 2 and len(doc["grid"]["s0"]) == 7
     for entry in doc["params"].values():
-        assert set(entry) == {"v0", "s0", "T", "a", "b", "error", "n_agents"} and entry["n_agents"] > 0
+        assert set(entry) == {"v0", "s0", "T", "a", "b", "fitted", "error", "n_agents", "follow_s", "reliable",
+                              "at_bound"} and entry["n_agents"] > 0 and entry["fitted"]
     sim = subprocess.run([sys.executable, "-m", "cosim.cli", "run", *logs, "--agents", "idm", "--params",
                           f"file:{out}", "--out", str(tmp_path / "runs"), "--quiet"], capture_output=True, text=True)
     assert sim.returncode == 0, sim.stderr

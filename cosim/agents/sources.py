@@ -10,7 +10,9 @@ Every source implements :class:`ParamSource`: ``params_for(scenario, agent_ids, 
 * ``file:PARAMS.json``: a ``cosim fit`` result at city, log or agent level (keys: the city, the scenario id, or
   ``scenario_id/agent_id``); in an agent-level file, agents without an entry (left out as unidentifiable:
   stationary, or never following anyone) get the median parameters of their log's fitted agents (of the whole
-  file where the log has none): the log's typical driver, rather than nuPlan's defaults.
+  file where the log has none): the log's typical driver, rather than nuPlan's defaults. A city or log entry that
+  has no fit (no identifiable agent, ``"fitted": false``) falls back to ``default``, and the run's record says so
+  (``warnings``), as it does for an entry the fit marked unreliable.
 
 A new kind of source (a learned model, say ``model:MODEL_DIR``) is a class with ``params_for`` and a factory
 taking the text after ``NAME:``; :func:`register_source` adds it under its name, as ``"module:attribute"`` so that
@@ -35,14 +37,24 @@ from cosim.errors import CosimError
 
 
 class ParamSource(Protocol):
-    """Maps (scenario, agent ids, time) to IDM parameters per agent id."""
+    """Maps (scenario, agent ids, time) to IDM parameters per agent id; ``notes`` says what a run's record should
+    warn about (a fallback taken, an unreliable fit), empty where there is nothing to say."""
 
     def params_for(self, scenario: Scenario, agent_ids: Sequence[str], time: float = 0.0
                    ) -> dict[str, IDMParams]: ...
 
+    def notes(self, scenario: Scenario) -> tuple[str, ...]: ...
+
+
+class _Silent:
+    """A source with nothing to warn about."""
+
+    def notes(self, scenario: Scenario) -> tuple[str, ...]:
+        return ()
+
 
 @dataclass(frozen=True)
-class DefaultSource:
+class DefaultSource(_Silent):
     """nuPlan's defaults for everyone."""
 
     def params_for(self, scenario: Scenario, agent_ids: Sequence[str], time: float = 0.0) -> dict[str, IDMParams]:
@@ -50,7 +62,7 @@ class DefaultSource:
 
 
 @dataclass(frozen=True)
-class ExplicitSource:
+class ExplicitSource(_Silent):
     """The same given parameters for everyone (sweeps, hand-set experiments)."""
 
     params: IDMParams
@@ -75,7 +87,7 @@ class ExplicitSource:
 
 
 @dataclass(frozen=True)
-class TruthSource:
+class TruthSource(_Silent):
     """The parameters a synthetic log was generated with (its ``metadata["truth"]["agents"]``)."""
 
     def params_for(self, scenario: Scenario, agent_ids: Sequence[str], time: float = 0.0) -> dict[str, IDMParams]:
@@ -90,21 +102,39 @@ class TruthSource:
 
 @dataclass(frozen=True)
 class FitFileSource:
-    """A ``cosim fit`` result: one entry per city, per log, or per agent (``scenario_id/agent_id``)."""
+    """A ``cosim fit`` result: one entry per city, per log, or per agent (``scenario_id/agent_id``).
+
+    entries: (key, parameters or None where the fit has none, whether the fit marked it reliable).
+    """
 
     level: str
-    entries: tuple[tuple[str, IDMParams], ...]
+    entries: tuple[tuple[str, IDMParams | None, bool], ...]
+    path: str = ""
 
     def params_for(self, scenario: Scenario, agent_ids: Sequence[str], time: float = 0.0) -> dict[str, IDMParams]:
-        table = dict(self.entries)
+        table = {key: params for key, params, _ in self.entries if params is not None}
         if self.level == "agent":
-            fallback = _median([p for k, p in self.entries if k.startswith(f"{scenario.id}/")]) or \
-                _median([p for _, p in self.entries]) or NUPLAN_DEFAULT
+            fallback = _median([p for k, p in table.items() if k.startswith(f"{scenario.id}/")]) or \
+                _median(list(table.values())) or NUPLAN_DEFAULT
             return {a: table.get(f"{scenario.id}/{a}", fallback) for a in agent_ids}
+        key = self._key(scenario)
+        return dict.fromkeys(agent_ids, table.get(key, NUPLAN_DEFAULT))
+
+    def _key(self, scenario: Scenario) -> str:
         key = scenario.city if self.level == "city" else scenario.id
-        if key not in table:
+        if key not in {k for k, _, _ in self.entries}:
             raise CosimError(f"the fit file has no {self.level} entry {key!r}", scenario.id)
-        return dict.fromkeys(agent_ids, table[key])
+        return key
+
+    def notes(self, scenario: Scenario) -> tuple[str, ...]:
+        if self.level == "agent":
+            return ()
+        key = self._key(scenario)
+        params, reliable = next((p, r) for k, p, r in self.entries if k == key)
+        if params is None:
+            return (f"{self.path}: the {self.level} entry {key!r} has no fit (no identifiable agent): nuPlan's "
+                    "default parameters used",)
+        return () if reliable else (f"{self.path}: the {self.level} entry {key!r} is marked unreliable",)
 
     @staticmethod
     def read(path_text: str) -> FitFileSource:
@@ -118,8 +148,12 @@ class FitFileSource:
             raise CosimError(f"not a cosim fit file: {err}", path) from None
         if level not in ("agent", "log", "city"):
             raise CosimError(f"unknown fit level {level!r}", path)
-        entries = tuple(sorted((str(k), IDMParams.from_dict(v)) for k, v in params.items()))
-        return FitFileSource(level, entries)
+        try:
+            entries = tuple(sorted((str(k), IDMParams.from_dict(v) if v.get("fitted", True) else None,
+                                    bool(v.get("reliable", True))) for k, v in params.items()))
+        except (AttributeError, CosimError) as err:
+            raise CosimError(f"not a cosim fit file: {err}", path) from None
+        return FitFileSource(level, entries, str(path))
 
 
 def _median(params: list[IDMParams]) -> IDMParams | None:

@@ -39,7 +39,9 @@ def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> di
     """The CLUSTERS.json document of a log-level PARAMS.json: standardised k-means++, centroids in physical units."""
     if doc.get("level") != "log":
         raise CosimError(f"clusters need per-log parameters (a --level log fit), not {doc.get('level')!r}")
-    keys = sorted(doc["params"])
+    keys = sorted(k for k, entry in doc["params"].items() if entry.get("fitted", True))
+    if len(keys) < k:
+        raise CosimError(f"{len(keys)} fitted logs cannot make {k} clusters (choose --k {max(len(keys), 1)} or less)")
     x = np.array([[doc["params"][key][name] for name in PARAM_NAMES] for key in keys], dtype=np.float64)
     mean, std = x.mean(axis=0), x.std(axis=0)
     std = np.where(std > 0, std, 1.0)
@@ -50,4 +52,5 @@ def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> di
         "inertia": round(inertia, 6),
         "centroids": [dict(zip(PARAM_NAMES, (round(float(v), 4) for v in c), strict=True)) for c in physical],
         "labels": {key: int(label) for key, label in zip(keys, labels, strict=True)},
+        "unfitted": sorted(k for k in doc["params"] if k not in set(keys)),
     }

@@ -4,7 +4,12 @@ Three levels: ``agent`` (each agent its own theta, its leader replaying the log,
 prior, see fit_agents), ``log`` (one theta for all agents of a scenario, simulated together) and
 ``city`` (one theta for all logs of a city). The search is a full grid
 (DEFAULT_GRID: 7,350 combinations around nuPlan's defaults) followed by REFINE_ROUNDS rounds of a 3^5 grid of half
-the spacing around the best point. Agents that never move or never follow anyone are left out and counted.
+the spacing around the best point, confined to the grid's bounds. Agents that never move or never follow anyone are
+left out and counted.
+
+Every entry of a fit file carries ``n_agents``, ``follow_s`` (agent-seconds of following a leader or a signal),
+``error`` (position RMSE, m) and ``reliable`` (RELIABLE_RULE). An entry without a single identifiable agent has no
+parameters at all (``"fitted": false``): a grid search over nothing would return its first corner.
 """
 
 from __future__ import annotations
@@ -31,6 +36,12 @@ REFINE_ROUNDS = 2
 PRIOR_SIGMA = 0.10
 PRIOR_WEIGHT = 0.10
 LEVELS = ("agent", "log", "city")
+#: When a fit counts as reliable, per level: at least so many fitted agents following a leader or a signal for at
+#: least so many agent-seconds in all, and no parameter at the edge of the grid (the optimum may lie beyond).
+MIN_RELIABLE_AGENTS = {"agent": 1, "log": 3, "city": 3}
+MIN_RELIABLE_FOLLOW_S = {"agent": 5.0, "log": 20.0, "city": 20.0}
+RELIABLE_RULE = ("reliable: at least 3 fitted agents (1 per agent-level entry) following a leader or a signal for "
+                 "at least 20 agent-seconds in all (5 per agent), and no parameter at the edge of the search grid")
 
 
 #: How close a fit must come to known true parameters to count as recovering them: absolute for s0 (m) and T (s),
@@ -57,22 +68,50 @@ def _spacing(grid: dict[str, tuple[float, ...]]) -> np.ndarray:
     return np.array([np.diff(grid[name]).min() if len(grid[name]) > 1 else 0.0 for name in PARAM_NAMES])
 
 
-def _refined(center: np.ndarray, step: np.ndarray) -> np.ndarray:
-    """The 3^5 grid of +-step around center, dropping points with a non-positive parameter."""
+def _bounds(grid: dict[str, tuple[float, ...]]) -> tuple[np.ndarray, np.ndarray]:
+    return (np.array([min(grid[name]) for name in PARAM_NAMES]), np.array([max(grid[name]) for name in PARAM_NAMES]))
+
+
+def _refined(center: np.ndarray, step: np.ndarray, grid: dict[str, tuple[float, ...]]) -> np.ndarray:
+    """The 3^5 grid of +-step around center, without the points outside the grid's bounds."""
     offsets = np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=5)))
     points = center[None] + offsets * step[None]
-    return points[np.all(points > 0.0, axis=1)]
+    lo, hi = _bounds(grid)
+    return points[np.all((points >= lo - 1e-12) & (points <= hi + 1e-12), axis=1)]
 
 
 @dataclass(frozen=True)
 class Fit:
-    params: np.ndarray  # (5,) in PARAM_NAMES order
-    error_m: float  # RMSE of positions over the fitted agents' valid steps
-    n_agents: int
+    """One fitted parameter set, or none where no agent could inform one (params None)."""
 
-    def to_dict(self) -> dict:
-        return {**{k: round(float(v), 4) for k, v in zip(PARAM_NAMES, self.params, strict=True)},
-                "error": round(self.error_m, 4), "n_agents": self.n_agents}
+    params: np.ndarray | None  # (5,) in PARAM_NAMES order
+    error_m: float | None  # RMSE of positions over the fitted agents' valid steps
+    n_agents: int
+    follow_s: float  # agent-seconds of following a leader or a signal among the fitted agents
+    at_bound: tuple[str, ...] = ()  # parameters at the edge of the search grid
+
+    def reliable(self, level: str) -> bool:
+        """RELIABLE_RULE."""
+        return (self.params is not None and self.n_agents >= MIN_RELIABLE_AGENTS[level]
+                and self.follow_s >= MIN_RELIABLE_FOLLOW_S[level] - 1e-9 and not self.at_bound)
+
+    def to_dict(self, level: str) -> dict:
+        quality = {"n_agents": self.n_agents, "follow_s": round(self.follow_s, 1), "reliable": self.reliable(level)}
+        if self.params is None:
+            return {"fitted": False, "error": None, **quality}
+        return {**{k: round(float(v), 4) for k, v in zip(PARAM_NAMES, self.params, strict=True)}, "fitted": True,
+                "error": round(self.error_m, 4), **quality, "at_bound": list(self.at_bound)}
+
+
+def _at_bound(params: np.ndarray, grid: dict[str, tuple[float, ...]]) -> tuple[str, ...]:
+    lo, hi = _bounds(grid)
+    return tuple(name for name, v, a, b in zip(PARAM_NAMES, params, lo, hi, strict=True)
+                 if a < b and (abs(v - a) < 1e-9 or abs(v - b) < 1e-9))
+
+
+def _follow_s(data: FollowingData, mask: np.ndarray) -> float:
+    following = ((data.leader != -1) | np.isfinite(data.stops())) & data.valid
+    return float(following[mask].sum() * data.dt)
 
 
 def _search(cost, grid: dict[str, tuple[float, ...]]) -> tuple[np.ndarray, float]:
@@ -83,7 +122,7 @@ def _search(cost, grid: dict[str, tuple[float, ...]]) -> tuple[np.ndarray, float
     center, value = points[best], float(values[best])
     step = _spacing(grid) / 2
     for _ in range(REFINE_ROUNDS):
-        points = _refined(center, step)
+        points = _refined(center, step, grid)
         values = cost(points)
         best = int(np.argmin(values))
         if values[best] < value:
@@ -92,19 +131,25 @@ def _search(cost, grid: dict[str, tuple[float, ...]]) -> tuple[np.ndarray, float
     return center, value
 
 
-def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID, window: int = 0) -> tuple[Fit, int]:
-    """One theta for all identifiable agents of ``datas`` (log or city level); also the number left out."""
+def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID, window_s: float = 0.0) -> tuple[Fit, int]:
+    """One theta for all identifiable agents of ``datas`` (log or city level); also the number left out.
+
+    window_s > 0: rollouts restart from the log every window_s seconds, in each log's own steps.
+    """
     masks = [d.identifiable() for d in datas]
     steps = sum(int(d.valid[m].sum()) for d, m in zip(datas, masks, strict=True))
+    n = int(sum(m.sum() for m in masks))
+    left_out = int(sum((~m).sum() for m in masks))
+    if n == 0:
+        return Fit(None, None, 0, 0.0), left_out
 
     def cost(points):
-        return sum(rollout_errors(points, d, m, window=window)[:, m].sum(axis=1)
+        return sum(rollout_errors(points, d, m, window=_window(d.dt, window_s))[:, m].sum(axis=1)
                    for d, m in zip(datas, masks, strict=True))
 
     center, value = _search(cost, grid)
-    n = int(sum(m.sum() for m in masks))
-    left_out = int(sum((~m).sum() for m in masks))
-    return Fit(center, float(np.sqrt(value / max(steps, 1))), n), left_out
+    follow = sum(_follow_s(d, m) for d, m in zip(datas, masks, strict=True))
+    return Fit(center, float(np.sqrt(value / max(steps, 1))), n, follow, _at_bound(center, grid)), left_out
 
 
 def fit_agents(data: FollowingData, grid=DEFAULT_GRID, prior: np.ndarray | None = None
@@ -142,14 +187,15 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID, prior: np.ndarray | None 
             center, value, sse = prior, float(prior_errors[i]), float(prior_errors[i])
         step = _spacing(grid) / 2
         for _ in range(REFINE_ROUNDS):
-            points = _refined(center, step)
+            points = _refined(center, step, grid)
             errors = rollout_errors(points, data, only, leaders_from_log=True)[:, i]
             costs = errors + penalty(points, i)
             j = int(np.argmin(costs))
             if costs[j] < value:
                 center, value, sse = points[j], float(costs[j]), float(errors[j])
             step = step / 2
-        fits[data.ids[i]] = Fit(center, float(np.sqrt(sse / max(int(data.valid[i].sum()), 1))), 1)
+        fits[data.ids[i]] = Fit(center, float(np.sqrt(sse / max(int(data.valid[i].sum()), 1))), 1,
+                                _follow_s(data, only), _at_bound(center, grid))
     return fits, int((~mask).sum())
 
 
@@ -170,7 +216,8 @@ def following_datas(scenarios: list[Scenario], progress: bool = True) -> list[Fo
 def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True,
         window_s: float = DEFAULT_WINDOW_S,
         datas: list[FollowingData] | None = None) -> dict:
-    """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, error, n_agents}}, ...}.
+    """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, fitted, error, n_agents,
+    follow_s, reliable, at_bound}}, "reliable_rule", "unreliable": count, ...} (see the module docstring).
 
     window_s > 0 restarts every rollout from the log every window_s seconds (errors then measure car following
     over windows instead of the drift over a whole log, see DEFAULT_WINDOW_S); 0: one rollout per log. ``datas``: the
@@ -180,27 +227,32 @@ def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool
 
     if datas is None:
         datas = following_datas(scenarios, progress)
-    window = round(window_s / scenarios[0].dt) if scenarios and window_s > 0 else 0
     params: dict[str, dict] = {}
     left_out = 0
     if level == "agent":
         for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit agents", disable=not progress,
                          leave=False):
-            fits, out = fit_agents(d, grid, prior=fit_logs([d], grid, window)[0].params)
+            fits, out = fit_agents(d, grid, prior=fit_logs([d], grid, window_s)[0].params)
             left_out += out
-            params.update({f"{s.id}/{agent}": f.to_dict() for agent, f in fits.items()})
+            params.update({f"{s.id}/{agent}": f.to_dict(level) for agent, f in fits.items()})
     elif level == "log":
         for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit logs", disable=not progress,
                          leave=False):
-            f, out = fit_logs([d], grid, window)
+            f, out = fit_logs([d], grid, window_s)
             left_out += out
-            params[s.id] = f.to_dict()
+            params[s.id] = f.to_dict(level)
     else:
         cities = sorted({s.city for s in scenarios})
         for city in tqdm(cities, desc="fit cities", disable=not progress, leave=False):
-            f, out = fit_logs([d for s, d in zip(scenarios, datas, strict=True) if s.city == city], grid, window)
+            f, out = fit_logs([d for s, d in zip(scenarios, datas, strict=True) if s.city == city], grid, window_s)
             left_out += out
-            params[city] = f.to_dict()
+            params[city] = f.to_dict(level)
     return {"level": level, "grid": {k: list(v) for k, v in grid.items()}, "refine_rounds": REFINE_ROUNDS,
-            "window_s": window_s,
-            "left_out_agents": left_out, "params": params}
+            "window_s": window_s, "left_out_agents": left_out, "reliable_rule": RELIABLE_RULE,
+            "unreliable": sum(not p["reliable"] for p in params.values()),
+            "unfitted": sum(not p["fitted"] for p in params.values()), "params": params}
+
+
+def _window(dt: float, window_s: float) -> int:
+    """The rollout window in steps of dt (0: one rollout over the whole log)."""
+    return round(window_s / dt) if window_s > 0 else 0

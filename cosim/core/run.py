@@ -45,7 +45,9 @@ class RunResult:
     validity: teleports, collisions (SUMO's reports), insertion_failures, placement errors, emergency_brakes,
     unmatched_agents. timing: steps, sim_ms_per_step, planner_ms_median/p95, metrics_ms, wall_s, conversion_s.
     realism: ADE/FDE of the simulated agents against their log. metrics: the nuPlan metrics and ``score`` (0-1);
-    metric_details: what the metrics found (collisions, progress, ...). files: the run folder's files, once written.
+    metric_details: what the metrics found (collisions, progress, ...). warnings: what the run's set-up had to
+    warn about (a parameter fallback, an unreliable fit; the key is written only where there is one). files: the
+    run folder's files, once written.
     """
 
     scenario_id: str
@@ -59,6 +61,7 @@ class RunResult:
     metrics: dict[str, float]
     metric_details: dict[str, Any]
     files: dict[str, str] | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def score(self) -> float:
@@ -70,6 +73,8 @@ class RunResult:
                "scenario_type": self.scenario_type, "config": self.config.to_dict(), "validity": self.validity,
                "timing": self.timing, "realism": self.realism, "metrics": self.metrics,
                "metric_details": self.metric_details}
+        if self.warnings:
+            doc["warnings"] = list(self.warnings)
         if self.files is not None:
             doc["files"] = self.files
         return doc
@@ -79,7 +84,8 @@ class RunResult:
         try:
             return RunResult(doc["scenario_id"], doc["dataset"], doc["city"], doc["scenario_type"],
                              RunConfig.from_dict(doc["config"]), doc["validity"], doc["timing"], doc["realism"],
-                             doc["metrics"], doc["metric_details"], doc.get("files"))
+                             doc["metrics"], doc["metric_details"], doc.get("files"),
+                             tuple(str(w) for w in doc.get("warnings", ())))
         except KeyError as err:
             raise CosimError(f"not a run result: no {err.args[0]!r} (written by an older cosim?)", where) from None
         except (TypeError, ValueError) as err:

@@ -57,7 +57,7 @@ class EnvOutcome:
     ego: (T, 4) and agent_states: (N, T, 4) x, y, yaw, speed of box centres (NaN where absent); agent_present (N, T).
     events: {"collisions", "teleports", "insertion_failures", "emergency_brakes"}: lists of event records.
     validity: the run's validity record. simulated_rows: rows of the vehicles SUMO carried. sim_s: seconds spent in
-    SUMO and its read-back; conversion_s: building (or fetching) the network.
+    SUMO and its read-back; conversion_s: building (or fetching) the network. warnings: the parameter source's notes.
     """
 
     ego: np.ndarray
@@ -68,6 +68,7 @@ class EnvOutcome:
     simulated_rows: np.ndarray
     sim_s: float
     conversion_s: float
+    warnings: tuple[str, ...] = ()
 
 
 class ClosedLoopEnv:
@@ -102,6 +103,7 @@ class ClosedLoopEnv:
         driven = sorted(a for a in routes.agents if config.agents == "idm" and agents.types[rows[a]] == "vehicle")
         self.params = apply_overrides(source.params_for(scenario, driven, 0.0), config.overrides,
                                       config.override_mode)
+        self.warnings = source.notes(scenario) if driven else ()
         self.scenario, self.config = scenario, config
         self._filled = fill_gaps(agents)
         self.controllers = self._controllers(scenario, routes, self.params, self._filled)
@@ -277,7 +279,7 @@ class ClosedLoopEnv:
         simulated = np.array([rows[a] for a in self.routes.agents if scenario.agents.types[rows[a]] == "vehicle"],
                              dtype=np.int64)
         return EnvOutcome(self._ego, np.ascontiguousarray(states), np.ascontiguousarray(present), events, validity,
-                          simulated, self._sim_s, self.conversion_s)
+                          simulated, self._sim_s, self.conversion_s, self.warnings)
 
     def __enter__(self) -> ClosedLoopEnv:
         return self

@@ -83,7 +83,7 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None, fc
     result = RunResult(scenario.id, scenario.dataset, scenario.city, scenario.scenario_type, config,
                        outcome.validity, timing,
                        realism(scenario.agents, outcome.agent_states[rows], outcome.agent_present[rows], rows),
-                       metrics, details)
+                       metrics, details, warnings=outcome.warnings)
     return result, history
 
 

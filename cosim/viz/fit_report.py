@@ -83,12 +83,17 @@ def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[Following
     cities = sorted(set(city_of.values()))
     gaps = {c: np.concatenate([min_gaps(d) for s, d in zip(scenarios, datas, strict=True) if s.city == c] or
                               [np.zeros(0)]) for c in cities}
-    level, params = doc["level"], doc["params"]
+    level = doc["level"]
+    params = {k: v for k, v in doc["params"].items() if v.get("fitted", True)}
+    unfitted = len(doc["params"]) - len(params)
+    unreliable = sum(not v.get("reliable", True) for v in params.values())
     lines = [f"# Behaviour report: {level}-level fit of {len(scenarios)} scenarios", "",
              f"Grid: {', '.join(f'{k} {min(v)}..{max(v)} ({len(v)})' for k, v in doc['grid'].items())}; "
              f"{doc['refine_rounds']} refinement rounds; rollout window "
              f"{'the whole log' if not doc.get('window_s') else str(doc['window_s']) + ' s'}; "
-             f"{doc['left_out_agents']} agents left out (stationary or never following).", "",
+             f"{doc['left_out_agents']} agents left out (stationary or never following); {unfitted} entries without "
+             f"a fit (no identifiable agent), {unreliable} of the {len(params)} fitted ones unreliable "
+             f"({doc.get('reliable_rule', 'no rule recorded')}).", "",
              "## Minimum gap to the lead vehicle (the paper's Fig. 1)", "",
              f"![min gap]({_min_gap_plot(gaps, out).name})", "",
              "| city | following vehicles | median m | 10 % | 90 % |", "|---|---|---|---|---|"]
