@@ -11,7 +11,7 @@ from conftest import SHIPPED
 from test_idm import LENGTH, Road, _run
 
 from cosim.agents.sources import parse_source
-from cosim.behavior.fit import fit, min_gaps
+from cosim.behavior.fit import ego_min_gap, fit, vehicle_min_gaps
 from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
 from cosim.core import TL_RED, IDMParams, Lane, LaneGraph, TrafficLights
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
@@ -146,7 +146,20 @@ def test_min_gaps_count_vehicle_leaders_only():
         gap_log=np.array([[5.0, 4.0, 3.0, 6.0], [0.0, 0.0, 0.0, 0.0], [0.5, 0.4, 7.0, 8.0]]),
         ego_v=np.ones(steps), limit=np.full((3, steps), 10.0), start=np.zeros(3, dtype=np.int64), dt=0.1)
     # a follows b (min 3 m); b follows nobody; c follows nobody (gaps unset there), then the ego (7 m)
-    assert sorted(min_gaps(data).tolist()) == [3.0, 7.0]
+    assert sorted(vehicle_min_gaps(data).tolist()) == [3.0, 7.0]
+
+
+def test_ego_min_gap_is_the_egos_gap_to_the_vehicle_ahead_on_its_path():
+    steps = 50
+    ego = track_from_speeds(0.0, 0.0, np.full(steps, 10.0))  # x = k m
+    lead = track_from_speeds(30.0, 0.0, np.full(steps, 8.0))  # x = 30 + 0.8 k m
+    beside = track_from_speeds(5.0, 3.2, np.full(steps, 10.0))  # nearer, but on the next lane
+    behind = track_from_speeds(-20.0, 0.0, np.full(steps, 10.0))
+    s = scenario(straight_road(2, 900.0), ego, ["L", "B", "R"], [lead, beside, behind])
+    # gap(k) = 30 + 0.8 k - k - (4.5 + 4.5) / 2, smallest at the last step k = 49
+    assert ego_min_gap(s) == pytest.approx(30.0 - 0.2 * 49 - 4.5)
+    alone = scenario(straight_road(2, 900.0), ego, ["B"], [beside])
+    assert ego_min_gap(alone) is None
 
 
 def test_fit_report_writes_tables_and_pictures(tmp_path):
@@ -156,7 +169,8 @@ def test_fit_report_writes_tables_and_pictures(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     text = (tmp_path / "rep" / "report.md").read_text()
-    assert {"min_gap.png", "tsne.png", "report.md"} <= {p.name for p in (tmp_path / "rep").iterdir()}
+    assert {"min_gap.png", "min_gap_all_vehicles.png", "tsne.png", "report.md"} <= {
+        p.name for p in (tmp_path / "rep").iterdir()}
     for city in ("BOS", "LAS"):
         assert f"| {city} | 3 |" in text  # three logs per city in the per-city table
     assert "Kolmogorov-Smirnov" in text and "Kruskal-Wallis" in text

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cosim.behavior import DEFAULT_WINDOW_S
-from cosim.behavior.idm import FollowingData, following_data, rollout_errors
+from cosim.behavior.idm import FollowingData, ego_gaps, following_data, rollout_errors
 from cosim.core.params import PARAM_NAMES
 from cosim.core.scenario import Scenario
 
@@ -199,8 +199,16 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID, prior: np.ndarray | None 
     return fits, int((~mask).sum())
 
 
-def min_gaps(data: FollowingData) -> np.ndarray:
-    """Per agent that follows a vehicle (another agent or the ego) at some step, its minimum logged net gap."""
+def ego_min_gap(scenario: Scenario) -> float | None:
+    """The ego's minimum logged net gap to its lead vehicle over the log (the paper's Fig. 1); None if it never
+    follows a vehicle."""
+    gaps = ego_gaps(scenario)
+    return float(np.nanmin(gaps)) if np.isfinite(gaps).any() else None
+
+
+def vehicle_min_gaps(data: FollowingData) -> np.ndarray:
+    """Per agent that follows a vehicle (another agent or the ego) at some step, its minimum logged net gap: Fig. 1
+    over every following vehicle instead of the ego alone."""
     following = data.valid & (data.leader != -1)
     gaps = np.where(following, data.gap_log, np.inf).min(axis=1)
     return gaps[np.isfinite(gaps)]

@@ -79,41 +79,18 @@ def following_data(scenario: Scenario) -> FollowingData:
     s_log = np.zeros((n, steps))
     paths = []
     for i in range(n):
-        pts = np.column_stack([x[i, valid[i]], y[i, valid[i]]])
-        if len(pts) == 0:
-            paths.append(None)
-            continue
-        h = yaw[i, valid[i]][-1]
-        # the path keeps a point every PATH_SPACING_M and positions are measured along it by projection: the arc
-        # length through every raw point would add the measurement noise up (a queued car's 5-cm noise "travels"
-        # ~1 m/s)
-        keep = _decimated(pts)
-        ext = keep[-1] + EXTENSION_M * np.array([np.cos(h), np.sin(h)])
-        path = Path.from_points(np.vstack([keep, ext]))
-        s_log[i, valid[i]] = path.project(pts)[0]
+        path, s = _logged_path(x[i], y[i], yaw[i], valid[i])
+        if path is not None:
+            s_log[i, valid[i]] = s
         paths.append(path)
     leader = np.full((n, steps), -1, dtype=np.int64)
     gap = np.zeros((n, steps))
-    others_x = np.vstack([x, scenario.ego.x])
-    others_y = np.vstack([y, scenario.ego.y])
-    others_valid = np.vstack([valid, scenario.ego.valid])
-    others_len = np.r_[length, scenario.ego.length]
+    others = (np.vstack([x, scenario.ego.x]), np.vstack([y, scenario.ego.y]), np.vstack([valid, scenario.ego.valid]),
+              np.r_[length, scenario.ego.length])
     for i in range(n):
-        if paths[i] is None:
-            continue
-        for k in np.flatnonzero(valid[i]):
-            cand = np.flatnonzero(others_valid[:, k])
-            cand = cand[cand != i]
-            if not len(cand):
-                continue
-            s_other, lateral, _ = paths[i].project(np.column_stack([others_x[cand, k], others_y[cand, k]]))
-            ahead = s_other - s_log[i, k]
-            ok = (np.abs(lateral) < 1.6) & (ahead > 0.0) & (ahead < LEADER_RANGE_M)
-            if ok.any():
-                best = np.flatnonzero(ok)[np.argmin(ahead[ok])]
-                other = cand[best]
-                leader[i, k] = -2 if other == n else other
-                gap[i, k] = ahead[best] - (length[i] + others_len[other]) / 2
+        if paths[i] is not None:
+            row_leader, gap[i] = _leaders(paths[i], s_log[i], valid[i], length[i], others, i)
+            leader[i] = np.where(row_leader == n, -2, row_leader)
     stop_gap = _stop_lines(scenario, paths, s_log, valid, length)
     # speed limits of the matched lanes
     index = LaneIndex.build(scenario.lane_graph)
@@ -140,6 +117,64 @@ STOPLINE_GAP = 1.0
 
 
 PATH_SPACING_M = 0.5
+#: A vehicle counts as the leader when its centre is within this distance of the follower's path (m).
+LEADER_LATERAL_M = 1.6
+
+
+def _logged_path(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, valid: np.ndarray
+                 ) -> tuple[Path | None, np.ndarray]:
+    """A track's own path (extended straight on past its end) and its (K,) arc positions at the K valid steps.
+
+    The path keeps a point every PATH_SPACING_M and positions are measured along it by projection: the arc length
+    through every raw point would add the measurement noise up (a queued car's 5-cm noise "travels" ~1 m/s).
+    """
+    pts = np.column_stack([x[valid], y[valid]])
+    if len(pts) == 0:
+        return None, np.zeros(0)
+    h = yaw[valid][-1]
+    keep = _decimated(pts)
+    ext = keep[-1] + EXTENSION_M * np.array([np.cos(h), np.sin(h)])
+    path = Path.from_points(np.vstack([keep, ext]))
+    return path, path.project(pts)[0]
+
+
+def _leaders(path: Path, s: np.ndarray, valid: np.ndarray, length: float, others, me: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) row of the leader in ``others`` (-1: none) and the net gap to it, per step of a track on ``path``.
+
+    others: (x (M, T), y (M, T), valid (M, T), length (M,)) of every vehicle that can lead; row ``me`` is the track
+    itself. The leader is the nearest vehicle ahead whose centre is within LEADER_LATERAL_M of the path.
+    """
+    ox, oy, ovalid, olen = others
+    leader = np.full(len(valid), -1, dtype=np.int64)
+    gap = np.zeros(len(valid))
+    for k in np.flatnonzero(valid):
+        cand = np.flatnonzero(ovalid[:, k])
+        cand = cand[cand != me]
+        if not len(cand):
+            continue
+        s_other, lateral, _ = path.project(np.column_stack([ox[cand, k], oy[cand, k]]))
+        ahead = s_other - s[k]
+        ok = (np.abs(lateral) < LEADER_LATERAL_M) & (ahead > 0.0) & (ahead < LEADER_RANGE_M)
+        if ok.any():
+            best = np.flatnonzero(ok)[np.argmin(ahead[ok])]
+            leader[k] = cand[best]
+            gap[k] = ahead[best] - (length + olen[cand[best]]) / 2
+    return leader, gap
+
+
+def ego_gaps(scenario: Scenario) -> np.ndarray:
+    """(T,) the ego's logged net gap to its lead vehicle (the nearest vehicle agent ahead on its path; NaN: none)."""
+    if not scenario.has_ego:
+        return np.full(scenario.num_steps, np.nan)
+    a, e = scenario.agents, scenario.ego
+    rows = [i for i, kind in enumerate(a.types) if kind == "vehicle"]
+    path, s_valid = _logged_path(e.x[0], e.y[0], e.yaw[0], e.valid[0])
+    s = np.zeros(scenario.num_steps)
+    s[e.valid[0]] = s_valid
+    others = (a.x[rows], a.y[rows], a.valid[rows], a.length[rows])
+    leader, gap = _leaders(path, s, e.valid[0], float(e.length[0]), others, -1)
+    return np.where(leader >= 0, gap, np.nan)
 
 
 def _decimated(points: np.ndarray) -> np.ndarray:

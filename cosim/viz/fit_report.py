@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.behavior.cluster import kmeans
-from cosim.behavior.fit import min_gaps
+from cosim.behavior.fit import ego_min_gap, vehicle_min_gaps
 from cosim.behavior.idm import FollowingData
 from cosim.core.params import PARAM_NAMES
 from cosim.core.scenario import Scenario
@@ -26,7 +26,7 @@ from cosim.viz import pyplot
 SIGNIFICANCE = 0.05
 
 
-def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path) -> Path:
+def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path, name: str, what: str) -> Path:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     top = max((float(np.percentile(g, 98)) for g in gaps.values() if len(g)), default=10.0)
@@ -35,15 +35,33 @@ def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path) -> Path:
         if len(g):
             ax.hist(np.clip(g, 0, bins[-1]), bins=bins, density=True, histtype="step", lw=1.6,
                     label=f"{city} (n={len(g)}, median {np.median(g):.1f} m)")
-    ax.set_xlabel("minimum gap to the lead vehicle (m)")
+    ax.set_xlabel(f"minimum gap of {what} to its lead vehicle over a log (m)")
     ax.set_ylabel("density")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    path = out / "min_gap.png"
+    path = out / name
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _gap_table(gaps: dict[str, np.ndarray], counted: str, stats) -> list[str]:
+    """Per city the count, median and 10/90 % of min gaps, then pairwise two-sample Kolmogorov-Smirnov tests."""
+    lines = [f"| city | {counted} | median m | 10 % | 90 % |", "|---|---|---|---|---|"]
+    for c, g in gaps.items():
+        lines.append(f"| {c} | {len(g)} | " + (" | ".join(f"{np.percentile(g, q):.2f}" for q in (50, 10, 90))
+                                               if len(g) else "- | - | -") + " |")
+    pairs = [(a, b) for a, b in itertools.combinations(gaps, 2) if len(gaps[a]) >= 5 and len(gaps[b]) >= 5]
+    if pairs:
+        lines += ["", "Two-sample Kolmogorov-Smirnov tests of the min-gap distributions (significant at "
+                  f"p < {SIGNIFICANCE}, no correction for multiple comparisons):", "", "| cities | KS D | p | |",
+                  "|---|---|---|---|"]
+        for a, b in pairs:
+            test = stats.ks_2samp(gaps[a], gaps[b])
+            lines.append(f"| {a} vs {b} | {test.statistic:.3f} | {test.pvalue:.3g} | "
+                         f"{'significant' if test.pvalue < SIGNIFICANCE else 'not significant'} |")
+    return lines
 
 
 def _tsne_plot(x: np.ndarray, cities: list[str], seed: int, out: Path) -> tuple[Path, int]:
@@ -81,8 +99,9 @@ def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[Following
     out.mkdir(parents=True, exist_ok=True)
     city_of = {s.id: s.city for s in scenarios}
     cities = sorted(set(city_of.values()))
-    gaps = {c: np.concatenate([min_gaps(d) for s, d in zip(scenarios, datas, strict=True) if s.city == c] or
-                              [np.zeros(0)]) for c in cities}
+    ego = {c: np.array([g for s in scenarios if s.city == c and (g := ego_min_gap(s)) is not None]) for c in cities}
+    every = {c: np.concatenate([vehicle_min_gaps(d) for s, d in zip(scenarios, datas, strict=True) if s.city == c]
+                               or [np.zeros(0)]) for c in cities}
     level = doc["level"]
     params = {k: v for k, v in doc["params"].items() if v.get("fitted", True)}
     unfitted = len(doc["params"]) - len(params)
@@ -94,22 +113,12 @@ def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[Following
              f"{doc['left_out_agents']} agents left out (stationary or never following); {unfitted} entries without "
              f"a fit (no identifiable agent), {unreliable} of the {len(params)} fitted ones unreliable "
              f"({doc.get('reliable_rule', 'no rule recorded')}).", "",
-             "## Minimum gap to the lead vehicle (the paper's Fig. 1)", "",
-             f"![min gap]({_min_gap_plot(gaps, out).name})", "",
-             "| city | following vehicles | median m | 10 % | 90 % |", "|---|---|---|---|---|"]
-    for c in cities:
-        g = gaps[c]
-        lines.append(f"| {c} | {len(g)} | " + (" | ".join(f"{np.percentile(g, q):.2f}" for q in (50, 10, 90))
-                                               if len(g) else "- | - | -") + " |")
-    pairs = [(a, b) for a, b in itertools.combinations(cities, 2) if len(gaps[a]) >= 5 and len(gaps[b]) >= 5]
-    if pairs:
-        lines += ["", "Two-sample Kolmogorov-Smirnov tests of the min-gap distributions (significant at "
-                  f"p < {SIGNIFICANCE}, no correction for multiple comparisons):", "", "| cities | KS D | p | |",
-                  "|---|---|---|---|"]
-        for a, b in pairs:
-            test = stats.ks_2samp(gaps[a], gaps[b])
-            lines.append(f"| {a} vs {b} | {test.statistic:.3f} | {test.pvalue:.3g} | "
-                         f"{'significant' if test.pvalue < SIGNIFICANCE else 'not significant'} |")
+             "## Minimum gap of the ego to its lead vehicle (the paper's Fig. 1)", "",
+             f"![ego min gap]({_min_gap_plot(ego, out, 'min_gap.png', 'the ego').name})", "",
+             *_gap_table(ego, "logs with a lead vehicle", stats), "",
+             "## Minimum gap of every following vehicle to its lead vehicle", "",
+             f"![vehicle min gaps]({_min_gap_plot(every, out, 'min_gap_all_vehicles.png', 'each vehicle').name})",
+             "", *_gap_table(every, "following vehicles", stats)]
     lines += ["", "## Parameters per city (Table I's form)", ""]
     if level == "city":
         lines += ["| city | v0 | s0 | T | a | b | RMSE m | agents |", "|---|---|---|---|---|---|---|---|"]
