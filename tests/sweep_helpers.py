@@ -20,3 +20,8 @@ def slow_job(job):
     """The real job, slowed down so that a test can kill the sweep while it runs."""
     time.sleep(1.0)
     return run_job(job)
+
+
+def failing_job(job):
+    """Every job fails at once (a sweep whose set-up is broken)."""
+    raise RuntimeError("deliberate failure")

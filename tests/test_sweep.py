@@ -71,7 +71,7 @@ def test_rows_hold_the_run_and_a_rerun_skips_them(tmp_path):
     path = _config(tmp_path, [PIT], "s0 = [1.0, 3.0]")
     db = tmp_path / "r.sqlite"
     counts = run_sweep(load_config(path), db, workers=2, progress=False)
-    assert counts == {"jobs": 4, "skipped": 0, "done": 4, "failed": 0}
+    assert counts == {"jobs": 4, "skipped": 0, "elsewhere": 0, "done": 4, "failed": 0}
     rows = read_rows(db)
     assert len(rows) == 4 and {r["status"] for r in rows} == {"done"}
     row = next(r for r in rows if r["planner"] == "idm" and '"s0": 3.0' in r["overrides"])
@@ -101,8 +101,13 @@ def test_crash_hang_and_corrupt_scenario_are_recorded_and_the_sweep_goes_on(tmp_
     shutil.copytree(PIT, folders["corrupt-c"])
     again = run_sweep(load_config(path), db, workers=2, progress=False, retry_failed=True, job_fn=misbehaving_job)
     assert again["skipped"] == 1 and again["done"] == 1 and again["failed"] == 2
-    attempts = {os.path.basename(r["scenario"]): r["attempts"] for r in read_rows(db)}
-    assert attempts == {"good-d": 1, "crash-a": 2, "hang-b": 2, "corrupt-c": 2}
+    rows = read_rows(db)
+    attempts = {os.path.basename(r["scenario"]): r["attempts"] for r in rows
+                if os.path.basename(r["scenario"]) != "corrupt-c"}
+    assert attempts == {"good-d": 1, "crash-a": 2, "hang-b": 2}
+    # the repaired scenario has other content, so it is another job: the corrupt one's failure stays on record
+    repaired = sorted((r["status"], r["attempts"]) for r in rows if os.path.basename(r["scenario"]) == "corrupt-c")
+    assert repaired == [("done", 1), ("failed", 1)]
 
 
 def test_kill_minus_nine_loses_nothing_finished_and_readers_read_meanwhile(tmp_path):
@@ -124,7 +129,9 @@ def test_kill_minus_nine_loses_nothing_finished_and_readers_read_meanwhile(tmp_p
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert 3 <= len(seen) < 12, "the sweep should have been killed part-way"
-    before = {r["job"]: r["finished_at"] for r in read_rows(db)}
+    rows = read_rows(db)
+    before = {r["job"]: r["finished_at"] for r in rows if r["status"] == "done"}
+    assert {r["status"] for r in rows} == {"done", "running"}  # the dead sweep's claims, taken over below
     counts = run_sweep(load_config(path), db, workers=2, progress=False)
     rows = read_rows(db)
     assert len(rows) == 12 == len({r["job"] for r in rows}) and counts["skipped"] == len(before)

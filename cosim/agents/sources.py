@@ -38,23 +38,29 @@ from cosim.errors import CosimError
 
 class ParamSource(Protocol):
     """Maps (scenario, agent ids, time) to IDM parameters per agent id; ``notes`` says what a run's record should
-    warn about (a fallback taken, an unreliable fit), empty where there is nothing to say."""
+    warn about (a fallback taken, an unreliable fit), empty where there is nothing to say; ``input_files`` names the
+    files the parameters come from (a sweep keys its jobs on their content)."""
 
     def params_for(self, scenario: Scenario, agent_ids: Sequence[str], time: float = 0.0
                    ) -> dict[str, IDMParams]: ...
 
     def notes(self, scenario: Scenario) -> tuple[str, ...]: ...
 
+    def input_files(self) -> tuple[Path, ...]: ...
 
-class _Silent:
-    """A source with nothing to warn about."""
+
+class _Plain:
+    """A source that reads no file and has nothing to warn about."""
 
     def notes(self, scenario: Scenario) -> tuple[str, ...]:
         return ()
 
+    def input_files(self) -> tuple[Path, ...]:
+        return ()
+
 
 @dataclass(frozen=True)
-class DefaultSource(_Silent):
+class DefaultSource(_Plain):
     """nuPlan's defaults for everyone."""
 
     def params_for(self, scenario: Scenario, agent_ids: Sequence[str], time: float = 0.0) -> dict[str, IDMParams]:
@@ -62,7 +68,7 @@ class DefaultSource(_Silent):
 
 
 @dataclass(frozen=True)
-class ExplicitSource(_Silent):
+class ExplicitSource(_Plain):
     """The same given parameters for everyone (sweeps, hand-set experiments)."""
 
     params: IDMParams
@@ -87,7 +93,7 @@ class ExplicitSource(_Silent):
 
 
 @dataclass(frozen=True)
-class TruthSource(_Silent):
+class TruthSource(_Plain):
     """The parameters a synthetic log was generated with (its ``metadata["truth"]["agents"]``)."""
 
     def params_for(self, scenario: Scenario, agent_ids: Sequence[str], time: float = 0.0) -> dict[str, IDMParams]:
@@ -135,6 +141,9 @@ class FitFileSource:
             return (f"{self.path}: the {self.level} entry {key!r} has no fit (no identifiable agent): nuPlan's "
                     "default parameters used",)
         return () if reliable else (f"{self.path}: the {self.level} entry {key!r} is marked unreliable",)
+
+    def input_files(self) -> tuple[Path, ...]:
+        return (Path(self.path),)
 
     @staticmethod
     def read(path_text: str) -> FitFileSource:

@@ -47,8 +47,9 @@ def cmd_sweep(args) -> int:
     config = load_config(args.config)
     counts = run_sweep(config, args.out, args.workers, args.backend, args.address, args.retry_failed,
                        progress=not args.quiet)
+    elsewhere = f", {counts['elsewhere']} run by another sweep on it" if counts["elsewhere"] else ""
     print(f"{counts['jobs']} jobs: {counts['done']} done, {counts['failed']} failed, {counts['skipped']} already in "
-          f"{args.out}")
+          f"{args.out}{elsewhere}")
     return 0
 
 

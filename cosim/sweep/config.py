@@ -1,8 +1,9 @@
 """Sweep configuration (TOML) and its expansion into jobs.
 
 A job is one closed-loop run: one scenario folder under one :class:`~cosim.core.RunConfig` (planner,
-agent mode, parameter source, overrides, seed). Its hash, over the scenario folder's path and the run configuration,
-is its identity in the results store, so a rerun finds what is already done.
+agent mode, parameter source, overrides, seed). Its hash, over the scenario folder's path, the run configuration
+and the content of every input file (the scenario's files, a fit file the parameter source reads), is its
+identity in the results store: a rerun finds what is already done, and a changed input is a new job.
 """
 
 from __future__ import annotations
@@ -16,11 +17,12 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from cosim.agents.sources import OVERRIDE_MODES
+from cosim.agents.sources import OVERRIDE_MODES, parse_source
 from cosim.core.params import LIMITS
 from cosim.core.run import RunConfig
 from cosim.errors import CosimError
 from cosim.experiment.runner import check_config
+from cosim.fileio import content_hash
 from cosim.scenario import find_scenarios
 
 if sys.version_info >= (3, 11):
@@ -56,11 +58,13 @@ T = [0.5, 1.0]
 class Job:
     scenario: str  # absolute path of the scenario folder
     config: RunConfig
+    inputs: tuple[tuple[str, str], ...] = ()  # (path, content hash) of every input file, the scenario's first
 
     @property
     def key(self) -> str:
-        """Stable identity: a hash of the scenario path and the run configuration."""
-        doc = json.dumps({"scenario": self.scenario, "config": asdict(self.config)}, sort_keys=True)
+        """Stable identity: a hash of the scenario path, the run configuration and the inputs' content."""
+        doc = json.dumps({"scenario": self.scenario, "config": asdict(self.config), "inputs": self.inputs},
+                         sort_keys=True)
         return hashlib.sha256(doc.encode()).hexdigest()[:20]
 
 
@@ -82,13 +86,27 @@ class SweepConfig:
         names = [name for name, _ in self.grid]
         points = [tuple(zip(names, values, strict=True))
                   for values in itertools.product(*(v for _, v in self.grid))] if self.grid else [()]
+        hashes: dict[str, str] = {}
+
+        def hashed(path) -> tuple[str, str]:
+            path = str(Path(path).resolve())
+            if path not in hashes:
+                try:
+                    hashes[path] = content_hash(path)
+                except OSError as err:
+                    raise CosimError(f"unreadable input: {err}", path) from None
+            return path, hashes[path]
+
+        source_files = {params: tuple(hashed(p) for p in parse_source(params).input_files())
+                        for params in self.params}
         out = []
         for scenario, planner, agents, params, seed in itertools.product(self.scenarios, self.planners, self.agents,
                                                                        self.params, self.seeds):
+            inputs = (hashed(scenario), *(source_files[params] if agents == "idm" else ()))
             for point in (points if agents == "idm" else [()]):
                 config = RunConfig(planner, agents, params, seed, self.corrected_metrics, point,
                                    self.grid_mode if point else "absolute")
-                out.append(Job(scenario, config))
+                out.append(Job(scenario, config, inputs))
         return out
 
 

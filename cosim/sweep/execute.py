@@ -105,19 +105,23 @@ def _run_ray(jobs, job_fn, workers: int, timeout: float, on_done, address: str |
 
 def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = "local", address: str | None = None,
               retry_failed: bool = False, progress: bool = True, job_fn: Callable[[Job], RunResult] = run_job) -> dict:
-    """Run every job of ``config`` not yet in the store (and the failed ones with ``retry_failed``); counts."""
+    """Run every job of ``config`` not yet in the store (and the failed ones with ``retry_failed``), claiming them
+    first so that a sweep beside this one on the same store runs none of them; counts (``elsewhere``: jobs another
+    live sweep holds)."""
     from tqdm import tqdm
 
     if backend not in BACKENDS:
         raise CosimError(f"unknown backend {backend!r} (expected local or ray)")
     if workers < 1:
         raise CosimError(f"--workers must be at least 1, got {workers}")
+    jobs = list({job.key: job for job in config.jobs()}.values())
     store = ResultStore(store_path)
     try:
+        todo = store.claim(jobs, retry_failed)
         status = store.status()
-        jobs = list({job.key: job for job in config.jobs()}.values())
-        todo = [j for j in jobs if j.key not in status or (retry_failed and status[j.key] == "failed")]
-        counts = {"jobs": len(jobs), "skipped": len(jobs) - len(todo), "done": 0, "failed": 0}
+        elsewhere = sum(status.get(j.key) == "running" for j in jobs) - len(todo)
+        counts = {"jobs": len(jobs), "skipped": len(jobs) - len(todo) - elsewhere, "elsewhere": elsewhere, "done": 0,
+                  "failed": 0}
         bar = tqdm(total=len(todo), desc=f"sweep {config.name}", unit="job", disable=not progress, smoothing=0.1)
 
         def on_done(job: Job, result: RunResult | None, error: str | None, wall: float) -> None:
@@ -133,5 +137,8 @@ def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = 
                 _run_ray(todo, job_fn, workers, config.timeout_s, on_done, address)
         bar.close()
     finally:
-        store.close()
+        try:
+            store.release()
+        finally:
+            store.close()
     return counts

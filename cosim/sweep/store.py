@@ -1,68 +1,152 @@
-"""The results store: one SQLite database in WAL mode, one row per job, committed as each job finishes.
+"""The results store: one SQLite database in WAL mode, one row per job, schema version SCHEMA_VERSION.
 
-WAL lets readers (``cosim export``, ``cosim report``, a notebook) query while a sweep writes; each row is its own
-transaction, so a kill loses at most the jobs still running. Only the sweep's main process writes.
+WAL lets readers (``cosim export``, ``cosim report``, a notebook) query while a sweep writes; each finished job is
+its own transaction, so a kill loses at most the jobs still running.
 
-Table ``jobs``: ``job`` (the job hash, primary key), ``status`` ('done' or 'failed'), ``error``, the job's
+Several sweeps may share a database, at once or one after another: a sweep claims the jobs it will run in one
+transaction (status ``running``, ``claimed_by`` its owner token), skipping what is done, failed (unless retried)
+or claimed by a live sweep, and records a result only on a row it holds, so no sweep overwrites another's ``done``
+row and every job runs once. Claims of a sweep that died (on this machine: its process is gone) are taken over by
+the next sweep; a sweep that stops cleanly releases the claims it did not finish.
+
+Table ``jobs``: ``job`` (the job hash, primary key), ``status`` ('running', 'done' or 'failed'), ``error``, the job's
 configuration (``config`` as JSON, plus ``scenario``, ``scenario_id``, ``city``, ``planner``, ``agents``,
 ``params``, ``seed``, ``overrides`` (JSON), ``override_mode``), one column per closed-loop metric and ``score``,
 ``ade_m``, ``fde_m``, the validity counts (``teleports``, ``collisions``, ``insertion_failures``,
-``emergency_brakes``), the full ``validity``, ``realism`` and ``timing`` JSON, ``wall_s``, ``finished_at`` (Unix time)
-and ``attempts``.
+``emergency_brakes``), the full ``validity``, ``realism`` and ``timing`` JSON, ``wall_s``, ``finished_at`` (Unix time),
+``attempts``, ``inputs`` (JSON: the content hash of every input file), ``claimed_by`` and ``claimed_at``.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import socket
 import sqlite3
 import time
+import uuid
 from pathlib import Path
 
 from cosim.core.run import RunResult
 from cosim.errors import CosimError
 from cosim.sweep.config import Job
 
+#: 1: the first store (no claims, no inputs); 2: claims, input hashes, the version in PRAGMA user_version.
+SCHEMA_VERSION = 2
 METRICS = ("no_ego_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
            "ego_is_making_progress", "ego_progress_along_expert_route", "time_to_collision_within_bound",
            "speed_limit_compliance", "ego_is_comfortable", "score")
 COLUMNS = ("job", "status", "error", "config", "scenario", "scenario_id", "city", "scenario_type", "planner",
            "agents", "params", "seed", "overrides", "override_mode", *METRICS, "ade_m", "fde_m", "teleports",
            "collisions", "insertion_failures", "emergency_brakes", "validity", "realism", "timing", "wall_s",
-           "finished_at", "attempts")
+           "finished_at", "attempts", "inputs", "claimed_by", "claimed_at")
+_ADDED_IN_2 = ("inputs", "claimed_by", "claimed_at")
 _TYPES = {"seed": "INTEGER", "teleports": "INTEGER", "collisions": "INTEGER", "insertion_failures": "INTEGER",
           "emergency_brakes": "INTEGER", "attempts": "INTEGER", "wall_s": "REAL", "finished_at": "REAL",
-          "ade_m": "REAL", "fde_m": "REAL", **dict.fromkeys(METRICS, "REAL")}
+          "claimed_at": "REAL", "ade_m": "REAL", "fde_m": "REAL", **dict.fromkeys(METRICS, "REAL")}
+
+
+def _owner_alive(token: str | None) -> bool:
+    """Whether the sweep that holds a claim still runs (known on this machine only; elsewhere assumed alive)."""
+    if not token:
+        return False
+    host, _, rest = token.partition(":")
+    if host != socket.gethostname():
+        return True
+    try:
+        os.kill(int(rest.split(":")[0]), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, ValueError):
+        return True
+    return True
 
 
 class ResultStore:
+    """One sweep's connection to a results database: claim jobs, record them, release the rest."""
+
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.token = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+        self._previous: dict[str, str | None] = {}  # job -> status before this sweep claimed it (None: no row)
         try:
-            self.con = sqlite3.connect(self.path, timeout=30.0)
+            self.con = sqlite3.connect(self.path, timeout=60.0, isolation_level=None)
             self.con.execute("PRAGMA journal_mode=WAL")
             self.con.execute("PRAGMA synchronous=NORMAL")
-            columns = ", ".join(f"{c} {_TYPES.get(c, 'TEXT')}" + (" PRIMARY KEY" if c == "job" else "")
-                                for c in COLUMNS)
-            self.con.execute(f"CREATE TABLE IF NOT EXISTS jobs ({columns})")
-            self.con.commit()
+            self._schema()
         except sqlite3.DatabaseError as err:
             raise CosimError(f"not a cosim results database: {err}", self.path) from None
+
+    def _schema(self) -> None:
+        con = self.con
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            version = con.execute("PRAGMA user_version").fetchone()[0]
+            exists = con.execute("SELECT name FROM sqlite_master WHERE type='table' AND name='jobs'").fetchone()
+            if version > SCHEMA_VERSION:
+                raise CosimError(f"results database of schema {version}, newer than this cosim's {SCHEMA_VERSION}",
+                                 self.path)
+            if exists and version < 2:  # schema 1: add the claim and input columns (its job keys had no inputs)
+                for column in _ADDED_IN_2:
+                    con.execute(f"ALTER TABLE jobs ADD COLUMN {column} {_TYPES.get(column, 'TEXT')}")
+            elif not exists:
+                columns = ", ".join(f"{c} {_TYPES.get(c, 'TEXT')}" + (" PRIMARY KEY" if c == "job" else "")
+                                    for c in COLUMNS)
+                con.execute(f"CREATE TABLE jobs ({columns})")
+            con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
 
     def status(self) -> dict[str, str]:
         """job hash -> status of every recorded job."""
         return dict(self.con.execute("SELECT job, status FROM jobs"))
 
+    def claim(self, jobs: list[Job], retry_failed: bool = False) -> list[Job]:
+        """The jobs this sweep will run, claimed in one transaction: not done, not failed (unless ``retry_failed``),
+        not held by another live sweep."""
+        con = self.con
+        now = time.time()
+        claimed = []
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            rows = {job: (status, owner) for job, status, owner in
+                    con.execute("SELECT job, status, claimed_by FROM jobs")}
+            for job in jobs:
+                status, owner = rows.get(job.key, (None, None))
+                takes = (status is None or (status == "failed" and retry_failed)
+                         or (status == "running" and not _owner_alive(owner)))
+                if not takes:
+                    continue
+                if status is None:
+                    c = job.config
+                    con.execute("INSERT INTO jobs (job, status, config, scenario, planner, agents, params, seed, "
+                                "overrides, override_mode, attempts, inputs, claimed_by, claimed_at) VALUES "
+                                "(?, 'running', ?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?, ?)",
+                                (job.key, _config_json(job), job.scenario, c.planner, c.agents, c.params, c.seed,
+                                 json.dumps(dict(c.overrides), sort_keys=True), c.override_mode,
+                                 json.dumps(job.inputs), self.token, now))
+                else:
+                    con.execute("UPDATE jobs SET status = 'running', claimed_by = ?, claimed_at = ? WHERE job = ?",
+                                (self.token, now, job.key))
+                self._previous[job.key] = "failed" if status == "running" else status
+                claimed.append(job)
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+        return claimed
+
     def record(self, job: Job, result: RunResult | None, error: str | None, wall_s: float) -> None:
-        """Write one finished job (done with its result, or failed with its error), in its own transaction."""
-        attempts = (self.con.execute("SELECT attempts FROM jobs WHERE job = ?", (job.key,)).fetchone() or (0,))[0]
+        """Write one finished job (done with its result, or failed with its error) on the row this sweep holds."""
         c = job.config
-        row = {"job": job.key, "status": "done" if error is None else "failed", "error": error,
-               "config": json.dumps({"scenario": job.scenario, **c.to_dict()}, sort_keys=True),
+        row = {"status": "done" if error is None else "failed", "error": error, "config": _config_json(job),
                "scenario": job.scenario, "planner": c.planner, "agents": c.agents, "params": c.params,
                "seed": c.seed, "overrides": json.dumps(dict(c.overrides), sort_keys=True),
                "override_mode": c.override_mode, "wall_s": round(wall_s, 4), "finished_at": time.time(),
-               "attempts": attempts + 1}
+               "inputs": json.dumps(job.inputs), "claimed_by": None, "claimed_at": None}
         if result is not None:
             validity = result.validity
             row.update({"scenario_id": result.scenario_id, "city": result.city,
@@ -74,12 +158,35 @@ class ResultStore:
                         "emergency_brakes": validity["emergency_brakes"], "validity": json.dumps(validity),
                         "realism": json.dumps(result.realism), "timing": json.dumps(result.timing)})
         names = list(row)
-        self.con.execute(f"INSERT OR REPLACE INTO jobs ({', '.join(names)}) VALUES ({', '.join('?' * len(names))})",
-                         [row[n] for n in names])
-        self.con.commit()
+        self.con.execute(f"UPDATE jobs SET {', '.join(f'{n} = ?' for n in names)}, attempts = attempts + 1 "
+                         "WHERE job = ? AND status = 'running' AND claimed_by = ?",
+                         [*(row[n] for n in names), job.key, self.token])
+        self._previous.pop(job.key, None)
+
+    def release(self) -> None:
+        """Give back the claims not finished: rows this sweep made are dropped, others get their old status."""
+        con = self.con
+        con.execute("BEGIN IMMEDIATE")
+        try:
+            for key, before in self._previous.items():
+                if before is None:
+                    con.execute("DELETE FROM jobs WHERE job = ? AND status = 'running' AND claimed_by = ?",
+                                (key, self.token))
+                else:
+                    con.execute("UPDATE jobs SET status = ?, claimed_by = NULL, claimed_at = NULL "
+                                "WHERE job = ? AND status = 'running' AND claimed_by = ?", (before, key, self.token))
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+        self._previous.clear()
 
     def close(self) -> None:
         self.con.close()
+
+
+def _config_json(job: Job) -> str:
+    return json.dumps({"scenario": job.scenario, **job.config.to_dict()}, sort_keys=True)
 
 
 def read_rows(path: str | Path) -> list[dict]:
@@ -88,7 +195,7 @@ def read_rows(path: str | Path) -> list[dict]:
     if not path.is_file():
         raise CosimError("no such results database", path)
     try:
-        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0)
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30.0)
         con.row_factory = sqlite3.Row
         rows = [dict(r) for r in con.execute("SELECT * FROM jobs ORDER BY job")]
         con.close()
