@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -13,8 +15,10 @@ from pathlib import Path
 def atomic_folder(final: Path, keep_existing: bool = False) -> Iterator[Path]:
     """Yield an empty temporary folder beside ``final``; when the block succeeds it becomes ``final``.
 
-    An existing ``final`` is replaced, or, with ``keep_existing`` (caches that another process may have filled
-    meanwhile), kept and the new folder dropped. On any error the temporary folder is removed.
+    An existing ``final`` is replaced: it is first renamed aside, so that at every moment either the old or the new
+    folder is in place, and removed once the new one is. With ``keep_existing`` (caches that another process may
+    have filled meanwhile) an existing ``final`` is kept and the new folder dropped. On any error the temporary
+    folder is removed and the old ``final`` stays.
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
@@ -24,25 +28,38 @@ def atomic_folder(final: Path, keep_existing: bool = False) -> Iterator[Path]:
         if final.exists() and keep_existing:
             shutil.rmtree(tmp, ignore_errors=True)
             return
+        aside = None
         if final.exists():
-            shutil.rmtree(final)
+            aside = final.with_name(f".{final.name}.old.{uuid.uuid4().hex[:12]}")
+            final.rename(aside)
         try:
             tmp.rename(final)
         except OSError:
-            if not (keep_existing and final.exists()):
-                raise
-            shutil.rmtree(tmp, ignore_errors=True)
+            if keep_existing and final.exists():  # another process put its copy there first
+                shutil.rmtree(tmp, ignore_errors=True)
+                return
+            if aside is not None:
+                aside.rename(final)
+            raise
+        if aside is not None:
+            shutil.rmtree(aside, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write a text file through a temporary sibling and a rename."""
+    """Write a text file through a uniquely named temporary sibling and a rename (concurrent writers of one path
+    never share a temporary file; the last rename wins)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
+    try:
+        with open(tmp, "x") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def content_hash(path: str | Path) -> str:
