@@ -62,3 +62,25 @@ def test_track_far_from_every_lane_is_unmatched():
     track = tracks(["p"], [row])
     assert match_tracks(index, track) == [None]
     assert plan_vehicle(convert(graph), graph, index, track, 0, None, "vehicle") is None
+
+
+@pytest.mark.parametrize("n_lanes", [20, 30, 40])
+def test_tracks_along_long_lane_chains_match_every_step_to_its_lane(n_lanes):
+    """A 10-m lane after another, n_lanes of them, and a track driving the whole chain at 10 m/s: every step is on
+    the lane that holds it (the old cap of 24 candidate lanes per track lost the rest)."""
+    from cosim.core import Lane, LaneGraph, Tracks
+
+    lanes = tuple(Lane(f"c{k}", np.array([[10.0 * k, 0.0], [10.0 * k + 10.0, 0.0]]), 3.5, 10.0,
+                       predecessors=(f"c{k - 1}",) if k else (), successors=(f"c{k + 1}",) if k + 1 < n_lanes else ())
+                  for k in range(n_lanes))
+    graph = LaneGraph(lanes)
+    steps = 10 * n_lanes
+    x = np.arange(steps) + 0.5  # 1 m per step, never on a lane boundary
+    zeros = np.zeros((1, steps))
+    track = Tracks(("t",), ("vehicle",), np.array([4.0]), np.array([1.8]), x[None], zeros, zeros,
+                   np.full((1, steps), 10.0), zeros, np.ones((1, steps), dtype=bool))
+    index = LaneIndex.build(graph)
+    (match,) = match_tracks(index, track, fronts=False)
+    got = [index.lane_ids[lane] for lane in match.lane]
+    assert got == [f"c{int(v // 10)}" for v in x]
+    assert lane_sequence(graph, index, match) == [f"c{k}" for k in range(n_lanes)]

@@ -19,6 +19,7 @@ HEADING_WEIGHT_M_PER_RAD = 3.0
 MAX_MATCH_DISTANCE_M = 4.0
 _STAY, _NEXT, _SIDE = 0.0, 0.5, 1.5
 MAX_TRANSITION = 25.0
+#: Every track keeps at least its so many best lanes as candidates (besides every lane it comes near).
 MAX_CANDIDATES = 24
 
 
@@ -111,10 +112,12 @@ class LaneMatch:
 
 
 def match_tracks(index: LaneIndex, tracks: Tracks, fronts: bool = True) -> list[LaneMatch | None]:
-    """Viterbi lane matching of every track at once; None for a track whose points are mostly far from every lane.
+    """Viterbi lane matching of every track; None for a track whose points are mostly far from every lane.
 
-    fronts: match the front-bumper points (SUMO's reference point) rather than the box centres. The Viterbi
-    recursion runs over steps with all tracks batched, each over its own MAX_CANDIDATES nearest lanes.
+    fronts: match the front-bumper points (SUMO's reference point) rather than the box centres. Each track's
+    candidates are every lane it comes within MAX_MATCH_DISTANCE_M + 1 m of at some step, and at least its
+    MAX_CANDIDATES best lanes, so a track of any length keeps every lane it drives on. The recursion runs over steps
+    with tracks batched (in chunks of at most VITERBI_BUDGET cells, tracks of similar candidate counts together).
     """
     n = tracks.num
     per_track = []
@@ -130,19 +133,43 @@ def match_tracks(index: LaneIndex, tracks: Tracks, fronts: bool = True) -> list[
         if len(lanes) == 0 or np.mean(dist.min(axis=1) > MAX_MATCH_DISTANCE_M) > 0.5:
             per_track.append(None)
             continue
-        keep = np.argsort(cost.min(axis=0), kind="stable")[:MAX_CANDIDATES]
+        order = np.argsort(cost.min(axis=0), kind="stable")
+        near = dist.min(axis=0) <= MAX_MATCH_DISTANCE_M + 1.0
+        keep = order[near[order] | (np.arange(len(order)) < MAX_CANDIDATES)]
         per_track.append((steps, lanes[keep], cost[:, keep], dist[:, keep], arc[:, keep]))
-    live = [i for i, item in enumerate(per_track) if item is not None]
+    live = sorted((i for i, item in enumerate(per_track) if item is not None), key=lambda i: len(per_track[i][1]))
     results: list[LaneMatch | None] = [None] * n
-    if not live:
-        return results
-    k_max = max(len(per_track[i][0]) for i in live)
-    m = max(len(per_track[i][1]) for i in live)
-    emission = np.zeros((len(live), k_max, m))
-    trans = np.full((len(live), m, m), MAX_TRANSITION)
-    length = np.array([len(per_track[i][0]) for i in live])
-    for j, i in enumerate(live):
-        steps, lanes, cost, _, _ = per_track[i]
+    chunk: list[int] = []
+    for i in [*live, None]:
+        if chunk and (i is None or _cells([*chunk, i], per_track) > VITERBI_BUDGET):
+            for j, path in zip(chunk, _viterbi([per_track[j] for j in chunk], index), strict=True):
+                steps, lanes, _, dist, arc = per_track[j]
+                rows = np.arange(len(steps))
+                results[j] = LaneMatch(steps, lanes[path], arc[rows, path], dist[rows, path])
+            chunk = []
+        if i is not None:
+            chunk.append(i)
+    return results
+
+
+#: Cells (tracks x steps x candidates, and tracks x candidates^2) of one batched Viterbi recursion.
+VITERBI_BUDGET = 4_000_000
+
+
+def _cells(rows: list[int], per_track) -> int:
+    k = max(len(per_track[i][0]) for i in rows)
+    m = max(len(per_track[i][1]) for i in rows)
+    return len(rows) * m * max(k, m)
+
+
+def _viterbi(items, index: LaneIndex) -> list[np.ndarray]:
+    """The best candidate column per step of each track (steps, lanes, cost, ...), all tracks batched."""
+    k_max = max(len(item[0]) for item in items)
+    m = max(len(item[1]) for item in items)
+    emission = np.zeros((len(items), k_max, m))
+    trans = np.full((len(items), m, m), MAX_TRANSITION)
+    length = np.array([len(item[0]) for item in items])
+    for j, (steps, lanes, cost, _, _) in enumerate(items):
         emission[j, :len(steps), :len(lanes)] = cost
         emission[j, :, len(lanes):] = np.inf  # padding lanes are never chosen
         local = {lane: c for c, lane in enumerate(lanes.tolist())}
@@ -153,21 +180,16 @@ def match_tracks(index: LaneIndex, tracks: Tracks, fronts: bool = True) -> list[
     stay = np.full((m, m), np.inf)
     np.fill_diagonal(stay, 0.0)
     acc = emission[:, 0].copy()
-    back = np.zeros((k_max, len(live), m), dtype=np.int64)
+    back = np.zeros((k_max, len(items), m), dtype=np.int32)
     for k in range(1, k_max):
         total = acc[:, :, None] + np.where((k < length)[:, None, None], trans, stay)  # tracks past their end stay
         back[k] = np.argmin(total, axis=1)
-        acc = np.take_along_axis(total, back[k][:, None, :], axis=1)[:, 0] + emission[:, k]
-    path = np.zeros((len(live), k_max), dtype=np.int64)
+        acc = np.take_along_axis(total, back[k][:, None, :].astype(np.int64), axis=1)[:, 0] + emission[:, k]
+    path = np.zeros((len(items), k_max), dtype=np.int64)
     path[:, -1] = np.argmin(acc, axis=1)
     for k in range(k_max - 1, 0, -1):
         path[:, k - 1] = np.take_along_axis(back[k], path[:, k][:, None], axis=1)[:, 0]
-    for j, i in enumerate(live):
-        steps, lanes, _, dist, arc = per_track[i]
-        chosen = path[j, :len(steps)]
-        rows = np.arange(len(steps))
-        results[i] = LaneMatch(steps, lanes[chosen], arc[rows, chosen], dist[rows, chosen])
-    return results
+    return [path[j, :length[j]] for j in range(len(items))]
 
 
 def _shortest_lane_path(graph: LaneGraph, start: str, goal: str, limit: int = 12) -> list[str] | None:
