@@ -171,7 +171,7 @@ def test_export_report_and_render(tmp_path):
     assert proc.returncode == 0, proc.stderr
     names = {p.name for p in (tmp_path / "rep").iterdir()}
     assert {"report.md", "sensitivity_s0.png", "sensitivity_T.png", "heatmap_T_s0.png"} <= names
-    assert "| idm / idm:truth |" in (tmp_path / "rep" / "report.md").read_text()
+    assert "| idm / idm:truth (absolute) |" in (tmp_path / "rep" / "report.md").read_text()
     run = tmp_path / "run"
     subprocess.run([*cli, "run", str(PIT), "--planner", "pdm-closed", "--agents", "idm", "--params", "truth", "--out",
                     str(run), "--quiet", "--fcd"], check=True, capture_output=True)

@@ -101,3 +101,15 @@ def test_paths_with_uri_characters_open_the_right_file(tmp_path):
     assert not (tmp_path / "odd ").exists()
     rows = read_rows(db)
     assert len(rows) == 1 and rows[0]["status"] == "done"
+
+
+def test_report_keeps_scale_and_absolute_overrides_of_one_value_apart(tmp_path):
+    from cosim.viz.sweep_report import write_report
+
+    db = tmp_path / "r.sqlite"
+    for mode in ("absolute", "scale"):
+        path = _config(tmp_path, mode, "[2.0]")
+        path.write_text(path.read_text().replace("[grid]\n", f'[grid]\nmode = "{mode}"\n'))
+        run_sweep(load_config(path), db, workers=1, progress=False)
+    text = write_report(db, tmp_path / "rep").read_text()
+    assert "| log-replay / idm:truth (absolute) |" in text and "| log-replay / idm:truth (scale) |" in text

@@ -27,7 +27,8 @@ def _rows(source: Path) -> tuple[list[dict], int]:
             r = RunResult.load(path)
             c = r.config
             rows.append({"status": "done", "scenario_id": r.scenario_id, "city": r.city, "planner": c.planner,
-                         "agents": c.agents, "params": c.params, "overrides": dict(c.overrides), "score": r.score})
+                         "agents": c.agents, "params": c.params, "overrides": dict(c.overrides),
+                         "override_mode": c.override_mode, "score": r.score})
         if not rows:
             raise CosimError("no results found (no */result.json)", source)
         return rows, 0
@@ -42,7 +43,10 @@ def _rows(source: Path) -> tuple[list[dict], int]:
 
 
 def _setup(row: dict) -> str:
-    return f"{row['planner']} / {row['agents']}:{row['params']}"
+    """Planner, agents and source; with overrides, whether they set values or scale the source's (a factor 2 and
+    a value 2 are different experiments)."""
+    mode = f" ({row['override_mode']})" if row["overrides"] else ""
+    return f"{row['planner']} / {row['agents']}:{row['params']}{mode}"
 
 
 def _table(rows: list[dict], by: str) -> list[str]:
@@ -56,6 +60,19 @@ def _table(rows: list[dict], by: str) -> list[str]:
             cells.append(f"{100 * np.mean(scores):.2f} ({len(scores)})" if scores else "-")
         lines.append(f"| {setup} | {' | '.join(cells)} |")
     return lines
+
+
+UNITS = {"v0": "m/s", "s0": "m", "T": "s", "a": "m/s^2", "b": "m/s^2"}
+
+
+def _axis_label(rows: list[dict], name: str) -> str:
+    """What a swept axis holds: values in their unit, or factors of the source's values."""
+    modes = {r["override_mode"] for r in rows if name in r["overrides"]}
+    if modes == {"scale"}:
+        return f"{name}: factor of the source's value"
+    if modes == {"absolute"}:
+        return f"{name} ({UNITS.get(name, '')})"
+    return f"{name}: value ({UNITS.get(name, '')}) or factor (see legend)"
 
 
 def _sensitivity(rows: list[dict], name: str, out: Path) -> Path:
@@ -77,7 +94,7 @@ def _sensitivity(rows: list[dict], name: str, out: Path) -> Path:
             line, = ax.plot(xs, mean, marker="o", label=setup)
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
         ax.set_title(city)
-        ax.set_xlabel(name)
+        ax.set_xlabel(_axis_label(rows, name))
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("score x 100")
     axes[0][-1].legend(fontsize=7, loc="lower right")
@@ -108,10 +125,10 @@ def _heatmaps(rows: list[dict], a: str, b: str, out: Path) -> Path:
                 ax.text(j, i, f"{grid[i, j]:.1f}", ha="center", va="center", color="white", fontsize=8)
         ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
         ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
-        ax.set_xlabel(a)
-        ax.set_ylabel(b)
+        ax.set_xlabel(_axis_label(rows, a))
+        ax.set_ylabel(_axis_label(rows, b))
         ax.set_title(setup, fontsize=8)
-        fig.colorbar(image, ax=ax, shrink=0.8)
+        fig.colorbar(image, ax=ax, shrink=0.8, label="score x 100")
     fig.tight_layout()
     path = out / f"heatmap_{a}_{b}.png"
     fig.savefig(path, dpi=110)
