@@ -338,6 +338,24 @@ def _demo_sweep(root: Path, report_dir: Path, workers: int) -> None:
     print(f"\nsweep report (Markdown + PNGs) -> {report}")
 
 
+def _print_warnings() -> None:
+    """CosimWarnings as one line each on stderr (every one, not once per place as Python's default)."""
+    import warnings
+
+    from cosim.errors import CosimWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, CosimWarning):
+            print(f"cosim: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    warnings.simplefilter("always", CosimWarning)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cosim", description="SUMO-backed co-simulation testbed for closed-loop "
                                                                "motion planning with adaptive world models.")
@@ -353,6 +371,7 @@ def main(argv: list[str] | None = None) -> int:
 
     extra = {**sweep_commands.add_parsers(sub), **viz_commands.add_parsers(sub)}
     args = parser.parse_args(argv)
+    _print_warnings()
     try:
         commands = {"convert": _cmd_convert, "run": _cmd_run, "evaluate": _cmd_evaluate, "fit": _cmd_fit,
                     "cluster": _cmd_cluster, "demo": _cmd_demo, **extra}

@@ -146,3 +146,33 @@ def test_inferred_map_follows_the_recorded_paths_and_replays(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(SINGAPORE), "--infer-map", "--map-root",
                            str(tmp_path), "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert proc.returncode == 2 and "exclude each other" in proc.stderr
+
+
+@needs_db
+def test_steps_take_frames_by_time_and_a_dropped_frame_voids_only_its_window(tmp_path):
+    """A copy of the untagged log with one lidar frame deleted: the scenario whose window holds the gap is left out
+    with a warning (stepping by frame index would have taken a 0.15-s step there), the others are unchanged."""
+    import shutil
+    import warnings
+
+    from cosim.errors import CosimWarning
+
+    root, _, tokens, _ = _map_for(UNTAGGED, tmp_path, 32617)
+    before = convert_nuplan(UNTAGGED, root, stride_s=20.0)
+    gap = tokens.index(before[1].id) + 12  # inside the second scenario: the frame of its step 6 after the tag
+    copy = tmp_path / UNTAGGED.name
+    shutil.copyfile(UNTAGGED, copy)
+    con = sqlite3.connect(copy)
+    con.execute("DELETE FROM lidar_pc WHERE hex(token) = ?", (tokens[gap].upper(),))
+    con.commit()
+    con.close()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        after = convert_nuplan(copy, root, stride_s=20.0)
+    messages = [str(w.message) for w in caught if issubclass(w.category, CosimWarning)]
+    assert len(messages) == 1 and "a frame is missing" in messages[0] and str(copy) in messages[0]
+    kept = {s.id for s in after}
+    assert before[1].id not in kept and kept == {s.id for s in before} - {before[1].id}
+    for s in after:
+        old = next(b for b in before if b.id == s.id)
+        np.testing.assert_array_equal(s.ego.x, old.ego.x)

@@ -47,7 +47,7 @@ from cosim.core.scenario import (
     Tracks,
     TrafficLights,
 )
-from cosim.errors import CosimError
+from cosim.errors import CosimError, warn
 from cosim.geometry.frames import PACIFICA_LENGTH, PACIFICA_REAR_AXLE_TO_CENTER, PACIFICA_WIDTH, along_heading
 from cosim.io.common import CROP_MARGIN_M, consistent_lanes, crop_lanes, dedupe, lanes_from_paths, quaternion_yaw
 
@@ -159,32 +159,57 @@ def read_log(path: str | Path) -> LogData:
 
 
 def scenario_windows(log: LogData, min_gap_s: float = 15.0, stride_s: float = 15.0) -> list[tuple[int, str, int]]:
-    """(first history frame, scenario type, tag frame) of every scenario the log yields, in time order."""
-    span = FRAME_STRIDE * (HISTORY_STEPS + SCENARIO_STEPS - 1)
-    before = FRAME_STRIDE * (HISTORY_STEPS + TAG_OFFSET_STEPS)
-    frames = len(log.frame_token)
+    """(first history frame, scenario type, tag frame) of every scenario the log yields, in time order.
+
+    Times come from the frames' timestamps (a dropped frame shifts no window): a window starts 5 s (history and
+    lead-in) before its tag frame and must lie within the log.
+    """
+    t = log.timestamp_us / 1e6
+    before_s = DT * (HISTORY_STEPS + TAG_OFFSET_STEPS)
+    span_s = DT * (HISTORY_STEPS + SCENARIO_STEPS - 1)
+    slack = MAX_FRAME_OFFSET_US / 1e6
+
+    def nearest(time_s: float) -> int:
+        right = int(np.clip(np.searchsorted(t, time_s), 1, len(t) - 1))
+        return right - 1 if abs(t[right - 1] - time_s) <= abs(t[right] - time_s) else right
 
     def fits(tag_frame: int) -> bool:
-        return tag_frame - before >= 0 and tag_frame - before + span < frames
+        return t[tag_frame] - before_s >= t[0] - slack and t[tag_frame] - before_s + span_s <= t[-1] + slack
 
     out: list[tuple[int, str, int]] = []
     if log.tags:
         last_of_type: dict[str, float] = {}
         for frame in sorted(log.tags):
-            kind, t = log.tags[frame], log.timestamp_us[frame] / 1e6
-            if fits(frame) and t - last_of_type.get(kind, -math.inf) >= min_gap_s:
-                out.append((frame - before, kind, frame))
-                last_of_type[kind] = t
+            kind = log.tags[frame]
+            if fits(frame) and t[frame] - last_of_type.get(kind, -math.inf) >= min_gap_s:
+                out.append((nearest(t[frame] - before_s), kind, frame))
+                last_of_type[kind] = t[frame]
     else:
-        step = max(round(stride_s / (DT / FRAME_STRIDE)), 1)
-        out = [(f - before, "untagged", f) for f in range(before, frames, step) if fits(f)]
+        tags = (nearest(time_s) for time_s in np.arange(t[0] + before_s, t[-1], max(stride_s, DT)))
+        out = [(nearest(t[f] - before_s), "untagged", f) for f in dict.fromkeys(tags) if fits(f)]
     return out
 
 
-def _window_tracks(log: LogData, first: int) -> tuple[Tracks, Tracks, Tracks, Tracks]:
-    """Ego and agents of the window starting at frame ``first`` (history steps first): (ego, agents) x (past, now)."""
+#: A step takes the frame nearest its time; one farther than this from it (a dropped frame) voids the window.
+MAX_FRAME_OFFSET_US = 25_000
+
+
+def window_frames(log: LogData, first: int) -> np.ndarray | None:
+    """Frame index of every step of the window (history first) starting at frame ``first``: the frame nearest each
+    step's time t_first + k dt, by timestamp; None where a step has no frame within MAX_FRAME_OFFSET_US."""
     steps = HISTORY_STEPS + SCENARIO_STEPS
-    frames = first + FRAME_STRIDE * np.arange(steps)
+    target = log.timestamp_us[first] + np.round(np.arange(steps) * DT * 1e6).astype(np.int64)
+    right = np.clip(np.searchsorted(log.timestamp_us, target), 1, len(log.timestamp_us) - 1)
+    nearer_left = np.abs(log.timestamp_us[right - 1] - target) <= np.abs(log.timestamp_us[right] - target)
+    frames = np.where(nearer_left, right - 1, right)
+    if np.abs(log.timestamp_us[frames] - target).max() > MAX_FRAME_OFFSET_US:
+        return None
+    return frames
+
+
+def _window_tracks(log: LogData, frames: np.ndarray) -> tuple[Tracks, Tracks, Tracks, Tracks]:
+    """Ego and agents of the window of ``frames`` (history steps first): (ego, agents) x (past, now)."""
+    steps = HISTORY_STEPS + SCENARIO_STEPS
     x, y, yaw, vx_l, vy_l, rate = (log.ego[frames, k] for k in range(6))
     cx, cy = along_heading(x, y, yaw, REAR_AXLE_TO_CENTER_M)
     vy_c = vy_l + rate * REAR_AXLE_TO_CENTER_M  # v_centre = v_rear + omega x r
@@ -417,8 +442,15 @@ def convert_nuplan(db_path: str | Path, map_root: str | Path | None, min_gap_s: 
         raise CosimError(f"the log is too short for one {SCENARIO_STEPS - 1} s scenario with history", db_path)
     cut = []
     for first, kind, tag in windows:
-        past_ego, past_agents, ego, agents = _window_tracks(log, first)
-        cut.append((first, kind, tag, past_ego, past_agents, ego, agents))
+        frames = window_frames(log, first)
+        if frames is None:
+            t = (log.timestamp_us[first] - log.timestamp_us[0]) / 1e6
+            warn(f"the {kind} scenario starting {t:.1f} s into the log is left out: a frame is missing (more than "
+                 f"{MAX_FRAME_OFFSET_US / 1e3:g} ms between a step's time and the nearest frame)", db_path)
+            continue
+        cut.append((frames, kind, tag, *_window_tracks(log, frames)))
+    if not cut:
+        raise CosimError("every scenario window of the log has missing frames", db_path)
     margin = CROP_MARGIN_M
     xs = np.concatenate([np.r_[c[5].x.ravel(), c[6].x[c[6].valid]] for c in cut])
     ys = np.concatenate([np.r_[c[5].y.ravel(), c[6].y[c[6].valid]] for c in cut])
@@ -428,10 +460,10 @@ def convert_nuplan(db_path: str | Path, map_root: str | Path | None, min_gap_s: 
     else:
         whole = inferred_map(log)
     scenarios = []
-    for first, kind, tag, past_ego, past_agents, ego, agents in cut:
+    for window, kind, tag, past_ego, past_agents, ego, agents in cut:
         lanes = crop_lanes(list(whole.lanes), [ego, agents])
         graph = LaneGraph(lanes, whole.crosswalks, whole.drivable_areas)
-        frames = first + FRAME_STRIDE * (HISTORY_STEPS + np.arange(SCENARIO_STEPS))
+        frames = window[HISTORY_STEPS:]
         step_of = {int(f): k for k, f in enumerate(frames)}
         lane_ids = {lane.id for lane in lanes}
         seen = sorted({cid for f, cid, _ in log.lights if f in step_of and cid in lane_ids})
