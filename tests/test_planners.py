@@ -151,12 +151,12 @@ def test_plans_never_depend_on_future_log_states():
     cut = 30
     future.agents.x[:, cut:] += 25.0  # the lead car's future is different...
     future.ego.x[:, cut:] -= 10.0  # ...and so is the expert's
-    for name in ("idm", "pdm-closed"):
+    for name in ("idm", "idm-pdm", "pdm-closed"):
         _, a = simulate(base, RunConfig(planner=name, agents="log"))
         _, b = simulate(future, RunConfig(planner=name, agents="log"))
         assert np.array_equal(a.plans[:cut - 1], b.plans[:cut - 1]), name  # plans up to the change are equal
         assert not np.array_equal(a.plans[cut:], b.plans[cut:])  # and the change is seen once it happens
-        assert make_planner(name, base).__class__.__name__ in ("IDMPlanner", "PDMClosedPlanner")
+        assert make_planner(name, base).name == name
 
 
 def test_tracker_parameters_are_nuplans():

@@ -28,6 +28,7 @@ from cosim.experiment.runner import RunConfig, simulate  # noqa: E402
 from cosim.geometry import VehicleGeometry  # noqa: E402
 from cosim.planning.base import Observation, PlannerInit  # noqa: E402
 from cosim.planning.idm_planner import IDMPlanner  # noqa: E402
+from cosim.planning.nuplan_idm import NuPlanIDMPlanner  # noqa: E402
 from cosim.planning.pdm import PDMClosedPlanner  # noqa: E402
 
 DT = 0.1
@@ -70,14 +71,17 @@ def main() -> int:
     args = parser.parse_args()
     os.environ.setdefault("COSIM_CACHE", tempfile.mkdtemp(prefix="cosim-bench-"))
     print(f"machine: {os.cpu_count()} cores (benchmark pinned to one), python {sys.version.split()[0]}\n")
-    print("| figure | PDM-Closed | IDM planner (same process, same observations) | ratio | target |")
-    print("|---|---|---|---|---|")
+    print("| figure | PDM-Closed | idm-pdm (same process, same observations) | ratio | nuPlan's IDM planner (idm) | "
+          "target |")
+    print("|---|---|---|---|---|---|")
     for n in (10, 50, 100):
         pdm_med, pdm_p95 = latency(PDMClosedPlanner, n, args.calls)
         idm_med, idm_p95 = latency(IDMPlanner, n, args.calls)
+        nuplan_med, nuplan_p95 = latency(NuPlanIDMPlanner, n, args.calls)
         target = "median <= 10 ms" if n == 50 else ""
         print(f"| planning call, {n} agents: median / p95 (ms) | {pdm_med:.2f} / {pdm_p95:.2f} | "
-              f"{idm_med:.2f} / {idm_p95:.2f} | {pdm_med / idm_med:.1f} | {target} |")
+              f"{idm_med:.2f} / {idm_p95:.2f} | {pdm_med / idm_med:.1f} | {nuplan_med:.2f} / {nuplan_p95:.2f} | "
+              f"{target} |")
     scenario = closed_loop_scenario()
     simulate(scenario, RunConfig(planner="pdm-closed", agents="idm"))  # warm caches
     walls = {}
@@ -89,7 +93,7 @@ def main() -> int:
             runs.append(time.perf_counter() - t0)
         walls[planner] = statistics.median(runs)
     print(f"| 15-s closed loop, 50 IDM agents (s) | {walls['pdm-closed']:.2f} | {walls['log-replay']:.2f} "
-          f"(log-replay ego) | {walls['pdm-closed'] / walls['log-replay']:.1f} | <= 2 s |")
+          f"(log-replay ego) | {walls['pdm-closed'] / walls['log-replay']:.1f} | | <= 2 s |")
     return 0
 
 

@@ -32,7 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "scenarios" / "synthetic-cities"
 #: Every planner under log agents (NR), IDM agents with nuPlan's defaults and with the true parameters (R).
-MATRIX = tuple((planner, agents, params) for planner in ("log-replay", "idm", "pdm-closed")
+MATRIX = tuple((planner, agents, params) for planner in ("log-replay", "idm", "idm-pdm", "pdm-closed")
                for agents, params in (("log", "default"), ("idm", "default"), ("idm", "truth")))
 VOLATILE = ("timing", "files")
 

@@ -120,7 +120,10 @@ class EgoDriver:
         trajectory = self.planner.plan(obs)
         self.planner_ms.append((time.perf_counter() - p0) * 1e3)
         k = obs.step
-        self.plans[k, :len(trajectory.states)] = trajectory.states[:self.horizon]
+        if abs(trajectory.dt - self.dt) < 1e-9:
+            self.plans[k, :len(trajectory.states)] = trajectory.states[:self.horizon]
+        else:  # stored on the scenario's steps, as every plan is
+            self.plans[k] = _resample(trajectory, trajectory.time, self.horizon, self.dt)
         if trajectory.proposals is not None:
             if self.proposals is None:
                 self.proposals = np.full((len(self.plans), *trajectory.proposals.shape), np.nan, np.float32)
@@ -128,12 +131,12 @@ class EgoDriver:
                 self.proposals[k] = trajectory.proposals
         if self.controller is None:
             return _state_at(trajectory, (k + 1) * self.dt)
-        return self.controller.step(_resample(trajectory, k * self.dt, self.horizon))
+        return self.controller.step(_resample(trajectory, k * self.dt, self.horizon, self.dt))
 
 
-def _resample(trajectory: Trajectory, t0: float, count: int) -> np.ndarray:
-    """(count, 4) trajectory states at t0 + k * dt of the scenario step, held at the last state past its end."""
-    return np.array([_state_at(trajectory, t0 + k * trajectory.dt) for k in range(count)])
+def _resample(trajectory: Trajectory, t0: float, count: int, dt: float) -> np.ndarray:
+    """(count, 4) trajectory states at t0 + k * dt (the scenario's step), held at the last state past its end."""
+    return np.array([_state_at(trajectory, t0 + k * dt) for k in range(count)])
 
 
 def _state_at(trajectory: Trajectory, t: float) -> np.ndarray:

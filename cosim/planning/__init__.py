@@ -14,7 +14,9 @@ if TYPE_CHECKING:
     from cosim.core.scenario import Scenario
     from cosim.planning.base import Planner
 
-PLANNERS = ("log-replay", "idm", "pdm-closed")
+#: log-replay: the expert; idm: nuPlan's IDM planner; idm-pdm: IDM on PDM-Closed's centerline behind its
+#: constant-velocity forecasts (0.1-s steps); pdm-closed: tuplan_garage's PDM-Closed.
+PLANNERS = ("log-replay", "idm", "idm-pdm", "pdm-closed")
 
 
 def check_planner(name: str) -> None:
@@ -37,6 +39,10 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
     init = PlannerInit(scenario.lane_graph, scenario.route, scenario.goal, scenario.dt, scenario.city, scenario.id)
     geometry = VehicleGeometry.scaled(float(scenario.ego.length[0]), float(scenario.ego.width[0]))
     if name == "idm":
+        from cosim.planning.nuplan_idm import NuPlanIDMPlanner
+
+        return NuPlanIDMPlanner(init, geometry)
+    if name == "idm-pdm":
         from cosim.planning.idm_planner import IDMPlanner
 
         return IDMPlanner(init, geometry)

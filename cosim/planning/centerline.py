@@ -1,4 +1,4 @@
-"""The route centerline search of PDM-Closed and nuPlan's IDM planner (the polyline itself: cosim.geometry.Path)."""
+"""The route centerline search of PDM-Closed and the idm-pdm planner (the polyline itself: cosim.geometry.Path)."""
 
 from __future__ import annotations
 

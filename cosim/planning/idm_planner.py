@@ -1,4 +1,9 @@
-"""nuPlan's rule-based IDM planner: the route centerline with IDM behind the lead agent."""
+"""``idm-pdm``: IDM along PDM-Closed's route centerline behind the lead agent of PDM's constant-velocity forecasts.
+
+Not nuPlan's IDM planner (that is ``idm``, cosim.planning.nuplan_idm): this one plans 80 steps of 0.1 s on the
+centerline that PDM-Closed builds (extended 150 m past the route), finds its leader in the forecast corridor as
+PDM's proposals do, and takes nuPlan's IDM-planner parameters (a 1.0, b 3.0, s0 1 m, T 1.5 s, exponent 4).
+"""
 
 from __future__ import annotations
 
@@ -19,7 +24,7 @@ IDM_PLANNER = PDMParams(speed_fractions=(1.0,), lateral_offsets=(0.0,), accel=1.
 class IDMPlanner:
     """Follows the route centerline at the speed limit (at least its current speed), braking for the lead agent."""
 
-    name = "idm"
+    name = "idm-pdm"
 
     def __init__(self, init: PlannerInit, geometry: VehicleGeometry, params: PDMParams = IDM_PLANNER) -> None:
         self.init = init
