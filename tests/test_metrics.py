@@ -267,3 +267,26 @@ def test_evaluate_groups_and_final_mean():
     assert by_type["overall"]["n"] == 3 and by_type["overall"]["score"] == pytest.approx(100 * 1.7 / 3, abs=0.01)
     by_city = evaluate(results, "city")
     assert by_city["groups"]["X"]["score"] == pytest.approx(60.0) and by_city["groups"]["Y"]["n"] == 1
+
+
+def test_centre_acceleration_uses_the_bicycle_models_forward_yaw_rate():
+    """A state's yaw rate is the one that turns the ego over the next step (nuPlan's kinematic bicycle stores
+    v tan(delta) / L), its yaw acceleration the change from the previous state's: at the onset of a turn the centre's
+    longitudinal acceleration d (omega^2 + alpha) is already there one step before the heading changes."""
+    from scipy.signal import savgol_filter
+
+    from cosim.geometry import REAR_AXLE_FRACTION
+    from cosim.metrics.closed_loop import comfort_signals
+
+    dt, steps, onset, rate = 0.1, 60, 20, 0.3
+    k = np.arange(steps)
+    yaw = np.where(k > onset, rate * (k - onset) * dt, 0.0)  # the heading first changes at step onset + 1
+    ego = np.column_stack([k * 0.8, np.zeros(steps), yaw, np.full(steps, 8.0)])
+    omega = np.r_[np.diff(yaw) / dt, rate]  # forward differences; the last held
+    alpha = np.r_[0.0, np.diff(omega) / dt]
+    alpha[0] = alpha[1]
+    raw = REAR_AXLE_FRACTION * 5.0 * (omega ** 2 + alpha)
+    assert raw[onset] > 0 and raw[onset - 1] == 0  # the turn's onset belongs to step `onset`
+    expected = np.round(savgol_filter(raw, 8, 2, mode="interp"), 8)
+    got = comfort_signals(ego, 5.0, dt, 0.0, MetricOptions())["lon_acceleration"]
+    np.testing.assert_allclose(got, expected, atol=1e-8)

@@ -299,6 +299,7 @@ def _savgol(x: np.ndarray, window: int, poly: int, deriv: int = 0, delta: float 
 
 
 def _backward_difference(x: np.ndarray, dt: float) -> np.ndarray:
+    """(x_k - x_{k-1}) / dt, the first sample taking the second's value."""
     out = np.zeros_like(x)
     out[1:] = np.diff(x) / dt
     if len(x) > 1:
@@ -306,14 +307,27 @@ def _backward_difference(x: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
+def _forward_difference(x: np.ndarray, dt: float) -> np.ndarray:
+    """(x_{k+1} - x_k) / dt, the last sample taking the one before's value."""
+    out = np.zeros_like(x)
+    out[:-1] = np.diff(x) / dt
+    if len(x) > 1:
+        out[-1] = out[-2]
+    return out
+
+
 def comfort_signals(ego: np.ndarray, ego_length: float, dt: float, first_lat_accel: float,
                     options: MetricOptions) -> dict[str, np.ndarray]:
-    """The six comfort signals of nuPlan from (T, 4) ego centre states; accelerations by forward differences."""
+    """The six comfort signals of nuPlan from (T, 4) ego centre states, with the ego's dynamic state as nuPlan's
+    kinematic bicycle model stores it (specs/nuplan_closed_loop.md 2.4): the acceleration is the one that brought
+    the state's speed (a backward difference: v_k = v_{k-1} + a_k dt); the yaw rate is the state's own,
+    v_k tan(delta_k) / L, the rate that turns the ego over the *next* step (a forward difference: yaw_{k+1} = yaw_k +
+    omega_k dt), held at the last sample; the yaw acceleration is the change of that yaw rate from the previous
+    state (a backward difference of it)."""
     quirks = options.nuplan_quirks
     speed, yaw = ego[:, 3], np.unwrap(ego[:, 2])
-    # a state holds the acceleration and yaw rate that brought it there (as the motion model stores them)
     accel = _backward_difference(speed, dt)
-    omega = _backward_difference(yaw, dt)
+    omega = _forward_difference(yaw, dt)
     alpha = _backward_difference(omega, dt)
     d = REAR_AXLE_FRACTION * ego_length
     if quirks:  # the kinematic bicycle model sets lateral acceleration to 0 after the first (logged) sample
