@@ -171,8 +171,13 @@ def test_fit_report_writes_tables_and_pictures(tmp_path):
     text = (tmp_path / "rep" / "report.md").read_text()
     assert {"min_gap.png", "min_gap_all_vehicles.png", "tsne.png", "report.md"} <= {
         p.name for p in (tmp_path / "rep").iterdir()}
+    doc = json.loads((tmp_path / "p.json").read_text())
     for city in ("BOS", "LAS"):
-        assert f"| {city} | 3 |" in text  # three logs per city in the per-city table
+        # the per-city row: the median (25-75 %) of that city's per-log fits, computed here from the fit file
+        logs = [doc["params"][f.name] for f in folders if f.parent.name == city]
+        cells = [f"{np.median([p[k] for p in logs]):.2f} ({np.percentile([p[k] for p in logs], 25):.2f}-"
+                 f"{np.percentile([p[k] for p in logs], 75):.2f})" for k in ("v0", "s0", "T", "a", "b")]
+        assert f"| {city} | 3 | " + " | ".join(cells) + " |" in text
     assert "Kolmogorov-Smirnov" in text and "Kruskal-Wallis" in text
 
 
@@ -248,3 +253,50 @@ def test_recovery_tolerance_is_the_issue_s():
     outside = {"v0": 11.1, "s0": 2.6, "T": 0.2, "a": 2.0, "b": 0.7}  # 11 %, 0.6 m, 0.3 s, 33 %, 40 %
     assert all(recovered(inside, truth).values())
     assert not any(recovered(outside, truth).values())
+
+
+def test_city_fit_of_signalised_logs_recovers_all_five_parameters():
+    """Three noise-free single-profile logs of PIT's signalised road (queues that form and discharge identify a and
+    b): the city-level fit recovers v0, s0, T, a and b within the recovery tolerance."""
+    from cosim.behavior.fit import recovered
+
+    cfg = SyntheticConfig(agent_noise_sigma=0.0, log_style_sigma=0.0, noise_sigma_m=0.0)
+    logs = [generate_log("PIT", "signal", seed, f"PIT-sig-{seed}", cfg) for seed in (11, 12, 13)]
+    doc = fit(logs, "city", progress=False)
+    got = doc["params"]["PIT"]
+    assert got["fitted"] and got["n_agents"] >= 10
+    assert all(recovered(got, CITY_PROFILES["PIT"].to_dict()).values()), got
+
+
+def test_agent_level_fit_finds_each_drivers_headway():
+    """A noise-free log of BOS's signalised road, every driver with the city's parameters: the agent-level fit
+    (each agent its own theta, its leader replaying the log, drawn to the log's theta by the prior) gives every
+    fitted agent its own entry and finds the headway of the typical one within 0.25 s."""
+    cfg = SyntheticConfig(agent_noise_sigma=0.0, log_style_sigma=0.0, noise_sigma_m=0.0)
+    log = generate_log("BOS", "signal", 21, "BOS-sig", cfg)
+    truth = log.metadata["truth"]["agents"]
+    doc = fit([log], "agent", progress=False)
+    entries = {k.split("/", 1)[1]: v for k, v in doc["params"].items()}
+    assert len(entries) >= 5 and all(e["n_agents"] == 1 for e in entries.values())
+    errors = [abs(e["T"] - truth[a]["T"]) for a, e in entries.items()]
+    assert np.median(errors) <= 0.25
+
+
+def test_window_s_restarts_the_rollouts(tmp_path):
+    """--window-s 0 rolls each log out once, the default restarts every 5 s: both are recorded, and the long
+    rollouts drift further (a larger RMSE at their fit) on the same log."""
+    import subprocess
+    import sys
+
+    from conftest import SHIPPED
+
+    log = str(SHIPPED / "PIT" / "PIT-signal-00")
+    docs = {}
+    for window in ("0", "5"):
+        out = tmp_path / f"w{window}.json"
+        proc = subprocess.run([sys.executable, "-m", "cosim.cli", "fit", log, "--level", "log", "--window-s", window,
+                               "--out", str(out), "--quiet"], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        docs[window] = json.loads(out.read_text())
+    assert docs["0"]["window_s"] == 0.0 and docs["5"]["window_s"] == 5.0
+    assert docs["0"]["params"]["PIT-signal-00"]["error"] > docs["5"]["params"]["PIT-signal-00"]["error"]

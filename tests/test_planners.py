@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from builders import DT, scenario, straight_road, track_from_speeds
 
+from cosim.core import Lane, LaneGraph
 from cosim.experiment.runner import RunConfig, simulate
 from cosim.geometry import VehicleGeometry
 from cosim.planning import make_planner
@@ -71,11 +72,13 @@ def test_idm_acceleration_is_the_textbook_formula():
     idm = np.array([p.s0, p.headway, p.accel, p.decel, p.exponent, p.dt, front, GEOMETRY.length / 2, 1, 2 * f - 1])
     progress, speed = _idm_unroll(np.zeros(1), 10.0, np.array([v0]), np.array([1000.0]), arc, along,
                                   np.ones((1, 1, f), bool), np.full((1, 1, f), lead_speed), idm, 30)
+    # PDM's batch IDM as tuplan_garage writes it (spec 3.5): s0 1 m, T 1.5 s, a 1.5, b 3.0, exponent 10
+    s0, headway, a_max, b_max = 1.0, 1.5, 1.5, 3.0
     for k in range(1, 20):
         v, x = speed[0, k - 1], progress[0, k - 1]
-        gap = max(arc[0, 0, k // 2] - 2.0 - (x + front), p.s0)  # the leader as seen at map k // 2
-        s_star = p.s0 + v * p.headway + v * (v - lead_speed) / (2 * math.sqrt(p.accel * p.decel))
-        expected = min(max(p.accel * (1 - (v / v0) ** 10 - (s_star / gap) ** 2), -p.decel), p.accel)
+        gap = max(arc[0, 0, k // 2] - 2.0 - (x + front), s0)  # the leader as seen at map k // 2
+        s_star = s0 + v * headway + v * (v - lead_speed) / (2 * math.sqrt(a_max * b_max))
+        expected = min(max(a_max * (1 - (v / v0) ** 10 - (s_star / gap) ** 2), -b_max), a_max)
         assert (speed[0, k] - v) / DT == pytest.approx(expected, abs=1e-9)
         assert progress[0, k] == pytest.approx(x + DT * v)
 
@@ -164,3 +167,151 @@ def test_tracker_parameters_are_nuplans():
     assert (p.q_longitudinal, p.r_longitudinal, p.q_lateral, p.r_lateral, p.horizon) == (10.0, 1.0, (1.0, 10.0, 0.0),
                                                                                           1.0, 10)
     assert (p.jerk_penalty, p.curvature_rate_penalty, p.stopping_gain, p.stopping_velocity) == (1e-4, 1e-2, 0.5, 0.2)
+
+
+def _straight_sim(speeds, x0=100.0, y=0.0):
+    """(J, 41, 7) rear-axle states at constant speeds along +x (what PDM's simulation of proposals returns)."""
+    sim = np.zeros((len(speeds), 41, 7))
+    t = np.arange(41) * DT
+    for j, v in enumerate(speeds):
+        sim[j, :, 0] = x0 - GEOMETRY.rear_axle_to_center + v * t
+        sim[j, :, 1] = y
+        sim[j, :, 3] = v
+    return sim
+
+
+def test_scorer_weighs_progress_ttc_and_comfort_as_pdm_does():
+    """15 collision-free proposals at 2..9 m/s: one with a 3 m/s^2 acceleration (uncomfortable), the fastest
+    closing 4 m/s on a car so that it ends 2 m behind it (TTC within 0.9 s fails). PDM's score:
+    (5 progress / best progress + 5 TTC + 2 comfort) / 12 with every multiplier 1."""
+    planner = _pdm()
+    speeds = 2.0 + 0.5 * np.arange(15)
+    ego_front_end = 100.0 + GEOMETRY.length / 2 + speeds[-1] * 4.0
+    car = ("lead", "vehicle", ego_front_end + 2.0 + 2.25 - 5.0 * 4.0, 0.0, 0.0, 5.0, 4.5, 2.0)
+    obs = _obs([100.0, 0.0, 0.0, 8.0], [car])
+    planner.plan(obs)
+    forecast = make_forecast(obs, obs.ego_history[-1], planner.params, set(), [], 82)
+    sim = _straight_sim(speeds)
+    sim[3, :, 4] = 3.0  # above nuPlan's 2.40 m/s^2 bound all along
+    scores, fault_step = planner._score(sim, forecast, planner.paths[0])
+    assert not np.isfinite(fault_step).any()
+    progress = speeds / speeds.max()
+    ttc = np.ones(15)
+    ttc[14] = 0.0
+    comfort = np.ones(15)
+    comfort[3] = 0.0
+    np.testing.assert_allclose(scores, (5 * progress + 5 * ttc + 2 * comfort) / 12, atol=1e-12)
+
+
+def test_scorer_zeroes_proposals_off_the_road_or_against_traffic():
+    """PDM's multipliers on hand-made proposals: a corner beyond the road's edge -> 0; in the oncoming lane for
+    20 m -> 0, for 4 m (2 to 6 m) -> 0.5, which also scales its progress before the normalisation."""
+    road = Lane("L0", np.array([[0.0, 0.0], [800.0, 0.0]]), 3.2, 15.0)
+    oncoming = Lane("O", np.array([[800.0, -3.2], [0.0, -3.2]]), 3.2, 15.0)
+    planner = PDMClosedPlanner(PlannerInit(LaneGraph((road, oncoming)), ("L0",), None, DT), GEOMETRY)
+    obs = _obs([100.0, 0.0, 0.0, 5.0])
+    planner.plan(obs)
+    forecast = make_forecast(obs, obs.ego_history[-1], planner.params, set(), [], 82)
+    sim = _straight_sim([5.0, 5.0, 5.0, 1.0])
+    sim[1, 20:, 1] = 3.0  # left of the road: the box reaches 4.1 m, 2.5 m beyond its edge at 1.6 m
+    sim[2:, :, 1] = -3.2  # in the oncoming lane all along: 20 m and 4 m travelled there
+    scores, _ = planner._score(sim, forecast, planner.paths[0])
+    assert scores[0] == pytest.approx(1.0) and scores[1] == 0.0 and scores[2] == 0.0
+    progress = 4.0 * 0.5 / 20.0  # raw progress x multiplier, over the best raw progress (proposal 0's 20 m)
+    assert scores[3] == pytest.approx(0.5 * (5 * progress + 5 + 2) / 12)
+
+
+def test_no_emergency_brake_on_a_free_road():
+    planner = _pdm()
+    trajectory = planner.plan(_obs([100.0, 0.0, 0.0, 4.0]))
+    assert trajectory.proposals is not None  # the chosen proposal, not the brake line (which has none)
+    assert trajectory.states[-1, 3] > 4.0  # it speeds up towards the limit instead of braking
+
+
+def test_centerline_follows_the_route_and_continues_past_it():
+    from cosim.geometry.map import MetricMap
+    from cosim.planning.centerline import EXTENSION_M, centerline
+
+    a = Lane("A", np.array([[0.0, 0.0], [50.0, 0.0]]), 3.5, 10.0, successors=("B1", "B2"))
+    b1 = Lane("B1", np.array([[50.0, 0.0], [100.0, 0.0]]), 3.5, 10.0, predecessors=("A",), successors=("C",))
+    b2 = Lane("B2", np.array([[50.0, 0.0], [100.0, 30.0]]), 3.5, 10.0, predecessors=("A",), successors=("D",))
+    c = Lane("C", np.array([[100.0, 0.0], [300.0, 0.0]]), 3.5, 10.0, predecessors=("B1",))
+    d = Lane("D", np.array([[100.0, 30.0], [300.0, 30.0]]), 3.5, 10.0, predecessors=("B2",))
+    graph = LaneGraph((a, b1, b2, c, d))
+    m = MetricMap(graph)
+    path, lanes = centerline(graph, m, ("A", "B2"), np.array([5.0, 0.0]), 0.0)
+    assert [m.lanes[i].id for i in lanes] == ["A", "B2", "D"]  # the route's fork, then straight on past the route
+    assert path.length == pytest.approx(50.0 + math.hypot(50.0, 30.0) + 200.0)
+    assert EXTENSION_M <= 200.0
+    # an empty route: the lane holding the rear axle, continued straight on (the straighter branch)
+    path, lanes = centerline(graph, m, (), np.array([5.0, 0.0]), 0.0)
+    assert [m.lanes[i].id for i in lanes][:3] == ["A", "B1", "C"]
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _nuplan_tracker_step(state, poses, wheel_base, dt=0.1):
+    """One step of nuPlan's LQR tracker and kinematic bicycle written out from specs/nuplan_closed_loop.md 2.4 in
+    plain matrix form (regularised least squares for the profiles, the 10-step lateral model as a product of its
+    step matrices): the independent reference for EgoController. state: rear-axle (x, y, yaw, v, a, delta, rate);
+    poses: (K, 3) rear-axle reference poses at 0.1 s from now."""
+    x, y, yaw, v, a, delta, _ = state
+    m = len(poses) - 1
+    disp = np.diff(poses[:, :2], axis=0)
+    heading = poses[:-1, 2]
+    # velocity profile: disp_k = dir(heading_k) (v0 dt + dt^2 sum_{j<k} a_j), jerk penalty 1e-4 on a differences
+    rows = []
+    for k in range(m):
+        coeff = np.r_[dt, dt ** 2 * (np.arange(m - 1) < k)]
+        rows += [np.cos(heading[k]) * coeff, np.sin(heading[k]) * coeff]
+    jerk = [np.r_[0.0, np.eye(m - 1)[j + 1] - np.eye(m - 1)[j]] * math.sqrt(1e-4) for j in range(m - 2)]
+    sol = np.linalg.lstsq(np.array(rows + jerk), np.r_[disp.ravel(), np.zeros(len(jerk))], rcond=None)[0]
+    velocity = sol[0] + dt * np.r_[0.0, np.cumsum(sol[1:])]
+    # curvature profile: dyaw_k = v_k dt (kappa0 + dt sum_{j<k} kdot_j), penalties 1e-2 on kdot, 1e-10 on kappa0
+    dyaw = _wrap(np.diff(poses[:, 2]))
+    rows = [velocity[k] * dt * np.r_[1.0, dt * (np.arange(m - 1) < k)] for k in range(m)]
+    reg = np.diag(np.r_[math.sqrt(1e-10), np.full(m - 1, math.sqrt(1e-2))])
+    sol = np.linalg.lstsq(np.vstack([rows, reg]), np.r_[dyaw, np.zeros(m)], rcond=None)[0]
+    curvature = sol[0] + dt * np.r_[0.0, np.cumsum(sol[1:])]
+    v_ref = velocity[min(10, m - 1)]
+    kappa = curvature[np.minimum(np.arange(10), m - 1)]
+    rx, ry, ryaw = poses[0]
+    lateral = -(x - rx) * math.sin(ryaw) + (y - ry) * math.cos(ryaw)
+    if v_ref <= 0.2 and v <= 0.2:
+        accel, rate_cmd = -0.5 * (v - v_ref), 0.0
+    else:
+        accel = -(1.0 * 10.0) / (1.0 * 10.0 * 1.0 + 1.0) * (v - v_ref)  # B = 10 x 0.1 s, Q 10, R 1
+        big_a, big_b, big_g = np.eye(3), np.zeros(3), np.zeros(3)
+        for k in range(10):
+            vk = v + k * dt * accel
+            step_a = np.array([[1.0, vk * dt, 0.0], [0.0, 1.0, vk * dt / wheel_base], [0.0, 0.0, 1.0]])
+            big_a, big_b = step_a @ big_a, step_a @ big_b + np.array([0.0, 0.0, dt])
+            big_g = step_a @ big_g + np.array([0.0, -vk * kappa[k] * dt, 0.0])
+        err = big_a @ np.array([lateral, _wrap(yaw - ryaw), delta]) + big_g
+        err[1], err[2] = _wrap(err[1]), _wrap(err[2])
+        q = np.diag([1.0, 10.0, 0.0])
+        rate_cmd = -float(big_b @ q @ err) / float(big_b @ q @ big_b + 1.0)
+    a_new = a + dt / (dt + 0.2) * (accel - a)
+    lagged = delta + dt / (dt + 0.05) * (dt * rate_cmd)
+    rate = (lagged - delta) / dt
+    return np.array([x + v * math.cos(yaw) * dt, y + v * math.sin(yaw) * dt,
+                     _wrap(yaw + v * math.tan(delta) / wheel_base * dt), v + a_new * dt, a_new,
+                     min(max(delta + rate * dt, -math.pi / 3), math.pi / 3), rate])
+
+
+def test_tracker_steps_equal_nuplans_equations_written_out():
+    """EgoController against the plain-matrix reference above, five steps on a 40-m circle from a state off it
+    (0.4 m aside, heading 0.05 rad off, wheels at 0.02 rad, 7 m/s accelerating)."""
+    t = np.arange(120) * DT
+    radius, speed = 40.0, 8.0
+    angle = speed / radius * t
+    rear = np.column_stack([radius * np.sin(angle), radius * (1 - np.cos(angle)), angle, np.full_like(t, speed)])
+    controller = EgoController(GEOMETRY, GEOMETRY.rear_to_center(rear[0]))
+    controller.state = np.array([[0.0, -0.4, 0.05, 7.0, 0.3, 0.02, 0.0]])
+    expected = controller.state[0].copy()
+    for k in range(5):
+        controller.step(GEOMETRY.rear_to_center(rear[k:k + 81]))
+        expected = _nuplan_tracker_step(expected, rear[k:k + 81, :3], GEOMETRY.wheel_base)
+        np.testing.assert_allclose(controller.state[0], expected, rtol=1e-6, atol=1e-7)
