@@ -36,6 +36,9 @@ MUTATIONS = [
     ("nuPlan IDM: leader speed not projected", "cosim/planning/nuplan_idm.py",
      "along = speeds[nearest] * math.cos(wrap_angle(headings[nearest] - pose[2]))", "along = speeds[nearest]",
      "tests/test_nuplan_idm.py"),
+    ("Table I: PIT's T 0.5 -> 0.6 in the generator", "cosim/io/synthetic.py",
+     '"PIT": IDMParams(10.0, 2.0, 0.5, 1.5, 3.0)', '"PIT": IDMParams(10.0, 2.0, 0.6, 1.5, 3.0)',
+     "tests/test_synthetic.py::test_city_profiles_are_table_one"),
 ]
 
 
