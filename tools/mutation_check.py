@@ -21,9 +21,10 @@ MUTATIONS = [
      "tests/test_planners.py"),
     ("LQR heading weight 10 -> 3", "cosim/planning/control.py",
      "q_lateral: tuple[float, float, float] = (1.0, 10.0, 0.0)",
-     "q_lateral: tuple[float, float, float] = (1.0, 3.0, 0.0)", "tests/test_planners.py"),
+     "q_lateral: tuple[float, float, float] = (1.0, 3.0, 0.0)",
+     "tests/test_planners.py::test_tracker_steps_equal_nuplans_equations_written_out"),
     ("PDM IDM exponent 10 -> 4", "cosim/planning/pdm.py", "exponent: float = 10.0", "exponent: float = 4.0",
-     "tests/test_planners.py"),
+     "tests/test_planners.py::test_idm_acceleration_is_the_textbook_formula"),
     ("fit report: mean instead of median", "cosim/viz/fit_report.py", 'cells = [f"{np.median(rows[:, j]):.2f}',
      'cells = [f"{np.mean(rows[:, j]):.2f}', "tests/test_behavior.py::test_fit_report_writes_tables_and_pictures"),
     ("fits: --window-s ignored", "cosim/behavior/fit.py", "return round(window_s / dt) if window_s > 0 else 0",
@@ -43,7 +44,7 @@ MUTATIONS = [
 
 
 def main() -> int:
-    print("| mutation | tests | result | pytest |")
+    print("| mutation | tests | result | failing test |")
     print("|---|---|---|---|")
     missed = 0
     for name, rel, old, new, tests in MUTATIONS:
@@ -58,7 +59,8 @@ def main() -> int:
                                   cwd=ROOT, capture_output=True, text=True)
         finally:
             path.write_text(original)
-        last = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr.strip()[-200:]
+        failed = [line.split()[1].split("::")[-1] for line in proc.stdout.splitlines() if line.startswith("FAILED ")]
+        last = ", ".join(failed) or (proc.stdout.strip().splitlines() or [proc.stderr.strip()[-200:]])[-1]
         missed += proc.returncode == 0
         print(f"| {name} | {tests} | {'caught' if proc.returncode else 'NOT caught'} | {last} |", flush=True)
     return 1 if missed else 0
