@@ -69,6 +69,7 @@ class NuPlanIDMPlanner:
         self.map = MetricMap(init.lane_graph)
         self.blocks, allowed = route_lanes(self.map, init.route)
         self.candidates = allowed if self.blocks else set(range(len(self.map.lanes)))
+        self._lane_index = {lane.id: lane.index for lane in self.map.lanes}
         self.path: Path | None = None
         self.line: LineString | None = None
         self.lanes: list[int] = []
@@ -148,9 +149,8 @@ class NuPlanIDMPlanner:
                 polygons.append(shapely.Polygon(box_corners(x, y, yaw, length, width)))
                 speeds.append(0.0 if kind == "static" else float(speed))
                 headings.append(float(yaw))
-        index = {lane.id: lane.index for lane in self.map.lanes}
         for lane_id, state in obs.traffic_lights.items():
-            i = index.get(lane_id)
+            i = self._lane_index.get(lane_id)
             if state == TL_RED and i is not None and i in self.candidates and self.map.lanes[i].is_connector:
                 polygons.append(self.map.lanes[i].polygon)
                 speeds.append(0.0)
