@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from cosim.errors import CosimError
+from cosim.errors import CosimError, warn
 
 DEMO_CONFIGS = (("log", "default"), ("idm", "truth"), ("idm", "default"))
 #: The planner comparison of the demo runs on the first log of every city and layout (PDM-Closed costs ~1 s/log).
@@ -74,19 +74,24 @@ def _cmd_convert(args) -> int:
         entry[1] += sum(s.agents.num for s in scenarios)
         entry[2] += time.perf_counter() - t0
         entry[3] += 1
-        converted.extend(scenarios)
-    seen, duplicates = set(), 0
-    for scenario in converted:
+        converted.extend((str(source.path), s) for s in scenarios)
+    seen: dict[str, str] = {}  # scenario id -> the source it came from
+    duplicates = []
+    for source, scenario in converted:
         if scenario.id in seen:
-            duplicates += 1
+            duplicates.append((scenario.id, source, seen[scenario.id]))
             continue
-        seen.add(scenario.id)
+        seen[scenario.id] = source
         save(scenario, args.out / scenario.id)
     for fmt, (count, agents, seconds, files) in sorted(stats.items()):
         print(f"{fmt}: {files} sources -> {count} scenarios, {agents} agents, "
               f"{1e3 * seconds / max(count, 1):.0f} ms per scenario")
-    print(f"{len(seen)} scenarios -> {args.out}  ({duplicates} duplicate ids kept once; {skipped} other files "
-          "skipped)")
+    print(f"{len(seen)} scenarios -> {args.out}  ({len(duplicates)} duplicate ids kept once; {len(skipped)} other "
+          "files skipped)")
+    for scenario_id, source, first in duplicates:
+        print(f"  duplicate id {scenario_id}: {source} (kept the one from {first})")
+    for path in skipped:
+        print(f"  skipped (not a known format): {path}")
     return 0
 
 
@@ -246,15 +251,45 @@ def _cmd_run(args) -> int:
 
 def _cmd_evaluate(args) -> int:
     from cosim.core.run import RunResult
-    from cosim.metrics import evaluate, format_table
+    from cosim.metrics import evaluate, format_table, score_kind
 
     if not args.run_dir.is_dir():
         raise CosimError("no such run folder", args.run_dir)
     results = [RunResult.load(path) for path in sorted(args.run_dir.glob("*/result.json"))]
     if not results:
         raise CosimError("no results found (no */result.json)", args.run_dir)
-    print(format_table(evaluate(results, args.by), args.format, args.by))
+    _warn_incomplete(args.run_dir, results)
+    kind = score_kind(results)
+    if kind == "CLS":
+        log = sum(r.config.agents == "log" for r in results)
+        warn(f"mixes {log} runs with log agents (NR-CLS) and {len(results) - log} with IDM agents (R-CLS): the CLS "
+             "column averages both", args.run_dir)
+    print(format_table(evaluate(results, args.by), args.format, args.by, kind))
     return 0
+
+
+def _warn_incomplete(run_dir: Path, results) -> None:
+    """A warning line for each sign that a run folder holds less than its run: no summary (interrupted, or still
+    running), scenarios the summary lists without a result, temporary folders of runs that never finished."""
+    import json
+
+    summary = run_dir / "summary.json"
+    if not summary.is_file():
+        warn("no summary.json: the run was interrupted or is still going; the table covers the results there",
+             run_dir)
+    else:
+        try:
+            listed = json.loads(summary.read_text()).get("scenarios", [])
+        except (OSError, json.JSONDecodeError, AttributeError):
+            listed = []
+        missing = sorted(set(listed) - {r.scenario_id for r in results})
+        if missing:
+            warn(f"{len(missing)} of the {len(listed)} scenarios in summary.json have no result (e.g. {missing[0]})",
+                 run_dir)
+    unfinished = [p for p in run_dir.iterdir() if p.is_dir() and p.name.startswith(".")]
+    if unfinished:
+        warn(f"{len(unfinished)} runs did not finish (their temporary folders remain, e.g. {unfinished[0].name})",
+             run_dir)
 
 
 def _cmd_demo(args) -> int:

@@ -50,3 +50,17 @@ def test_unknown_file_is_named(tmp_path):
     odd.write_text("hello")
     proc = _convert(odd, "--out", tmp_path / "out")
     assert proc.returncode == 2 and "notes.txt: format not recognised" in proc.stderr
+
+
+@needs_data("nuscenes_mini_scenarionet")
+def test_skipped_files_and_duplicate_ids_are_named(tmp_path):
+    folder = tmp_path / "in"
+    (folder / "b").mkdir(parents=True)
+    shutil.copy(NUSC_0061, folder / "a.pkl")
+    shutil.copy(NUSC_0061, folder / "b" / "again.pkl")  # the same scenario id twice
+    (folder / "README.txt").write_text("not a log")
+    proc = _convert(folder, "--out", tmp_path / "out")
+    assert proc.returncode == 0, proc.stderr
+    assert "(1 duplicate ids kept once; 1 other files skipped)" in proc.stdout
+    assert f"again.pkl (kept the one from {folder / 'a.pkl'})" in proc.stdout
+    assert f"skipped (not a known format): {folder / 'README.txt'}" in proc.stdout

@@ -1,6 +1,7 @@
 """The closed-loop runner end to end: reactive followers, realism, determinism, the SUMO bundle."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -161,10 +162,11 @@ def test_cli_evaluate_tables(tmp_path, shipped_subset):
     assert sum(g["n"] for g in doc["groups"].values()) == 4
     csv_out = subprocess.run([sys.executable, "-m", "cosim.cli", "evaluate", str(out), "--format", "csv"],
                              capture_output=True, text=True).stdout.splitlines()
-    assert csv_out[0].startswith("group,n,score,no_ego_at_fault_collisions") and csv_out[-1].startswith("overall,4,")
+    assert csv_out[0].startswith("group,n,NR-CLS,no_ego_at_fault_collisions") and csv_out[-1].startswith("overall,4,")
     md = subprocess.run([sys.executable, "-m", "cosim.cli", "evaluate", str(out), "--by", "type"],
                         capture_output=True, text=True).stdout
-    assert md.startswith("| type | n | score |") and "| overall | 4 |" in md
+    assert md.startswith("| type | n | NR-CLS |") and "| overall | 4 |" in md
+    assert doc["score_kind"] == "NR-CLS"
     bad = subprocess.run([sys.executable, "-m", "cosim.cli", "evaluate", str(tmp_path / "nothing")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
@@ -178,3 +180,23 @@ def test_corrected_metrics_switch_is_recorded(tmp_path, shipped_subset):
                                       "driving_direction_compliance", "ego_is_making_progress",
                                       "ego_progress_along_expert_route", "time_to_collision_within_bound",
                                       "speed_limit_compliance", "ego_is_comfortable", "score"}
+
+
+def test_evaluate_names_its_score_and_warns_about_incomplete_folders(tmp_path, shipped_subset):
+    out = tmp_path / "r"
+    cli = [sys.executable, "-m", "cosim.cli"]
+    subprocess.run([*cli, "run", *map(str, shipped_subset[:2]), "--out", str(out), "--quiet"], check=True,
+                   capture_output=True)
+    proc = subprocess.run([*cli, "evaluate", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.startswith("| group | n | NR-CLS |") and proc.stderr == ""
+    (out / "summary.json").unlink()
+    (out / ".PIT-x.abc123").mkdir()  # what an interrupted run leaves behind
+    subprocess.run([*cli, "run", str(shipped_subset[2]), "--agents", "idm", "--out", str(tmp_path / "i"), "--quiet"],
+                   check=True, capture_output=True)
+    shutil.copytree(tmp_path / "i" / shipped_subset[2].name, out / shipped_subset[2].name)
+    proc = subprocess.run([*cli, "evaluate", str(out), "--format", "csv"], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.startswith("group,n,CLS,")
+    warnings = proc.stderr.splitlines()
+    assert any("no summary.json" in w for w in warnings) and any("1 runs did not finish" in w for w in warnings)
+    assert any("mixes 2 runs with log agents (NR-CLS) and 1 with IDM agents (R-CLS)" in w for w in warnings)
+    assert all(w.startswith("cosim: warning: ") for w in warnings)

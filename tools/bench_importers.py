@@ -70,7 +70,7 @@ def _dataset(name: str, fmt: str, data: Path, work: Path, workers: int) -> dict:
 
     folder = data / name
     maps = _nuplan_fixture_maps(folder, work / "maps") if fmt == "nuplan" else {}
-    sources, _ = find_sources([folder], fmt)
+    sources, _skipped = find_sources([folder], fmt)
     rows, failures = [], []
     out = work / name
     for source in sources:

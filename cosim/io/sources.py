@@ -51,13 +51,13 @@ def _detect(path: Path) -> str | None:
     return None
 
 
-def find_sources(paths, fmt: str = "auto") -> tuple[list[Source], int]:
-    """Sources named by ``paths`` (files, or folders searched recursively), and the number of files skipped.
+def find_sources(paths, fmt: str = "auto") -> tuple[list[Source], list[Path]]:
+    """Sources named by ``paths`` (files, or folders searched recursively), and the files skipped inside folders.
 
     A file named explicitly must be of a known format (or of ``fmt``); inside folders, other files are skipped.
     """
     found: list[Source] = []
-    skipped = 0
+    skipped: list[Path] = []
     for raw in paths:
         path = Path(raw)
         if not path.exists():
@@ -83,7 +83,8 @@ def find_sources(paths, fmt: str = "auto") -> tuple[list[Source], int]:
                 continue
             kind = _detect(child)
             if kind is None or fmt not in ("auto", kind):
-                skipped += child.is_file()
+                if child.is_file():
+                    skipped.append(child)
                 continue
             found.append(Source(kind, child))
             if child.is_dir():

@@ -31,20 +31,27 @@ def evaluate(results: list[RunResult], by: str | None = None) -> dict:
     return doc
 
 
-def format_table(doc: dict, fmt: str, by: str | None) -> str:
+def score_kind(results: list[RunResult]) -> str:
+    """What the score column is: NR-CLS (log agents), R-CLS (reactive IDM agents), or CLS where runs mix both."""
+    modes = {r.config.agents for r in results}
+    return "NR-CLS" if modes == {"log"} else "R-CLS" if modes == {"idm"} else "CLS"
+
+
+def format_table(doc: dict, fmt: str, by: str | None, score_label: str = "score") -> str:
+    """The evaluation as Markdown, CSV or JSON; ``score_label`` heads the score column (NR-CLS, R-CLS)."""
     columns = ["n", "score", *METRIC_NAMES]
     rows = [(name, block) for name, block in doc["groups"].items()] + [("overall", doc["overall"])]
     label = by or "group"
     if fmt == "json":
-        return json.dumps(doc, indent=1)
+        return json.dumps({"score_kind": score_label, **doc}, indent=1)
     if fmt == "csv":
         buf = io.StringIO()
         writer = csv.writer(buf)
-        writer.writerow([label, *columns])
+        writer.writerow([label, *(score_label if c == "score" else c for c in columns)])
         for name, block in rows:
             writer.writerow([name, *(block.get(c, "") for c in columns)])
         return buf.getvalue().rstrip("\n")
-    head = "| " + " | ".join([label, *columns]) + " |"
+    head = "| " + " | ".join([label, *(score_label if c == "score" else c for c in columns)]) + " |"
     lines = [head, "|" + "---|" * (len(columns) + 1)]
     for name, block in rows:
         lines.append("| " + " | ".join([name, *(str(block.get(c, "")) for c in columns)]) + " |")
