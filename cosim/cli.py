@@ -5,15 +5,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 from cosim.errors import CosimError, warn
-
-DEMO_CONFIGS = (("log", "default"), ("idm", "truth"), ("idm", "default"))
-#: The planner comparison of the demo runs on the first log of every city and layout (PDM-Closed costs ~1 s/log).
-DEMO_PLANNERS = ("log-replay", "idm", "pdm-closed")
-DEMO_PLANNER_LOGS = "-00"
 
 
 def _shipped_scenarios() -> Path:
@@ -209,17 +203,17 @@ def _cmd_cluster(args) -> int:
 
 
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the main job: the shipped synthetic cities under three agent set-ups",
-                       description="Run the shipped synthetic-city logs with the log-replay ego under --agents log, "
-                                   "--agents idm --params truth and --agents idm --params default, and print a "
-                                   "per-city table of scores, validity and realism; then compare the log-replay, "
-                                   "IDM and PDM-Closed planners in NR-CLS and R-CLS (IDM agents with their true "
-                                   "parameters) on the first log of every city and layout.")
-    p.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
+    p = sub.add_parser("demo", help="the main job: the shipped synthetic cities, four stages, about 1.5 minutes",
+                       description="Run the shipped synthetic cities in four stages, printing each table as its stage "
+                                   "ends: (1) the log-replay ego under log agents and IDM agents with true and default "
+                                   "parameters; (2) log replay, nuPlan's IDM planner and PDM-Closed in NR-CLS and "
+                                   "R-CLS; (3) the city-level IDM fit beside the true parameters; (4) the example "
+                                   "sweep and its report. Everything stays in --out, and a rerun reuses what is "
+                                   "finished. By default a representative subset; --full runs every log.")
+    p.add_argument("--out", type=Path, default=Path("cosim-demo"), help="where everything goes (default ./cosim-demo)")
+    p.add_argument("--full", action="store_true", help="every shipped log in every stage (about twice as long)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default 2)")
     p.add_argument("--scenarios", type=Path, default=None, help="scenario folder (default: the shipped set)")
-    p.add_argument("--report", type=Path, default=Path("cosim-demo-report"),
-                   help="where the closing sweep's report goes (default: ./cosim-demo-report)")
 
 
 def _cmd_run(args) -> int:
@@ -293,84 +287,12 @@ def _warn_incomplete(run_dir: Path, results) -> None:
 
 
 def _cmd_demo(args) -> int:
-    from cosim.core.run import RunConfig
-    from cosim.experiment.runner import run_batches
-    from cosim.experiment.tables import demo_table, planner_table
+    if args.workers < 1:
+        raise CosimError(f"--workers must be at least 1, got {args.workers}")
+    from cosim.demo import main as demo
     from cosim.scenario import find_scenarios
 
-    folders = find_scenarios([args.scenarios or _shipped_scenarios()])
-    subset = [f for f in folders if f.name.endswith(DEMO_PLANNER_LOGS)]
-    with tempfile.TemporaryDirectory(prefix="cosim-demo-") as tmp:
-        root = args.out or Path(tmp)
-        batches, keys = [], []
-        for planner in DEMO_PLANNERS[::-1]:  # the slow planners first: the pool then ends evenly
-            for agents, params in (("log", "default"), ("idm", "truth")):
-                batches.append((subset, RunConfig(planner=planner, agents=agents, params=params),
-                                root / f"{planner}-{agents}-{params}"))
-                keys.append(("planners", planner, agents))
-        for agents, params in DEMO_CONFIGS:
-            batches.append((folders, RunConfig(agents=agents, params=params), root / f"{agents}-{params}"))
-            keys.append(("agents", agents, params))
-        done = dict(zip(keys, run_batches(batches, workers=args.workers, desc="demo"), strict=True))
-        print(demo_table({(a, p): done[("agents", a, p)][1] for a, p in DEMO_CONFIGS}))
-        print(f"\nPlanners on {len(subset)} logs (NR-CLS: log agents; R-CLS: IDM agents with true parameters):\n")
-        print(planner_table({(pl, a): done[("planners", pl, a)][1] for pl in DEMO_PLANNERS for a in ("log", "idm")}))
-        _demo_fit(folders)
-        _demo_sweep(root, args.report, args.workers)
-        if args.out:
-            print(f"\nruns kept in {args.out}")
-    return 0
-
-
-def _demo_fit(folders) -> None:
-    """City-level IDM fit of the demo's logs (Eq. 1) beside the true city parameters, where the logs have them."""
-    from cosim.behavior.fit import RECOVERY_TOLERANCE, fit, recovered
-    from cosim.core.params import PARAM_NAMES
-    from cosim.scenario import load
-
-    scenarios = [load(f) for f in folders]
-    doc = fit(scenarios, "city")
-    truth = {s.city: s.metadata.get("truth", {}).get("city") for s in scenarios}
-    print(f"\nCity-level IDM fit (Eq. 1, {len(scenarios)} logs): fitted / true (* outside the tolerance)\n")
-    print("| city | " + " | ".join(PARAM_NAMES) + " | RMSE m | agents | reliable |")
-    print("|---" * (len(PARAM_NAMES) + 4) + "|")
-    within = []
-    for city, p in sorted(doc["params"].items()):
-        if not p["fitted"]:
-            print(f"| {city} | " + " | ".join("-" for _ in PARAM_NAMES) + " | no fit | 0 | no |")
-            continue
-        t = truth.get(city) or {}
-        ok = recovered(p, t) if t else {}
-        within += [all(ok.values())] if t else []
-        cells = [f"{p[k]:.2f} / {t[k]:.2f}{'' if ok[k] else ' *'}" if t else f"{p[k]:.2f}" for k in PARAM_NAMES]
-        reliable = "yes" if p["reliable"] else "no" + (f" (at the grid's edge: {', '.join(p['at_bound'])})"
-                                                       if p["at_bound"] else "")
-        print(f"| {city} | " + " | ".join(cells) + f" | {p['error']:.2f} | {p['n_agents']} | {reliable} |")
-    if within:
-        units = {"s0": " m", "T": " s"}
-        bounds = ", ".join(f"{k} +-{v * 100:g} %" if kind == "relative" else f"{k} +-{v:g}{units[k]}"
-                           for k, (kind, v) in RECOVERY_TOLERANCE.items())
-        print(f"\n{sum(within)} of {len(within)} cities recovered within {bounds}; {doc['reliable_rule']}")
-
-
-def _demo_sweep(root: Path, report_dir: Path, workers: int) -> None:
-    """The demo's closing sweep: cosim sweep --example (s0 and T of the true IDM parameters scaled), reported."""
-    from cosim.sweep.config import example_text, load_config
-    from cosim.sweep.execute import run_sweep
-    from cosim.viz.sweep_report import write_report
-
-    config_path = root / "sweep.toml"
-    config_path.write_text(example_text())
-    config = load_config(config_path)
-    counts = run_sweep(config, root / "sweep.sqlite", workers=workers)
-    report = write_report(root / "sweep.sqlite", report_dir)
-    lines = report.read_text().splitlines()
-    start = lines.index("## Per city")
-    print(f"\nSweep ({counts['jobs']} jobs: s0 and T of the true IDM parameters scaled; cosim sweep --example), "
-          "score x 100 per city:\n")
-    table = lines[start + 2:]
-    print("\n".join(table[:table.index("")] if "" in table else table))
-    print(f"\nsweep report (Markdown + PNGs) -> {report}")
+    return demo(find_scenarios([args.scenarios or _shipped_scenarios()]), args.out, args.workers, args.full)
 
 
 def _print_warnings() -> None:

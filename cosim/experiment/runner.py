@@ -26,7 +26,7 @@ from cosim.core.run import RunConfig, RunResult
 from cosim.core.scenario import Scenario
 from cosim.env import AGENT_MODES, ClosedLoopEnv, EnvOutcome
 from cosim.errors import CosimError
-from cosim.fileio import atomic_folder, atomic_write_text
+from cosim.fileio import atomic_folder, atomic_write_text, content_hash
 from cosim.metrics import MetricOptions, compute_metrics, realism
 from cosim.planning import check_planner, make_planner
 from cosim.planning.base import Trajectory
@@ -164,6 +164,7 @@ def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
         result, history = simulate(scenario, config, bundle_dir=tmp, fcd=fcd)
         result = replace(result, files={"history": "history.npz", "network": "network.net.xml",
                                         "routes": "routes.rou.xml", "scenario": str(Path(scenario_dir).resolve()),
+                                        "scenario_hash": content_hash(scenario_dir),
                                         **({"fcd": "fcd.xml", "replay": "replay.sumocfg"} if fcd else {})})
         history.save(tmp / "history.npz")
         (tmp / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
@@ -175,10 +176,30 @@ def _run_job(job: tuple[int, str, RunConfig, str, bool]) -> tuple[int, RunResult
     return index, run_scenario(folder, config, out_root, fcd)
 
 
+def finished_run(scenario_dir: str | Path, config: RunConfig, out_root: str | Path) -> RunResult | None:
+    """The result of this scenario and config already in ``out_root`` (result.json and history.npz, same config,
+    the scenario's files unchanged since), or None."""
+    try:
+        scenario_id = json.loads((Path(scenario_dir) / "scenario.json").read_text())["id"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        return None
+    folder = Path(out_root) / str(scenario_id)
+    if not (folder / "result.json").is_file() or not (folder / "history.npz").is_file():
+        return None
+    try:
+        result = RunResult.load(folder / "result.json")
+    except CosimError:
+        return None
+    same_input = (result.files or {}).get("scenario_hash") == content_hash(scenario_dir)
+    return result if result.config == config and same_input else None
+
+
 def run_batches(batches: list[tuple[list, RunConfig, str | Path]], workers: int = 1, progress: bool = True,
-                desc: str = "run", fcd: bool = False) -> list[tuple[list[RunResult], dict]]:
+                desc: str = "run", fcd: bool = False, reuse: bool = False) -> list[tuple[list[RunResult], dict]]:
     """Run several (scenario folders, config, output folder) batches in one pool of ``workers`` processes (one
-    libsumo each); returns (results in input order, summary) per batch and writes each batch's summary.json."""
+    libsumo each); returns (results in input order, summary) per batch and writes each batch's summary.json.
+    With ``reuse``, a scenario whose finished run of the same config is already in its output folder is not run
+    again."""
     from tqdm import tqdm
 
     jobs = [(i, str(d), config, str(out), fcd) for i, (dirs, config, out) in enumerate(batches) for d in dirs]
@@ -189,6 +210,16 @@ def run_batches(batches: list[tuple[list, RunConfig, str | Path]], workers: int 
     def collect(index, folder, result):
         slots[index].append((order[(index, folder)], result))
         bar.update()
+
+    if reuse:
+        kept = []
+        for job in jobs:
+            previous = finished_run(job[1], job[2], job[3])
+            if previous is None:
+                kept.append(job)
+            else:
+                collect(job[0], job[1], previous)
+        jobs = kept
 
     if workers <= 1:
         for job in jobs:

@@ -1,0 +1,141 @@
+"""``cosim demo``: the main job on the shipped synthetic cities, in four stages, each table printed as it finishes.
+
+1. background traffic: the log-replay ego under log agents, IDM agents with the true parameters and with nuPlan's
+   defaults (validity, realism, CLS per city);
+2. planners: log replay, nuPlan's IDM planner and PDM-Closed, NR-CLS and R-CLS;
+3. the city-level IDM fit (Eq. 1) beside the true city parameters;
+4. the example sweep (s0 and T of the true parameters scaled) and its report.
+
+Everything lands in the output folder and stays there; a rerun reuses every finished run, fit and sweep job. The
+default is a representative subset (the first log of every city and layout; the planners on two layouts per city,
+the sweep on the intersection); ``full`` runs every log in every stage and the whole example sweep.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from cosim.fileio import atomic_write_text
+
+AGENT_SETUPS = (("log", "default"), ("idm", "truth"), ("idm", "default"))
+PLANNERS = ("log-replay", "idm", "pdm-closed")
+#: The default subset: the first log of every city and layout; the planners and the sweep on these layouts of it.
+SUBSET_SUFFIX = "-00"
+SUBSET_LAYOUTS = ("straight3", "intersection")
+
+
+def _say(text: str = "") -> None:
+    print(text, flush=True)
+
+
+def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -> list[Path]:
+    """Run the four stages on ``folders`` into ``out``; the paths written, for the closing list."""
+    from cosim.core.run import RunConfig
+    from cosim.experiment.runner import run_batches
+    from cosim.experiment.tables import demo_table, planner_table
+
+    logs = folders if full else [f for f in folders if f.name.endswith(SUBSET_SUFFIX)]
+    planner_logs = logs if full else [f for f in logs if f.name.split("-")[-2] in SUBSET_LAYOUTS]
+    scope = "every shipped log" if full else "the first log of every city and layout (--full: every log)"
+    _say(f"stage 1/4: background traffic, {len(logs)} logs ({scope}) x {len(AGENT_SETUPS)} agent set-ups")
+    batches = [(logs, RunConfig(agents=a, params=p), out / f"{a}-{p}") for a, p in AGENT_SETUPS]
+    done = run_batches(batches, workers=workers, desc="stage 1/4", reuse=True)
+    _say(demo_table({setup: summary for setup, (_, summary) in zip(AGENT_SETUPS, done, strict=True)}))
+
+    _say(f"\nstage 2/4: planners on {len(planner_logs)} logs (NR-CLS: log agents; R-CLS: IDM agents with the true "
+         "parameters)")
+    keys = [(pl, a, p) for pl in PLANNERS[::-1] for a, p in (("log", "default"), ("idm", "truth"))]
+    batches = [(planner_logs, RunConfig(planner=pl, agents=a, params=p), out / f"{pl}-{a}-{p}") for pl, a, p in keys]
+    done = run_batches(batches, workers=workers, desc="stage 2/4", reuse=True)
+    summaries = {(pl, a): summary for (pl, a, _), (_, summary) in zip(keys, done, strict=True)}
+    _say(planner_table({(pl, a): summaries[(pl, a)] for pl in PLANNERS for a in ("log", "idm")}))
+
+    _say(f"\nstage 3/4: city-level IDM fit of {len(folders)} logs")
+    fit_path = _fit(folders, out / "city_fit.json")
+
+    _say("\nstage 4/4: the example sweep")
+    report = _sweep(out, workers, full)
+    return [out, fit_path, out / "sweep.sqlite", report]
+
+
+def _fit(folders: list[Path], path: Path) -> Path:
+    """The city-level fit (Eq. 1) beside the true city parameters, where the logs have them; kept in ``path``."""
+    from cosim.behavior.fit import RECOVERY_TOLERANCE, fit, recovered
+    from cosim.core.params import PARAM_NAMES
+    from cosim.scenario import load
+
+    scenarios = [load(f) for f in folders]
+    if path.is_file():
+        doc = json.loads(path.read_text())
+    else:
+        doc = fit(scenarios, "city")
+        atomic_write_text(path, json.dumps(doc, indent=1))
+    truth = {s.city: s.metadata.get("truth", {}).get("city") for s in scenarios}
+    _say("fitted / true (* outside the tolerance)\n")
+    _say("| city | " + " | ".join(PARAM_NAMES) + " | RMSE m | agents | reliable |")
+    _say("|---" * (len(PARAM_NAMES) + 4) + "|")
+    within = []
+    for city, p in sorted(doc["params"].items()):
+        if not p["fitted"]:
+            _say(f"| {city} | " + " | ".join("-" for _ in PARAM_NAMES) + " | no fit | 0 | no |")
+            continue
+        t = truth.get(city) or {}
+        ok = recovered(p, t) if t else {}
+        within += [all(ok.values())] if t else []
+        cells = [f"{p[k]:.2f} / {t[k]:.2f}{'' if ok[k] else ' *'}" if t else f"{p[k]:.2f}" for k in PARAM_NAMES]
+        reliable = "yes" if p["reliable"] else "no" + (f" (at the grid's edge: {', '.join(p['at_bound'])})"
+                                                       if p["at_bound"] else "")
+        _say(f"| {city} | " + " | ".join(cells) + f" | {p['error']:.2f} | {p['n_agents']} | {reliable} |")
+    if within:
+        units = {"s0": " m", "T": " s"}
+        bounds = ", ".join(f"{k} +-{v * 100:g} %" if kind == "relative" else f"{k} +-{v:g}{units[k]}"
+                           for k, (kind, v) in RECOVERY_TOLERANCE.items())
+        _say(f"\n{sum(within)} of {len(within)} cities recovered within {bounds}; {doc['reliable_rule']}")
+    return path
+
+
+def _sweep(out: Path, workers: int, full: bool) -> Path:
+    """``cosim sweep --example`` (s0 and T of the true IDM parameters scaled; by default on its intersection logs
+    only), reported into ``out/report``."""
+    from cosim.sweep.config import example_text, load_config
+    from cosim.sweep.execute import run_sweep
+    from cosim.viz.sweep_report import write_report
+
+    text = example_text()
+    if not full:
+        both = f'"{_shipped()}/*/*-straight3-00", "{_shipped()}/*/*-intersection-00"'
+        if both not in text:
+            raise AssertionError("the example sweep's scenarios changed: update the demo's subset")
+        text = text.replace(both, f'"{_shipped()}/*/*-intersection-00"')
+    config_path = out / "sweep.toml"
+    atomic_write_text(config_path, text)
+    counts = run_sweep(load_config(config_path), out / "sweep.sqlite", workers=workers)
+    report = write_report(out / "sweep.sqlite", out / "report")
+    lines = report.read_text().splitlines()
+    start = lines.index("## Per city")
+    _say(f"{counts['jobs']} jobs ({counts['skipped']} reused), score x 100 per city:\n")
+    table = lines[start + 2:]
+    _say("\n".join(table[:table.index("")] if "" in table else table))
+    return report
+
+
+def _shipped() -> str:
+    return str(Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-cities")
+
+
+def main(folders: list[Path], out: Path, workers: int, full: bool) -> int:
+    import time
+
+    t0 = time.perf_counter()
+    paths = run_demo(folders, out, workers, full)
+    _say(f"\ndone in {time.perf_counter() - t0:.0f} s; written (and reused by a rerun):")
+    descriptions = ("runs: one folder per set-up, <scenario>/result.json and history.npz each "
+                    "(cosim evaluate DIR/<set-up>, cosim render DIR/<set-up>/<scenario>)",
+                    "the city-level fit (--params file:...)", "the sweep's results (cosim export, cosim report)",
+                    "the sweep's report (Markdown + PNGs)")
+    for path, what in zip(paths, descriptions, strict=True):
+        _say(f"  {path}  {what}")
+    sys.stdout.flush()
+    return 0
