@@ -71,6 +71,6 @@ def test_every_readme_example_runs(tmp_path):
         if proc.returncode != 0:
             failures.append(f"{command}\n    exit {proc.returncode}: {proc.stderr.strip()[-400:]}")
     assert not failures, "README commands that fail:\n" + "\n".join(failures)
-    assert len(ran) >= 20, ran  # the README's examples did run (not everything skipped)
+    assert len(ran) >= (20 if has_data else 15), ran  # the README's examples did run (not everything skipped)
     for line in left_out:  # every line left out is left out for a stated reason (or for missing data)
         assert any(line.startswith(p) for p in SKIPPED) or not has_data, line
