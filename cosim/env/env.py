@@ -44,6 +44,12 @@ EGO_HISTORY_STEPS = 21
 AGENT_HISTORY_STEPS = 20
 
 
+def check_agent_mode(name: str) -> None:
+    """A one-line error unless ``name`` is an agent mode the environment has."""
+    if name not in AGENT_MODES:
+        raise CosimError(f"unknown agent mode {name!r} (expected {' or '.join(AGENT_MODES)})")
+
+
 def prepare_network(scenario: Scenario) -> SumoNetwork:
     """The scenario's SUMO network (built once, then taken from the cache)."""
     tls_connectors = scenario.traffic_lights.lane_ids if scenario.traffic_lights is not None else ()
@@ -90,8 +96,7 @@ class ClosedLoopEnv:
         if not scenario.has_ego:
             raise CosimError("has no ego: a scene without a recorded ego can be fitted (cosim fit), not run "
                              "closed-loop", scenario.id)
-        if config.agents not in AGENT_MODES:
-            raise CosimError(f"unknown agent mode {config.agents!r} (expected {' or '.join(AGENT_MODES)})")
+        check_agent_mode(config.agents)
         self.close_session()
         source = parse_source(config.params)
         t0 = time.perf_counter()

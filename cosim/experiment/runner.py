@@ -24,9 +24,10 @@ from cosim.core.history import SimulationHistory
 from cosim.core.params import IDMParams
 from cosim.core.run import RunConfig, RunResult
 from cosim.core.scenario import Scenario
-from cosim.env import AGENT_MODES, ClosedLoopEnv, EnvOutcome
+from cosim.env import ClosedLoopEnv, EnvOutcome, check_agent_mode
 from cosim.errors import CosimError
 from cosim.fileio import atomic_folder, atomic_write_text, content_hash
+from cosim.geometry.frames import wrap_angle
 from cosim.metrics import MetricOptions, compute_metrics, realism
 from cosim.planning import check_planner, make_planner
 from cosim.planning.base import Trajectory
@@ -37,8 +38,7 @@ HORIZON_S = 8.0
 
 def check_config(config: RunConfig) -> None:
     """A one-line error unless every name in ``config`` resolves (planner, agent mode, source, overrides)."""
-    if config.agents not in AGENT_MODES:
-        raise CosimError(f"unknown agent mode {config.agents!r} (expected {' or '.join(AGENT_MODES)})")
+    check_agent_mode(config.agents)
     parse_source(config.params)
     check_planner(config.planner)
     apply_overrides({"probe": IDMParams(v0=10.0)}, config.overrides, config.override_mode)
@@ -148,7 +148,7 @@ def _state_at(trajectory: Trajectory, t: float) -> np.ndarray:
         return states[0].astype(np.float64)
     w = min(max(u - k, 0.0), 1.0)
     a, b = states[k].astype(np.float64), states[k + 1].astype(np.float64)
-    dyaw = (b[2] - a[2] + np.pi) % (2 * np.pi) - np.pi
+    dyaw = wrap_angle(b[2] - a[2])
     out = a + w * (b - a)
     out[2] = a[2] + w * dyaw
     return out

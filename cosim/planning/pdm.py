@@ -215,6 +215,7 @@ class PDMClosedPlanner:
         self.tracker = tracker or TrackerParams()
         self.map = MetricMap(init.lane_graph)
         self.blocks, self.on_route = route_lanes(self.map, init.route)
+        self._lane_index = {lane.id: lane.index for lane in self.map.lanes}
         self.paths: list[Path] | None = None
         self.centerline_lanes: list[int] = []
         self.collided: set[str] = set()
@@ -235,7 +236,7 @@ class PDMClosedPlanner:
 
     def _red_lights(self, obs: Observation) -> list[tuple[str, np.ndarray, float, float]]:
         out = []
-        ids = {lane.id: lane.index for lane in self.map.lanes}
+        ids = self._lane_index
         for lane_id, state in obs.traffic_lights.items():
             if state != TL_RED or ids.get(lane_id) not in self.centerline_lanes:
                 continue
