@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from conftest import ROOT, SHIPPED
 from sweep_helpers import misbehaving_job
@@ -191,3 +192,16 @@ def test_export_report_and_render(tmp_path):
 
     with Image.open(tmp_path / "r.gif") as gif:
         assert gif.n_frames == load(PIT).num_steps
+    # a fixed frame keeps the map still: only the vehicles change between the first and last frames, while a view
+    # that follows the ego (which drives tens of metres) also moves the lane map and its markings
+    proc = subprocess.run([*cli, "render", str(run / PIT.name), "--out", str(tmp_path / "fixed.gif"), "--frame",
+                           "fixed"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+    def changed(path):
+        with Image.open(path) as gif:
+            first = np.asarray(gif.convert("RGB"))
+            gif.seek(gif.n_frames - 1)
+            return float((first != np.asarray(gif.convert("RGB"))).any(axis=2).mean())
+
+    assert 2 * changed(tmp_path / "fixed.gif") < changed(tmp_path / "r.gif")

@@ -21,6 +21,8 @@ def add_parsers(sub) -> dict:
     p.add_argument("--plans", action="store_true",
                    help="also draw the planner's trajectory at each step, and the proposals it weighed (PDM-Closed)")
     p.add_argument("--fps", type=int, default=10, help="animation frames per second (default 10: real time)")
+    p.add_argument("--frame", choices=("follow", "fixed"), default="follow",
+                   help="follow: a 120 m square around the ego (default); fixed: one view holding the whole drive")
     return {"report": cmd_report, "render": cmd_render}
 
 
@@ -35,6 +37,6 @@ def cmd_report(args) -> int:
 def cmd_render(args) -> int:
     from cosim.viz.render import render_run
 
-    render_run(args.run, args.out, plans=args.plans, fps=args.fps)
+    render_run(args.run, args.out, plans=args.plans, fps=args.fps, frame=args.frame)
     print(f"render -> {args.out}")
     return 0

@@ -1,7 +1,9 @@
 """Bird's-eye renders of a run in the paper's style: lanes blue, ego yellow, agents grey, with time stamps.
 
-The picture follows the ego (a 120 m square around it). A PNG is a strip of four moments (start, thirds, end); a GIF
-or MP4 animates every step at ``fps`` frames per second (10 is real time at 0.1-s steps). The lane map and the
+The view either follows the ego (``frame="follow"``: a 120 m square around it) or stays fixed on the square that
+holds the ego's whole drive (``frame="fixed"``: every panel and frame shows the same place, so motion reads as
+motion). A PNG is a strip of four moments (start, thirds, end); a GIF or MP4 animates every step at ``fps`` frames
+per second (10 is real time at 0.1-s steps). Each picture has a legend and a scale bar. The lane map and the
 agents' box sizes come from the scenario the run recorded in ``result.json``; where that folder is gone, lanes are
 read from the run's own ``network.net.xml`` and boxes get 4.5 x 1.8 m.
 """
@@ -20,6 +22,7 @@ from cosim.geometry.frames import PACIFICA_LENGTH, PACIFICA_WIDTH
 from cosim.viz import pyplot
 
 VIEW_M = 60.0
+FRAMES = ("follow", "fixed")
 LANE_FILL, LANE_LINE, EGO, AGENT, PLAN, PROPOSAL = "#cfe0f5", "#3b6fb6", "#f2c12e", "#8c8c8c", "#d9480f", "#f4a261"
 
 
@@ -66,7 +69,33 @@ def _draw_map(ax, lanes) -> None:
     ax.add_collection(LineCollection([c for c, _ in lanes], colors=LANE_LINE, linewidths=0.6, zorder=1))
 
 
-def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bool, artists: list) -> None:
+def _fixed_view(history: SimulationHistory) -> tuple[float, float, float]:
+    """Centre and half-size of the square holding the ego's whole drive with VIEW_M / 2 around it."""
+    lo, hi = history.ego[:, :2].min(axis=0), history.ego[:, :2].max(axis=0)
+    centre = (lo + hi) / 2
+    return float(centre[0]), float(centre[1]), float(max(hi - lo) / 2 + VIEW_M / 2)
+
+
+def _decorate(ax, half_m: float, plans: bool, legend: bool = True) -> None:
+    """The legend (what each colour is) and a scale bar of a round length near a fifth of the view."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    handles = [Patch(fc=EGO, ec="#7a5c00", label="ego"), Patch(fc=AGENT, ec="#444444", label="agents"),
+               Patch(fc=LANE_FILL, ec=LANE_LINE, label="lanes")]
+    if plans:
+        handles += [Line2D([], [], color=PLAN, lw=1.2, label="plan"),
+                    Line2D([], [], color=PROPOSAL, lw=0.6, label="proposals")]
+    if legend:
+        ax.legend(handles=handles, loc="lower left", fontsize=6, framealpha=0.85, handlelength=1.2)
+    bar = next(length for length in (5, 10, 20, 50, 100, 200, 500, 1000, 1e9) if length >= 2 * half_m / 6)
+    ax.add_artist(AnchoredSizeBar(ax.transData, bar, f"{bar:g} m", "lower right", pad=0.4, frameon=True,
+                                  size_vertical=half_m / 120, fontproperties={"size": 6}))
+
+
+def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bool, artists: list,
+           view: tuple[float, float, float] | None) -> None:
     from matplotlib.patches import Polygon
 
     for artist in artists:
@@ -88,15 +117,18 @@ def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bo
         plan = history.plans[step - 1]
         plan = plan[np.isfinite(plan[:, 0])]
         artists += ax.plot(plan[:, 0], plan[:, 1], color=PLAN, lw=1.2, zorder=6)
-    ax.set_xlim(ex - VIEW_M, ex + VIEW_M)
-    ax.set_ylim(ey - VIEW_M, ey + VIEW_M)
+    cx, cy, half = view if view is not None else (ex, ey, VIEW_M)
+    ax.set_xlim(cx - half, cx + half)
+    ax.set_ylim(cy - half, cy + half)
     label = f"t = {step * history.dt:5.1f} s   ego {espeed:4.1f} m/s"
     artists.append(ax.text(0.02, 0.97, label, transform=ax.transAxes, va="top", fontsize=8, family="monospace",
                            bbox={"fc": "white", "ec": "none", "alpha": 0.8}))
 
 
-def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int = 10) -> Path:
-    """Write ``out`` (.png, .gif or .mp4) for one scenario folder of a run."""
+def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int = 10, frame: str = "follow",
+               stride: int = 1) -> Path:
+    """Write ``out`` (.png, .gif or .mp4) for one scenario folder of a run; an animation draws every ``stride``-th
+    step (at ``fps / stride`` frames per second, so it still plays in real time at fps 10)."""
     import matplotlib
     from matplotlib import animation
 
@@ -108,6 +140,10 @@ def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int =
         raise CosimError(f"unknown output type {kind!r} (expected .png, .gif or .mp4)", out)
     if fps < 1:
         raise CosimError(f"--fps must be at least 1, got {fps}")
+    if frame not in FRAMES:
+        raise CosimError(f"unknown frame {frame!r} (expected one of {', '.join(FRAMES)})")
+    if stride < 1:
+        raise CosimError(f"the frame stride must be at least 1, got {stride}")
     writer = None
     if kind == ".mp4":
         try:
@@ -118,18 +154,21 @@ def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int =
         writer = animation.FFMpegWriter(fps=fps)
     result, history, lanes, sizes, ego_size = _inputs(run)
     steps = history.ego.shape[0]
+    view = _fixed_view(history) if frame == "fixed" else None
+    half = view[2] if view is not None else VIEW_M
     out.parent.mkdir(parents=True, exist_ok=True)
     title = f"{result['scenario_id']}  {result['config']['planner']} / {result['config']['agents']}"
     tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
     if kind == ".png":
         picks = sorted({0, steps // 3, 2 * steps // 3, steps - 1})
         fig, axes = plt.subplots(1, len(picks), figsize=(3.6 * len(picks), 3.8))
-        for ax, step in zip(np.atleast_1d(axes), picks, strict=True):
+        for i, (ax, step) in enumerate(zip(np.atleast_1d(axes), picks, strict=True)):
             ax.set_aspect("equal")
             ax.set_xticks([])
             ax.set_yticks([])
             _draw_map(ax, lanes)
-            _frame(ax, history, sizes, ego_size, step, plans, [])
+            _frame(ax, history, sizes, ego_size, step, plans, [], view)
+            _decorate(ax, half, plans, legend=i == 0)
         fig.suptitle(title, fontsize=9)
         fig.tight_layout()
         fig.savefig(tmp, dpi=110)
@@ -140,10 +179,12 @@ def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int =
         ax.set_yticks([])
         ax.set_title(title, fontsize=8)
         _draw_map(ax, lanes)
+        _decorate(ax, half, plans)
         artists: list = []
-        anim = animation.FuncAnimation(fig, lambda k: _frame(ax, history, sizes, ego_size, k, plans, artists),
-                                       frames=steps, interval=1000 / fps)
-        anim.save(tmp, writer=writer or animation.PillowWriter(fps=fps), dpi=80)
+        anim = animation.FuncAnimation(fig, lambda k: _frame(ax, history, sizes, ego_size, k, plans, artists, view),
+                                       frames=range(0, steps, stride), interval=1000 * stride / fps)
+        rate = max(1, round(fps / stride))
+        anim.save(tmp, writer=writer or animation.PillowWriter(fps=rate), dpi=80)
     plt.close(fig)
     tmp.replace(out)
     return out
