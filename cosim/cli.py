@@ -135,6 +135,9 @@ def _add_fit(sub) -> None:
     p.add_argument("--report", type=Path, default=None, metavar="DIR",
                    help="also write city statistics: min-gap distributions (Fig. 1), the per-city table (Table I), "
                         "a t-SNE of per-log parameters (log/agent fits), as DIR/report.md + PNGs")
+    p.add_argument("--report-k", type=int, default=16, metavar="K",
+                   help="clusters in the report's t-SNE (default 16, as cosim cluster): the ones cosim cluster --k K "
+                        "makes of the same fit")
     p.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
                    help=f"restart rollouts from the logged states every so many seconds (default {DEFAULT_WINDOW_S:g}; "
                         "0: one rollout over the whole log)")
@@ -150,6 +153,8 @@ def _cmd_fit(args) -> int:
 
     if args.window_s < 0:
         raise CosimError(f"--window-s must not be negative, got {args.window_s}")
+    if args.report_k < 1:
+        raise CosimError(f"--report-k must be at least 1, got {args.report_k}")
     scenarios = [load(f) for f in find_scenarios(args.scenarios)]
     datas = following_datas(scenarios, progress=not args.quiet)
     doc = fit(scenarios, args.level, progress=not args.quiet, window_s=args.window_s, datas=datas)
@@ -158,7 +163,7 @@ def _cmd_fit(args) -> int:
     if args.report is not None:
         from cosim.viz.fit_report import write_fit_report
 
-        print(f"report -> {write_fit_report(doc, scenarios, datas, args.report)}")
+        print(f"report -> {write_fit_report(doc, scenarios, datas, args.report, k=args.report_k)}")
     print(f"{len(doc['params'])} {args.level} entries of {len(scenarios)} scenarios -> {args.out} "
           f"({doc['left_out_agents']} agents left out: stationary or never following)")
     if doc["unfitted"] or doc["unreliable"]:

@@ -11,11 +11,12 @@ from conftest import SHIPPED
 from test_idm import LENGTH, Road, _run
 
 from cosim.agents.sources import parse_source
-from cosim.behavior.fit import ego_min_gap, fit, vehicle_min_gaps
+from cosim.behavior.fit import ego_min_gap, fit, following_datas, vehicle_min_gaps
 from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
 from cosim.core import TL_RED, IDMParams, Lane, LaneGraph, TrafficLights
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
 from cosim.scenario import find_scenarios, load
+from cosim.viz.fit_report import write_fit_report
 
 
 def test_vectorised_idm_matches_sumo_step_by_step(tmp_path):
@@ -165,10 +166,17 @@ def test_ego_min_gap_is_the_egos_gap_to_the_vehicle_ahead_on_its_path():
 def test_fit_report_writes_tables_and_pictures(tmp_path):
     folders = [f for f in find_scenarios([SHIPPED / "BOS", SHIPPED / "LAS"]) if "straight3" in f.name]
     proc = subprocess.run([sys.executable, "-m", "cosim.cli", "fit", *map(str, folders), "--level", "log", "--out",
-                           str(tmp_path / "p.json"), "--report", str(tmp_path / "rep"), "--quiet"],
+                           str(tmp_path / "p.json"), "--report", str(tmp_path / "rep"), "--report-k", "2", "--quiet"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     text = (tmp_path / "rep" / "report.md").read_text()
+    # the t-SNE's clusters are the ones cosim cluster makes of the same fit with the same k
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "cluster", str(tmp_path / "p.json"), "--k", "2",
+                           "--out", str(tmp_path / "c.json")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    clusters = json.loads((tmp_path / "c.json").read_text())
+    assert json.loads((tmp_path / "rep" / "clusters.json").read_text())["labels"] == clusters["labels"]
+    assert "k-means++ cluster with k = 2" in text
     assert {"min_gap.png", "min_gap_all_vehicles.png", "tsne.png", "report.md"} <= {
         p.name for p in (tmp_path / "rep").iterdir()}
     doc = json.loads((tmp_path / "p.json").read_text())
@@ -179,6 +187,12 @@ def test_fit_report_writes_tables_and_pictures(tmp_path):
                  f"{np.percentile([p[k] for p in logs], 75):.2f})" for k in ("v0", "s0", "T", "a", "b")]
         assert f"| {city} | 3 | " + " | ".join(cells) + " |" in text
     assert "Kolmogorov-Smirnov" in text and "Kruskal-Wallis" in text
+    # 6 logs and the default k = 16: no cluster panel (cosim cluster refuses it too), and the report says why
+    scenarios = [load(f) for f in folders]
+    write_fit_report(doc, scenarios, following_datas(scenarios), tmp_path / "rep16")
+    text = (tmp_path / "rep16" / "report.md").read_text()
+    assert "not clustered: 6 fitted logs cannot make 16 clusters (choose --report-k 6 or less)" in text
+    assert not (tmp_path / "rep16" / "clusters.json").exists()
 
 
 def test_agent_file_gives_unfitted_agents_their_logs_median_driver(tmp_path):

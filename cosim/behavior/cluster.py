@@ -7,6 +7,8 @@ import numpy as np
 from cosim.core.params import PARAM_NAMES
 from cosim.errors import CosimError
 
+DEFAULT_K = 16  # the paper's number of log clusters (Log-BehaviorNet's K)
+
 
 def kmeans(x: np.ndarray, k: int, restarts: int = 10, seed: int = 0, iterations: int = 100
            ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -35,14 +37,12 @@ def kmeans(x: np.ndarray, k: int, restarts: int = 10, seed: int = 0, iterations:
     return best
 
 
-def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> dict:
-    """The CLUSTERS.json document of a log-level PARAMS.json: standardised k-means++, centroids in physical units."""
-    if doc.get("level") != "log":
-        raise CosimError(f"clusters need per-log parameters (a --level log fit), not {doc.get('level')!r}")
-    keys = sorted(k for k, entry in doc["params"].items() if entry.get("fitted", True))
+def cluster_rows(keys: list[str], x: np.ndarray, k: int, restarts: int = 10, seed: int = 0, unit: str = "logs"
+                 ) -> dict:
+    """Standardised k-means++ of (N, 5) parameter rows named by ``keys``: the CLUSTERS.json fields (centroids in
+    physical units, a label per key). ``cosim cluster`` and the fit report's t-SNE both use it, so they agree."""
     if len(keys) < k:
-        raise CosimError(f"{len(keys)} fitted logs cannot make {k} clusters (choose --k {max(len(keys), 1)} or less)")
-    x = np.array([[doc["params"][key][name] for name in PARAM_NAMES] for key in keys], dtype=np.float64)
+        raise CosimError(f"{len(keys)} fitted {unit} cannot make {k} clusters (choose --k {max(len(keys), 1)} or less)")
     mean, std = x.mean(axis=0), x.std(axis=0)
     std = np.where(std > 0, std, 1.0)
     labels, centroids, inertia = kmeans((x - mean) / std, k, restarts, seed)
@@ -52,5 +52,19 @@ def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> di
         "inertia": round(inertia, 6),
         "centroids": [dict(zip(PARAM_NAMES, (round(float(v), 4) for v in c), strict=True)) for c in physical],
         "labels": {key: int(label) for key, label in zip(keys, labels, strict=True)},
-        "unfitted": sorted(k for k in doc["params"] if k not in set(keys)),
     }
+
+
+def fitted_rows(doc: dict) -> tuple[list[str], np.ndarray]:
+    """The fitted entries of a PARAMS.json: sorted keys and their (N, 5) parameter rows."""
+    keys = sorted(k for k, entry in doc["params"].items() if entry.get("fitted", True))
+    x = np.array([[doc["params"][key][name] for name in PARAM_NAMES] for key in keys], dtype=np.float64)
+    return keys, x.reshape(len(keys), len(PARAM_NAMES))
+
+
+def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> dict:
+    """The CLUSTERS.json document of a log-level PARAMS.json: standardised k-means++, centroids in physical units."""
+    if doc.get("level") != "log":
+        raise CosimError(f"clusters need per-log parameters (a --level log fit), not {doc.get('level')!r}")
+    keys, x = fitted_rows(doc)
+    return {**cluster_rows(keys, x, k, restarts, seed), "unfitted": sorted(set(doc["params"]) - set(keys))}

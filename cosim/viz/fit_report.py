@@ -5,22 +5,26 @@
 * the per-city parameter table in Table I's form: the city-level fit itself, or for log and agent fits the median
   (and interquartile range) of the per-log or per-agent parameters of each city, with agent counts;
 * ``tsne.png`` (log and agent fits): a t-SNE embedding of the standardised per-log (per-agent) parameters,
-  coloured by city and by k-means++ cluster, with a Kruskal-Wallis test per parameter across cities.
+  coloured by city and by the k-means++ clusters of ``cosim cluster`` (same k, written as ``clusters.json``),
+  with a Kruskal-Wallis test per parameter across cities.
 Everything lands in ``DIR/report.md`` beside the PNGs.
 """
 
 from __future__ import annotations
 
 import itertools
+import json
 from pathlib import Path
 
 import numpy as np
 
-from cosim.behavior.cluster import kmeans
+from cosim.behavior.cluster import DEFAULT_K, cluster_rows
 from cosim.behavior.fit import ego_min_gap, vehicle_min_gaps
 from cosim.behavior.idm import FollowingData
 from cosim.core.params import PARAM_NAMES
 from cosim.core.scenario import Scenario
+from cosim.errors import CosimError
+from cosim.fileio import atomic_write_text
 from cosim.viz import pyplot
 
 SIGNIFICANCE = 0.05
@@ -64,36 +68,40 @@ def _gap_table(gaps: dict[str, np.ndarray], counted: str, stats) -> list[str]:
     return lines
 
 
-def _tsne_plot(x: np.ndarray, cities: list[str], seed: int, out: Path) -> tuple[Path, int]:
+def _tsne_plot(x: np.ndarray, cities: list[str], labels: np.ndarray | None, k: int, seed: int, out: Path) -> Path:
+    """t-SNE of the standardised rows, coloured by city and (where ``labels`` is given) by cluster."""
     from sklearn.manifold import TSNE
 
     plt = pyplot()
     z = (x - x.mean(axis=0)) / np.where(x.std(axis=0) > 0, x.std(axis=0), 1.0)
     perplexity = float(min(30.0, max(2.0, (len(z) - 1) / 3)))
     emb = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(z)
-    k = min(16, len(z))
-    labels, _, _ = kmeans(z, k, restarts=10, seed=seed)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
+    fig, axes = plt.subplots(1, 2 if labels is not None else 1, figsize=(10 if labels is not None else 5.2, 4.4))
+    axes = np.atleast_1d(axes)
     for city in sorted(set(cities)):
         mask = np.array([c == city for c in cities])
         axes[0].scatter(emb[mask, 0], emb[mask, 1], s=14, label=city)
     axes[0].legend(fontsize=7)
     axes[0].set_title("by city")
-    axes[1].scatter(emb[:, 0], emb[:, 1], s=14, c=labels, cmap="tab20")
-    axes[1].set_title(f"by k-means++ cluster (k = {k})")
+    if labels is not None:
+        axes[1].scatter(emb[:, 0], emb[:, 1], s=14, c=labels, cmap="tab20", vmin=0, vmax=max(k - 1, 1))
+        axes[1].set_title(f"by k-means++ cluster (k = {k}, as cosim cluster --k {k})")
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
+        ax.set_xlabel("t-SNE 1 (no unit)")
+        ax.set_ylabel("t-SNE 2 (no unit)")
     fig.tight_layout()
     path = out / "tsne.png"
     fig.savefig(path, dpi=120)
     plt.close(fig)
-    return path, k
+    return path
 
 
 def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[FollowingData], out: Path,
-                     seed: int = 0) -> Path:
-    """Write the report of one fit document (``cosim fit``'s PARAMS.json) on its scenarios."""
+                     seed: int = 0, k: int = DEFAULT_K) -> Path:
+    """Write the report of one fit document (``cosim fit``'s PARAMS.json) on its scenarios. The t-SNE's clusters
+    are ``cosim cluster --k k``'s (the same function, restarts and seed), written beside it as clusters.json."""
     from scipy import stats
 
     out.mkdir(parents=True, exist_ok=True)
@@ -153,9 +161,20 @@ def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[Following
                 lines.append(f"| {name} | {test.statistic:.2f} | {test.pvalue:.3g} | "
                              f"{'significant' if test.pvalue < SIGNIFICANCE else 'not significant'} |")
         if len(keys) >= 5:
-            path, k = _tsne_plot(x, [key_city[key] for key in keys], seed, out)
+            try:
+                clusters = cluster_rows(keys, x, k, seed=seed, unit=f"{unit}s")
+            except CosimError as err:
+                clusters, why = None, str(err)
+            labels = None if clusters is None else np.array([clusters["labels"][key] for key in keys])
+            path = _tsne_plot(x, [key_city[key] for key in keys], labels, k, seed, out)
             lines += ["", f"## t-SNE of the per-{unit} parameters", "", f"![t-SNE]({path.name})", "",
-                      f"Standardised (v0, s0, T, a, b) of {len(keys)} {unit}s; right: k-means++ with k = {k}."]
+                      f"Standardised (v0, s0, T, a, b) of {len(keys)} {unit}s, coloured by city"]
+            if clusters is None:
+                lines[-1] += f"; not clustered: {why.replace('--k', '--report-k')}."
+            else:
+                atomic_write_text(out / "clusters.json", json.dumps(clusters, indent=1))
+                lines[-1] += (f" and by k-means++ cluster with k = {k}: the clusters `cosim cluster --k {k}` makes "
+                              "of the same fit (clusters.json).")
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
