@@ -249,15 +249,14 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_evaluate(args) -> int:
-    from cosim.core.run import RunResult
+    from cosim.core.run import load_run_folder
     from cosim.metrics import evaluate, format_table, score_kind
 
-    if not args.run_dir.is_dir():
-        raise CosimError("no such run folder", args.run_dir)
-    results = [RunResult.load(path) for path in sorted(args.run_dir.glob("*/result.json"))]
+    results, problems = load_run_folder(args.run_dir)
     if not results:
         raise CosimError("no results found (no */result.json)", args.run_dir)
-    _warn_incomplete(args.run_dir, results)
+    for problem in problems:
+        warn(problem, args.run_dir)
     kind = score_kind(results)
     if kind == "CLS":
         log = sum(r.config.agents == "log" for r in results)
@@ -265,30 +264,6 @@ def _cmd_evaluate(args) -> int:
              "column averages both", args.run_dir)
     print(format_table(evaluate(results, args.by), args.format, args.by, kind))
     return 0
-
-
-def _warn_incomplete(run_dir: Path, results) -> None:
-    """A warning line for each sign that a run folder holds less than its run: no summary (interrupted, or still
-    running), scenarios the summary lists without a result, temporary folders of runs that never finished."""
-    import json
-
-    summary = run_dir / "summary.json"
-    if not summary.is_file():
-        warn("no summary.json: the run was interrupted or is still going; the table covers the results there",
-             run_dir)
-    else:
-        try:
-            listed = json.loads(summary.read_text()).get("scenarios", [])
-        except (OSError, json.JSONDecodeError, AttributeError):
-            listed = []
-        missing = sorted(set(listed) - {r.scenario_id for r in results})
-        if missing:
-            warn(f"{len(missing)} of the {len(listed)} scenarios in summary.json have no result (e.g. {missing[0]})",
-                 run_dir)
-    unfinished = [p for p in run_dir.iterdir() if p.is_dir() and p.name.startswith(".")]
-    if unfinished:
-        warn(f"{len(unfinished)} runs did not finish (their temporary folders remain, e.g. {unfinished[0].name})",
-             run_dir)
 
 
 def _cmd_demo(args) -> int:

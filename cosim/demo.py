@@ -4,7 +4,8 @@
    defaults (validity, realism, CLS per city);
 2. planners: log replay, nuPlan's IDM planner and PDM-Closed, NR-CLS and R-CLS;
 3. the city-level IDM fit (Eq. 1) beside the true city parameters;
-4. the example sweep (s0 and T of the true parameters scaled) and its report.
+4. the example sweep (s0 and T of the true parameters scaled) and its report;
+then the results board over all of it (``cosim board``: open ``board/index.html`` in a browser).
 
 Everything lands in the output folder and stays there; a rerun reuses every finished run, fit and sweep job. The
 default is a representative subset (the first log of every city and layout; the planners on two layouts per city,
@@ -57,7 +58,11 @@ def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -
 
     _say("\nstage 4/4: the example sweep")
     report = _sweep(out, workers, full)
-    return [out, fit_path, out / "sweep.sqlite", report]
+
+    from cosim.viz.board import write_board
+
+    board = write_board([out, out / "sweep.sqlite"], out / "board", progress=sys.stdout.isatty())
+    return [out, fit_path, out / "sweep.sqlite", report, board]
 
 
 def _fit(folders: list[Path], path: Path) -> Path:
@@ -134,7 +139,8 @@ def main(folders: list[Path], out: Path, workers: int, full: bool) -> int:
     descriptions = ("runs: one folder per set-up, <scenario>/result.json and history.npz each "
                     "(cosim evaluate DIR/<set-up>, cosim render DIR/<set-up>/<scenario>)",
                     "the city-level fit (--params file:...)", "the sweep's results (cosim export, cosim report)",
-                    "the sweep's report (Markdown + PNGs)")
+                    "the sweep's report (Markdown + PNGs)",
+                    "the results board: every table sortable, a replay per scenario (open it in a browser)")
     for path, what in zip(paths, descriptions, strict=True):
         _say(f"  {path}  {what}")
     sys.stdout.flush()

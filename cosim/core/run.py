@@ -103,3 +103,31 @@ class RunResult:
         if not isinstance(doc, dict):
             raise CosimError("corrupt result file: not a JSON object", path)
         return RunResult.from_dict(doc, path)
+
+
+def load_run_folder(run_dir: str | Path) -> tuple[list[RunResult], list[str]]:
+    """The results of a ``cosim run --out`` folder (``*/result.json``) and what says it holds less than its run:
+    no summary (interrupted, or still running), scenarios the summary lists without a result, temporary folders of
+    runs that never finished."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CosimError("no such run folder", run_dir)
+    results = [RunResult.load(path) for path in sorted(run_dir.glob("*/result.json"))]
+    problems = []
+    summary = run_dir / "summary.json"
+    if not summary.is_file():
+        problems.append("no summary.json: the run was interrupted or is still going; only the results there count")
+    else:
+        try:
+            listed = json.loads(summary.read_text()).get("scenarios", [])
+        except (OSError, json.JSONDecodeError, AttributeError):
+            listed = []
+        missing = sorted(set(listed) - {r.scenario_id for r in results})
+        if missing:
+            problems.append(f"{len(missing)} of the {len(listed)} scenarios in summary.json have no result "
+                            f"(e.g. {missing[0]})")
+    unfinished = [p for p in run_dir.iterdir() if p.is_dir() and p.name.startswith(".")]
+    if unfinished:
+        problems.append(f"{len(unfinished)} runs did not finish (their temporary folders remain, e.g. "
+                        f"{unfinished[0].name})")
+    return results, problems
