@@ -141,6 +141,8 @@ def _add_fit(sub) -> None:
     p.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
                    help=f"restart rollouts from the logged states every so many seconds (default {DEFAULT_WINDOW_S:g}; "
                         "0: one rollout over the whole log)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes fitting logs or cities side by side (default 1; the result does not depend on it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -155,9 +157,12 @@ def _cmd_fit(args) -> int:
         raise CosimError(f"--window-s must not be negative, got {args.window_s}")
     if args.report_k < 1:
         raise CosimError(f"--report-k must be at least 1, got {args.report_k}")
+    if args.workers < 1:
+        raise CosimError(f"--workers must be at least 1, got {args.workers}")
     scenarios = [load(f) for f in find_scenarios(args.scenarios)]
     datas = following_datas(scenarios, progress=not args.quiet)
-    doc = fit(scenarios, args.level, progress=not args.quiet, window_s=args.window_s, datas=datas)
+    doc = fit(scenarios, args.level, progress=not args.quiet, window_s=args.window_s, datas=datas,
+              workers=args.workers)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(doc, indent=1))
     if args.report is not None:

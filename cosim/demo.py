@@ -54,7 +54,7 @@ def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -
     _say(planner_table({(pl, a): summaries[(pl, a)] for pl in PLANNERS for a in ("log", "idm")}))
 
     _say(f"\nstage 3/4: city-level IDM fit of {len(folders)} logs")
-    fit_path = _fit(folders, out / "city_fit.json")
+    fit_path = _fit(folders, out / "city_fit.json", workers)
 
     _say("\nstage 4/4: the example sweep")
     report = _sweep(out, workers, full)
@@ -65,7 +65,7 @@ def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -
     return [out, fit_path, out / "sweep.sqlite", report, board]
 
 
-def _fit(folders: list[Path], path: Path) -> Path:
+def _fit(folders: list[Path], path: Path, workers: int) -> Path:
     """The city-level fit (Eq. 1) beside the true city parameters, where the logs have them; kept in ``path``."""
     from cosim.behavior.fit import RECOVERY_TOLERANCE, fit, recovered
     from cosim.core.params import PARAM_NAMES
@@ -75,7 +75,7 @@ def _fit(folders: list[Path], path: Path) -> Path:
     if path.is_file():
         doc = json.loads(path.read_text())
     else:
-        doc = fit(scenarios, "city")
+        doc = fit(scenarios, "city", workers=workers)
         atomic_write_text(path, json.dumps(doc, indent=1))
     truth = {s.city: s.metadata.get("truth", {}).get("city") for s in scenarios}
     _say("fitted / true (* outside the tolerance)\n")

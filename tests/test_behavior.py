@@ -314,3 +314,13 @@ def test_window_s_restarts_the_rollouts(tmp_path):
         docs[window] = json.loads(out.read_text())
     assert docs["0"]["window_s"] == 0.0 and docs["5"]["window_s"] == 5.0
     assert docs["0"]["params"]["PIT-signal-00"]["error"] > docs["5"]["params"]["PIT-signal-00"]["error"]
+
+
+def test_fit_in_parallel_equals_the_serial_fit():
+    folders = [f for f in find_scenarios([SHIPPED / "PIT", SHIPPED / "SIN"]) if "straight3" in f.name][:4]
+    scenarios = [load(f) for f in folders]
+    datas = following_datas(scenarios, progress=False)
+    for level in ("log", "city"):
+        serial = fit(scenarios, level, progress=False, datas=datas)
+        assert fit(scenarios, level, progress=False, datas=datas, workers=2) == serial
+        assert len(serial["params"]) == (4 if level == "log" else 2)

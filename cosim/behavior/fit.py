@@ -221,42 +221,59 @@ def following_datas(scenarios: list[Scenario], progress: bool = True) -> list[Fo
     return [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress, leave=False)]
 
 
+def _fit_group(level: str, keys: list[str], datas: list[FollowingData], grid, window_s: float
+               ) -> tuple[dict[str, dict], int]:
+    """One unit of a fit (a log's agents, a log, a city): its PARAMS.json entries and the agents left out. A
+    module-level function so that worker processes can run it."""
+    if level == "agent":
+        (scenario_id,), (data,) = keys, datas
+        fits, out = fit_agents(data, grid, prior=fit_logs([data], grid, window_s)[0].params)
+        return {f"{scenario_id}/{agent}": f.to_dict(level) for agent, f in fits.items()}, out
+    f, out = fit_logs(datas, grid, window_s)
+    return {keys[0] if level == "log" else keys[1]: f.to_dict(level)}, out
+
+
 def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True,
         window_s: float = DEFAULT_WINDOW_S,
-        datas: list[FollowingData] | None = None) -> dict:
+        datas: list[FollowingData] | None = None, workers: int = 1) -> dict:
     """The PARAMS.json document: {"level", "grid", "params": {KEY: {v0, s0, T, a, b, fitted, error, n_agents,
     follow_s, reliable, at_bound}}, "reliable_rule", "unreliable": count, ...} (see the module docstring).
 
     window_s > 0 restarts every rollout from the log every window_s seconds (errors then measure car following
     over windows instead of the drift over a whole log, see DEFAULT_WINDOW_S); 0: one rollout per log. ``datas``: the
-    scenarios' following data where already computed.
+    scenarios' following data where already computed. ``workers`` > 1 fits the units (logs, cities) in as many
+    processes; every unit is fitted alone, so the document does not depend on it.
     """
     from tqdm import tqdm
 
     if datas is None:
         datas = following_datas(scenarios, progress)
-    params: dict[str, dict] = {}
-    left_out = 0
-    if level == "agent":
-        for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit agents", disable=not progress,
-                         leave=False):
-            fits, out = fit_agents(d, grid, prior=fit_logs([d], grid, window_s)[0].params)
-            left_out += out
-            params.update({f"{s.id}/{agent}": f.to_dict(level) for agent, f in fits.items()})
-    elif level == "log":
-        for s, d in tqdm(list(zip(scenarios, datas, strict=True)), desc="fit logs", disable=not progress,
-                         leave=False):
-            f, out = fit_logs([d], grid, window_s)
-            left_out += out
-            params[s.id] = f.to_dict(level)
+    if level in ("agent", "log"):
+        groups = [(level, [s.id], [d]) for s, d in zip(scenarios, datas, strict=True)]
     else:
-        cities = sorted({s.city for s in scenarios})
-        for city in tqdm(cities, desc="fit cities", disable=not progress, leave=False):
-            f, out = fit_logs([d for s, d in zip(scenarios, datas, strict=True) if s.city == city], grid, window_s)
-            left_out += out
-            params[city] = f.to_dict(level)
+        groups = [(level, ["", city], [d for s, d in zip(scenarios, datas, strict=True) if s.city == city])
+                  for city in sorted({s.city for s in scenarios})]
+    bar = tqdm(total=len(groups), desc=f"fit {level}s", disable=not progress, leave=False)
+    if workers > 1 and len(groups) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(groups)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_fit_group, *g, grid, window_s) for g in groups]
+            for future in futures:
+                future.add_done_callback(lambda _: bar.update())
+            done = [future.result() for future in futures]
+    else:
+        done = []
+        for g in groups:
+            done.append(_fit_group(*g, grid, window_s))
+            bar.update()
+    bar.close()
+    params: dict[str, dict] = {}
+    for entries, _ in done:
+        params.update(entries)
     return {"level": level, "grid": {k: list(v) for k, v in grid.items()}, "refine_rounds": REFINE_ROUNDS,
-            "window_s": window_s, "left_out_agents": left_out, "reliable_rule": RELIABLE_RULE,
+            "window_s": window_s, "left_out_agents": sum(out for _, out in done), "reliable_rule": RELIABLE_RULE,
             "unreliable": sum(not p["reliable"] for p in params.values()),
             "unfitted": sum(not p["fitted"] for p in params.values()), "params": params}
 

@@ -119,6 +119,8 @@ STOPLINE_GAP = 1.0
 PATH_SPACING_M = 0.5
 #: A vehicle counts as the leader when its centre is within this distance of the follower's path (m).
 LEADER_LATERAL_M = 1.6
+#: Steps per projection in the leader search (1 s: the vehicles then span little of the path).
+STEP_BLOCK = 10
 
 
 def _logged_path(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, valid: np.ndarray
@@ -143,23 +145,38 @@ def _leaders(path: Path, s: np.ndarray, valid: np.ndarray, length: float, others
     """(T,) row of the leader in ``others`` (-1: none) and the net gap to it, per step of a track on ``path``.
 
     others: (x (M, T), y (M, T), valid (M, T), length (M,)) of every vehicle that can lead; row ``me`` is the track
-    itself. The leader is the nearest vehicle ahead whose centre is within LEADER_LATERAL_M of the path.
+    itself (-1: none of them). The leader is the nearest vehicle ahead whose centre is within LEADER_LATERAL_M of the
+    path (ties: the lower row). Vehicles farther than the leader range from the track's own position cannot lead
+    (arc length ahead is at least the straight distance) and are dropped first; the rest are projected a block of
+    steps at a time, so each projection searches only the stretch of path near those steps.
     """
     ox, oy, ovalid, olen = others
     leader = np.full(len(valid), -1, dtype=np.int64)
     gap = np.zeros(len(valid))
-    for k in np.flatnonzero(valid):
-        cand = np.flatnonzero(ovalid[:, k])
-        cand = cand[cand != me]
-        if not len(cand):
-            continue
-        s_other, lateral, _ = path.project(np.column_stack([ox[cand, k], oy[cand, k]]))
-        ahead = s_other - s[k]
-        ok = (np.abs(lateral) < LEADER_LATERAL_M) & (ahead > 0.0) & (ahead < LEADER_RANGE_M)
-        if ok.any():
-            best = np.flatnonzero(ok)[np.argmin(ahead[ok])]
-            leader[k] = cand[best]
-            gap[k] = ahead[best] - (length + olen[cand[best]]) / 2
+    mask = ovalid & valid[None, :]
+    if me >= 0:
+        mask[me] = False
+    here = path.interpolate(s)
+    near = np.hypot(ox - here[None, :, 0], oy - here[None, :, 1]) < LEADER_RANGE_M + LEADER_LATERAL_M + 1.0
+    steps, rows = np.nonzero((mask & near).T)  # step-major order: consecutive entries are close in time
+    if not len(rows):
+        return leader, gap
+    xy = np.column_stack([ox[rows, steps], oy[rows, steps]])
+    s_other = np.empty(len(xy))
+    lateral = np.empty(len(xy))
+    bounds = np.r_[np.flatnonzero(np.diff(steps // STEP_BLOCK)) + 1, len(steps)]
+    start = 0
+    for end in bounds:
+        s_other[start:end], lateral[start:end], _ = path.project(xy[start:end])
+        start = end
+    ahead = s_other - s[steps]
+    ok = (np.abs(lateral) < LEADER_LATERAL_M) & (ahead > 0.0) & (ahead < LEADER_RANGE_M)
+    rows, steps, ahead = rows[ok], steps[ok], ahead[ok]
+    order = np.lexsort((rows, ahead, steps))  # by step, then nearest ahead, then row
+    rows, steps, ahead = rows[order], steps[order], ahead[order]
+    first = np.r_[True, steps[1:] != steps[:-1]] if len(steps) else np.zeros(0, dtype=bool)
+    leader[steps[first]] = rows[first]
+    gap[steps[first]] = ahead[first] - (length + olen[rows[first]]) / 2
     return leader, gap
 
 
