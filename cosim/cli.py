@@ -213,7 +213,7 @@ def _cmd_cluster(args) -> int:
 
 
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the main job: the shipped synthetic cities, four stages, about 1.5 minutes",
+    p = sub.add_parser("demo", help="the main job: the shipped synthetic cities in four stages, about 75 s",
                        description="Run the shipped synthetic cities in four stages, printing each table as its stage "
                                    "ends: (1) the log-replay ego under log agents and IDM agents with true and default "
                                    "parameters; (2) log replay, nuPlan's IDM planner and PDM-Closed in NR-CLS and "

@@ -39,6 +39,9 @@ LEFTHAND_CITIES = frozenset({"SIN"})
 #: step. (Not used in cosim's own sessions: with vehicles placed by moveToXY it crashed SUMO 1.28 on real logs.)
 LANE_CHANGE_ARGS = ("--lanechange.duration", "3.0")
 
+#: How long a designated ego may wait for SUMO to find room for its insertion after the warm-up (s).
+EGO_WAIT_S = 30.0
+
 #: Entry routes per layout: (edges, vehicles per second).
 LAYOUT_DEMAND: dict[str, list[tuple[tuple[str, ...], float]]] = {
     "straight3": [(("s1", "s2"), 0.55)],
@@ -94,19 +97,57 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
     if city not in CITY_PROFILES:
         raise CosimError(f"unknown city profile {city!r} (expected one of {', '.join(CITY_PROFILES)})")
     rng = np.random.default_rng(seed)
-    lefthand = city in LEFTHAND_CITIES
-    net_path = build_layout(layout, lefthand)
+    log_params = _perturb(CITY_PROFILES[city], config.log_style_sigma, rng, config.spread)
+    vehicles = draw_vehicles(LAYOUT_DEMAND[layout], log_params, config, rng)
+    return record_log(RecordedLog(city, layout, layout, seed, scenario_id, f"synthetic_{layout}"), vehicles, config,
+                      rng, {"city": CITY_PROFILES[city].to_dict(), "log": log_params.to_dict()})
+
+
+@dataclass(frozen=True)
+class WaveMaker:
+    """Stop-and-go waves on demand: every ``period_s`` the vehicle nearest downstream of ``pos_m`` on each lane of
+    ``edge`` (never the ego) brakes to a stop within ``brake_s``, stands for ``hold_s`` and drives on under IDM
+    again; the followers' reactions travel upstream as a wave."""
+
+    edge: str
+    pos_m: float
+    period_s: float = 12.0
+    brake_s: float = 3.0
+    hold_s: float = 1.5
+
+
+@dataclass(frozen=True)
+class RecordedLog:
+    """What names one synthetic log: its city (left-hand traffic where the city drives on the left), the layout it
+    is of and the network that layout runs on, the simulation seed, its id and scenario type; ``ego_id``: the
+    vehicle that is the ego (None: one present throughout, picked at random); ``waves``: stop-and-go waves made
+    during the warm-up and the recording."""
+
+    city: str
+    layout: str
+    network: str
+    seed: int
+    scenario_id: str
+    scenario_type: str
+    ego_id: str | None = None
+    waves: WaveMaker | None = None
+
+
+def record_log(log: RecordedLog, vehicles: list[Vehicle], config: SyntheticConfig, rng: np.random.Generator,
+               truth: dict, metadata: dict | None = None) -> Scenario:
+    """Simulate ``vehicles`` on the log's network and record the Scenario; ``truth`` (log-level ground truth) gains
+    the ego's and every agent's parameters, ``metadata`` adds keys of the caller's."""
+    lefthand = log.city in LEFTHAND_CITIES
+    net_path = build_layout(log.network, lefthand)
     graph = lane_graph_from_net(net_path)
     connectors = {lane.id for lane in graph.lanes if lane.is_connector}  # keyed by their first internal lane
-    log_params = _perturb(CITY_PROFILES[city], config.log_style_sigma, rng, config.spread)
-    vehicles = _draw_vehicles(layout, log_params, config, rng)
-    truth = {v[0]: v[3].to_dict() for v in vehicles}
-    size = {v[0]: (v[4], v[5]) for v in vehicles}
-    frames, tl_frames = _record(net_path, vehicles, size, connectors, seed, config, rng)
+    params = {v.id: v.params.to_dict() for v in vehicles}
+    size = {v.id: (v.length, v.width) for v in vehicles}
+    frames, tl_frames = _record(net_path, vehicles, size, connectors, log.seed, config, rng, log.ego_id, log.waves)
 
-    ego_id = _pick_ego(frames, rng)
+    ego_id = log.ego_id or _pick_ego(frames, rng)
     if ego_id is None:
-        raise CosimError(f"no vehicle was present during the whole recording of {scenario_id}")
+        raise CosimError(f"no vehicle was present during the whole recording of {log.scenario_id}")
     agents = _agent_tracks(frames, ego_id, size, config, rng)
     steps = len(frames)
     ego_rows = np.array([frames[t][ego_id][:4] for t in range(steps)]).T
@@ -122,40 +163,57 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
         tl_ids = tuple(sorted(tl_frames[0]))
         lights = TrafficLights(tl_ids, np.array([[f[c] for c in tl_ids] for f in tl_frames], dtype=np.int8))
     metadata = {
-        "layout": layout, "seed": seed, "noise_sigma_m": config.noise_sigma_m, "ego_source_id": ego_id,
-        "truth": {"city": CITY_PROFILES[city].to_dict(), "log": log_params.to_dict(),
-                  "ego": truth[ego_id], "agents": {v: truth[v] for v in agents.ids}},
+        "layout": log.layout, "seed": log.seed, "noise_sigma_m": config.noise_sigma_m, "ego_source_id": ego_id,
+        "truth": {**truth, "ego": params[ego_id], "agents": {v: params[v] for v in agents.ids}}, **(metadata or {}),
     }
-    return Scenario(scenario_id, "synthetic", city, f"synthetic_{layout}", config.dt, graph, ego, agents,
+    return Scenario(log.scenario_id, "synthetic", log.city, log.scenario_type, config.dt, graph, ego, agents,
                     route=route, goal=np.array([ex[-1], ey[-1], eyaw[-1]]), traffic_lights=lights,
                     lefthand=lefthand, metadata=metadata)
 
 
-#: A vehicle of a synthetic log: id, route edges, departure time (s), parameters, length, width.
-Vehicle = tuple[str, tuple[str, ...], float, IDMParams, float, float]
+@dataclass(frozen=True)
+class Vehicle:
+    """A vehicle of a synthetic log: route edges, departure time (s), IDM parameters, box size (m), and where it
+    enters (SUMO's departLane, departPos and departSpeed values); ``lc_strategic``: SUMO's eagerness for strategic
+    lane changes (None: SUMO's default)."""
+
+    id: str
+    edges: tuple[str, ...]
+    depart: float
+    params: IDMParams
+    length: float
+    width: float
+    depart_lane: str = "best"
+    depart_pos: str = "base"
+    depart_speed: str = "desired"
+    lc_strategic: float | None = None
 
 
-def _draw_vehicles(layout: str, log_params: IDMParams, config: SyntheticConfig, rng: np.random.Generator
+def draw_vehicles(demand: list[tuple[tuple[str, ...], float]], log_params: IDMParams, config: SyntheticConfig,
+                   rng: np.random.Generator, depart_lane: str = "best", lc_strategic: float | None = None
                    ) -> list[Vehicle]:
-    """Poisson arrivals on every route of the layout's demand, each driver drawn around the log's parameters."""
+    """Poisson arrivals on every route of a layout's demand, each driver drawn around the log's parameters."""
     total_s = config.warmup_s + config.record_s
     vehicles: list[Vehicle] = []
-    for k, (edges, rate) in enumerate(LAYOUT_DEMAND[layout]):
+    for k, (edges, rate) in enumerate(demand):
         t = rng.exponential(1.0 / rate)
         while t < total_s:
             params = _perturb(log_params, config.agent_noise_sigma, rng, config.spread)
             length = float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
-            vehicles.append((f"v{k}_{len(vehicles)}", edges, round(t, 1), params, length, 1.85))
+            vehicles.append(Vehicle(f"v{k}_{len(vehicles)}", edges, round(t, 1), params, length, 1.85, depart_lane,
+                                    lc_strategic=lc_strategic))
             t += rng.exponential(1.0 / rate) + 0.5
-    vehicles.sort(key=lambda v: (v[2], v[0]))
+    vehicles.sort(key=lambda v: (v.depart, v.id))
     return vehicles
 
 
 def _record(net_path: Path, vehicles: list[Vehicle], size: dict[str, tuple[float, float]], connectors: set[str],
-            seed: int, config: SyntheticConfig, rng: np.random.Generator
+            seed: int, config: SyntheticConfig, rng: np.random.Generator, ego_id: str | None = None,
+            waves: WaveMaker | None = None
             ) -> tuple[list[dict[str, tuple[float, float, float, float, str]]], list[dict[str, int]]]:
     """SUMO's IDM traffic after the warm-up: per recorded step each vehicle's box centre, yaw, speed and lane, and
-    the signal state of every connector."""
+    the signal state of every connector. With a designated ``ego_id`` the recording starts once the ego is in the
+    network (SUMO may hold its insertion back until there is room) and ends early where the ego leaves it."""
     import libsumo
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -166,17 +224,26 @@ def _record(net_path: Path, vehicles: list[Vehicle], size: dict[str, tuple[float
                        "--time-to-teleport", "-1", "--collision.action", "warn", "--duration-log.disable", "true",
                        *LANE_CHANGE_ARGS])
     try:
-        for veh_id, edges, depart, _p, _length, _width in vehicles:
-            libsumo.route.add(f"r_{veh_id}", list(edges))
-            libsumo.vehicle.add(veh_id, f"r_{veh_id}", f"idm_{veh_id}", depart=f"{depart:.1f}", departLane="best",
-                                departSpeed="desired")
+        for v in vehicles:
+            libsumo.route.add(f"r_{v.id}", list(v.edges))
+            libsumo.vehicle.add(v.id, f"r_{v.id}", f"idm_{v.id}", depart=f"{v.depart:.1f}", departLane=v.depart_lane,
+                                departPos=v.depart_pos, departSpeed=v.depart_speed)
         _shift_signals(rng)
+        step = _Stepper(waves, config.dt, ego_id)
         for _ in range(round(config.warmup_s / config.dt)):
-            libsumo.simulationStep()
+            step()
+        waited = 0
+        while ego_id is not None and ego_id not in libsumo.vehicle.getIDList():
+            if waited * config.dt > EGO_WAIT_S:
+                raise CosimError(f"the ego could not enter the network within {EGO_WAIT_S:g} s", net_path)
+            step()
+            waited += 1
         frames: list[dict[str, tuple[float, float, float, float, str]]] = []
         tl_frames: list[dict[str, int]] = []
         for _ in range(round(config.record_s / config.dt)):
-            libsumo.simulationStep()
+            step()
+            if ego_id is not None and ego_id not in libsumo.vehicle.getIDList():
+                break
             frame = {}
             for veh_id in libsumo.vehicle.getIDList():
                 xf, yf = libsumo.vehicle.getPosition(veh_id)
@@ -195,6 +262,40 @@ def _record(net_path: Path, vehicles: list[Vehicle], size: dict[str, tuple[float
     finally:
         libsumo.close()
     return frames, tl_frames
+
+
+class _Stepper:
+    """One SUMO step at a time, with the wave maker's braking and releases where there is one."""
+
+    def __init__(self, waves: WaveMaker | None, dt: float, ego_id: str | None):
+        self.waves, self.dt, self.ego_id, self.k = waves, dt, ego_id, 0
+        self.stops: dict[int, list[str]] = {}  # step -> vehicles to stop there
+        self.releases: dict[int, list[str]] = {}  # step -> vehicles to hand back to IDM there
+
+    def __call__(self) -> None:
+        import libsumo
+
+        w = self.waves
+        if w is not None:
+            present = set(libsumo.vehicle.getIDList())
+            for veh in self.stops.pop(self.k, []):
+                if veh in present:
+                    libsumo.vehicle.setSpeed(veh, 0.0)
+            for veh in self.releases.pop(self.k, []):
+                if veh in present:
+                    libsumo.vehicle.setSpeed(veh, -1)
+            if self.k % round(w.period_s / self.dt) == round(w.period_s / self.dt) - 1:
+                for index in range(libsumo.edge.getLaneNumber(w.edge)):
+                    lane = f"{w.edge}_{index}"
+                    ahead = [(libsumo.vehicle.getLanePosition(v), v) for v in libsumo.lane.getLastStepVehicleIDs(lane)
+                             if v != self.ego_id and libsumo.vehicle.getLanePosition(v) > w.pos_m]
+                    if ahead:
+                        veh = min(ahead)[1]
+                        libsumo.vehicle.slowDown(veh, 0.0, w.brake_s)
+                        self.stops.setdefault(self.k + round(w.brake_s / self.dt), []).append(veh)
+                        self.releases.setdefault(self.k + round((w.brake_s + w.hold_s) / self.dt), []).append(veh)
+        libsumo.simulationStep()
+        self.k += 1
 
 
 def _agent_tracks(frames, ego_id: str, size: dict[str, tuple[float, float]], config: SyntheticConfig,
@@ -241,7 +342,8 @@ def _shift_signals(rng: np.random.Generator) -> None:
 
 
 def _types_xml(vehicles) -> str:
-    return "\n".join(["<additional>", *(idm_vtype_xml(f"idm_{v[0]}", v[3], v[4], v[5]) for v in vehicles),
+    return "\n".join(["<additional>", *(idm_vtype_xml(f"idm_{v.id}", v.params, v.length, v.width, v.lc_strategic)
+                                        for v in vehicles),
                       "</additional>"])
 
 

@@ -170,18 +170,19 @@ def plan_routes(scenario: Scenario, network: SumoNetwork) -> RoutePlan:
 NO_SPEED_CAP = 70.0
 
 
-def idm_vtype_xml(type_id: str, p: IDMParams, length: float, width: float) -> str:
+def idm_vtype_xml(type_id: str, p: IDMParams, length: float, width: float, lc_strategic: float | None = None) -> str:
     """A vType element for one IDM vehicle.
 
     Per-vehicle IDM parameters must be set in XML: SUMO 1.28's IDM caches 2*sqrt(a*b) from its vType when built, so
     run-time setAccel/setDecel leave the interaction term at the type's old values (measured: -0.21 instead of
-    -0.08 m/s^2 in a following case). Lane changes are strategic only (no speed-gain or keep-right changes).
+    -0.08 m/s^2 in a following case). Lane changes are strategic only (no speed-gain or keep-right changes);
+    ``lc_strategic`` sets SUMO's eagerness for them (default 1; small values change lanes late, near a lane's end).
     """
     max_speed = NO_SPEED_CAP if p.v0 is None else p.v0
     return (f'<vType id={quoteattr(type_id)} carFollowModel="IDM" delta="4" speedDev="0" speedFactor="1" '
             f'accel="{p.a!r}" decel="{p.b!r}" tau="{p.T!r}" minGap="{p.s0!r}" maxSpeed="{max_speed!r}" '
             f'emergencyDecel="{SUMO_EMERGENCY_DECEL:g}" length="{length!r}" width="{width!r}" lcSpeedGain="0" '
-            'lcKeepRight="0"/>')
+            'lcKeepRight="0"' + ("" if lc_strategic is None else f' lcStrategic="{lc_strategic!r}"') + "/>")
 
 
 def vtype_id(veh: VehiclePlan) -> str:

@@ -50,9 +50,10 @@ def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path, name: str, what: str) 
     return path
 
 
-def _gap_table(gaps: dict[str, np.ndarray], counted: str, stats) -> list[str]:
-    """Per city the count, median and 10/90 % of min gaps, then pairwise two-sample Kolmogorov-Smirnov tests."""
-    lines = [f"| city | {counted} | median m | 10 % | 90 % |", "|---|---|---|---|---|"]
+def _gap_table(gaps: dict[str, np.ndarray], counted: str, stats, group: str = "city") -> list[str]:
+    """Per group (city or style) the count, median and 10/90 % of min gaps, then pairwise two-sample
+    Kolmogorov-Smirnov tests."""
+    lines = [f"| {group} | {counted} | median m | 10 % | 90 % |", "|---|---|---|---|---|"]
     for c, g in gaps.items():
         lines.append(f"| {c} | {len(g)} | " + (" | ".join(f"{np.percentile(g, q):.2f}" for q in (50, 10, 90))
                                                if len(g) else "- | - | -") + " |")
@@ -175,6 +176,54 @@ def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[Following
                 atomic_write_text(out / "clusters.json", json.dumps(clusters, indent=1))
                 lines[-1] += (f" and by k-means++ cluster with k = {k}: the clusters `cosim cluster --k {k}` makes "
                               "of the same fit (clusters.json).")
+    styles = {sc.id: sc.metadata.get("truth", {}).get("style") for sc in scenarios}
+    if any(styles.values()):
+        lines += _style_sections(doc, scenarios, datas, styles, out, stats)
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+#: Layouts of the driver-style world whose logs identify a style best (interaction or signals); the others (free
+#: flow) are reported apart: steady following identifies little.
+IDENTIFYING_LAYOUTS = ("intersection", "signal", "queue", "merge", "cutin", "stopgo", "exit-low", "exit-medium",
+                       "exit-high")
+
+
+def _style_sections(doc: dict, scenarios: list[Scenario], datas: list[FollowingData], styles: dict, out: Path,
+                    stats) -> list[str]:
+    """For logs with a true driver style (the style world): min gaps per style, and for log-level fits how often
+    the prototype nearest to a log's fit is its true style (the confusion of the two)."""
+    from cosim.io.styles import STYLES, nearest_style
+
+    names = [n for n in STYLES if n in set(styles.values())]
+    every = {n: np.concatenate([vehicle_min_gaps(d) for sc, d in zip(scenarios, datas, strict=True)
+                                if styles[sc.id] == n] or [np.zeros(0)]) for n in names}
+    lines = ["", "## Minimum gap of every following vehicle per true driver style", "",
+             f"![min gaps per style]({_min_gap_plot(every, out, 'min_gap_per_style.png', 'each vehicle').name})", "",
+             *_gap_table(every, "following vehicles", stats, group="style")]
+    if doc["level"] != "log":
+        return lines
+    layout = {sc.id: sc.metadata.get("layout", "") for sc in scenarios}
+    rows = [(sid, styles[sid], nearest_style(p)) for sid, p in doc["params"].items()
+            if p.get("fitted", True) and styles.get(sid)]
+    lines += ["", "## Recovering each log's driver style from its fit", "",
+              "The prototype nearest to the log's fitted parameters (v0 as a factor of the limit; distances in units "
+              "of each parameter's spread over the prototypes) against the log's true style.", "",
+              "| logs | n | nearest prototype = true style |", "|---|---|---|"]
+    for label, keep in (("interactive and signalised layouts", lambda sid: layout[sid] in IDENTIFYING_LAYOUTS),
+                        ("free-flow layouts", lambda sid: layout[sid] not in IDENTIFYING_LAYOUTS),
+                        ("all", lambda sid: True)):
+        picked = [(t, f) for sid, t, f in rows if keep(sid)]
+        if picked:
+            hits = sum(t == f for t, f in picked)
+            lines.append(f"| {label} | {len(picked)} | {hits} ({100 * hits / len(picked):.0f} %) |")
+    lines += ["", "Confusion (rows: true style, columns: nearest prototype of the fit), all fitted logs:", "",
+              "| true \\ fitted | " + " | ".join(STYLES) + " |", "|---" * (len(STYLES) + 1) + "|"]
+    for true in STYLES:
+        counts = [sum(1 for _, t, f in rows if t == true and f == fitted) for fitted in STYLES]
+        if sum(counts):
+            lines.append(f"| {true} | " + " | ".join(str(c) for c in counts) + " |")
+    atomic_write_text(out / "style_recovery.json", json.dumps(
+        {"logs": {sid: {"true": t, "nearest": f, "layout": layout[sid]} for sid, t, f in rows}}, indent=1))
+    return lines
