@@ -324,3 +324,46 @@ def test_fit_in_parallel_equals_the_serial_fit():
         serial = fit(scenarios, level, progress=False, datas=datas)
         assert fit(scenarios, level, progress=False, datas=datas, workers=2) == serial
         assert len(serial["params"]) == (4 if level == "log" else 2)
+
+
+def test_fits_leave_out_lane_changes_cut_ins_and_lane_drops():
+    """An agent that changes lanes at step 100 (y from lane L0 to L1 over 2 s) is masked 3 s either side of the
+    moment its matched lane changes; its follower in L1, whom it cuts in front of, 3 s before and 1 s after that;
+    a car on L1, which ends beside the continuing L0 (a lane drop), on every step there; nothing else."""
+    from cosim.behavior.idm import CUT_IN_MASK_S, LANE_CHANGE_MASK_S
+
+    steps = 200
+    t = np.arange(steps) * DT
+    speeds = np.full(steps, 10.0)
+    ego = track_from_speeds(0.0, 0.0, speeds)
+    changer_x = 60.0 + 10.0 * t
+    changer_y = np.clip((t - 9.0) / 2.0, 0.0, 1.0) * 3.2  # from L0 (y 0) to L1 (y 3.2) between t = 9 s and 11 s
+    changer = (changer_x, changer_y, np.zeros(steps), speeds, np.zeros(steps))
+    follower = track_from_speeds(45.0, 3.2, speeds)  # in L1, 15 m behind the changer's x: the changer cuts in
+    ahead = track_from_speeds(150.0, 0.0, speeds)  # a leader for the ego and the changer before it leaves L0
+    road = straight_road(2, 900.0)
+    s = scenario(road, ego, ["changer", "follower", "ahead"], [changer, follower, ahead])
+    data = following_data(s)
+    masked = ~data.counted & data.valid
+    dt = s.dt
+    # the changer: one contiguous window around its lane change (the match flips lanes mid-manoeuvre, y = 1.6)
+    k_change = int(np.argmax(changer_y > 1.6))
+    rows = {agent_id: i for i, agent_id in enumerate(data.ids)}
+    window = np.flatnonzero(masked[rows["changer"]])
+    assert abs(window[0] - (k_change - LANE_CHANGE_MASK_S[0] / dt)) <= 12
+    assert abs(window[-1] - (k_change + LANE_CHANGE_MASK_S[1] / dt)) <= 12
+    assert np.all(np.diff(window) == 1)
+    # the follower: the changer becomes its leader (from none) once near its lane
+    k_cut = int(np.argmax(data.leader[rows["follower"]] == rows["changer"]))
+    assert k_cut > 0
+    window = np.flatnonzero(masked[rows["follower"]])
+    assert window[0] == k_cut - round(CUT_IN_MASK_S[0] / dt) and window[-1] == k_cut + round(CUT_IN_MASK_S[1] / dt)
+    assert not masked[rows["ahead"]].any()
+    # a lane drop: L1 ends (no successor) beside L0, which goes on
+    l0, l1 = road.lanes
+    drop = LaneGraph((Lane(l0.id, l0.centerline, l0.width, l0.speed_limit, successors=("N0",), left="L1"),
+                      Lane(l1.id, l1.centerline[:2], l1.width, l1.speed_limit, right="L0"),
+                      Lane("N0", np.array([[900.0, 0.0], [1000.0, 0.0]]), 3.2, 20.0, predecessors=("L0",))))
+    queued = track_from_speeds(100.0, 3.2, np.full(steps, 2.0))
+    data = following_data(scenario(drop, ego, ["queued"], [queued]))
+    assert (~data.counted & data.valid)[0].all()

@@ -39,7 +39,7 @@ def main() -> None:
         tmp = Path(tmp)
         sources = [("default", "default")] + ([("truth", "truth")] if has_truth else [])
         for level in ("city", "log", "agent"):
-            doc = fit(scenarios, level, window_s=args.window_s, datas=datas)
+            doc = fit(scenarios, level, window_s=args.window_s, datas=datas, workers=args.workers)
             path = tmp / f"{level}.json"
             path.write_text(json.dumps(doc))
             sources.append((level, f"file:{path}"))

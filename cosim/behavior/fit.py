@@ -85,7 +85,7 @@ class Fit:
     """One fitted parameter set, or none where no agent could inform one (params None)."""
 
     params: np.ndarray | None  # (5,) in PARAM_NAMES order
-    error_m: float | None  # RMSE of positions over the fitted agents' valid steps
+    error_m: float | None  # RMSE of positions over the fitted agents' counted steps
     n_agents: int
     follow_s: float  # agent-seconds of following a leader or a signal among the fitted agents
     at_bound: tuple[str, ...] = ()  # parameters at the edge of the search grid
@@ -137,7 +137,7 @@ def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID, window_s: float = 0.
     window_s > 0: rollouts restart from the log every window_s seconds, in each log's own steps.
     """
     masks = [d.identifiable() for d in datas]
-    steps = sum(int(d.valid[m].sum()) for d, m in zip(datas, masks, strict=True))
+    steps = sum(int(d.counted_steps()[m].sum()) for d, m in zip(datas, masks, strict=True))
     n = int(sum(m.sum() for m in masks))
     left_out = int(sum((~m).sum() for m in masks))
     if n == 0:
@@ -194,7 +194,7 @@ def fit_agents(data: FollowingData, grid=DEFAULT_GRID, prior: np.ndarray | None 
             if costs[j] < value:
                 center, value, sse = points[j], float(costs[j]), float(errors[j])
             step = step / 2
-        fits[data.ids[i]] = Fit(center, float(np.sqrt(sse / max(int(data.valid[i].sum()), 1))), 1,
+        fits[data.ids[i]] = Fit(center, float(np.sqrt(sse / max(int(data.counted_steps()[i].sum()), 1))), 1,
                                 _follow_s(data, only), _at_bound(center, grid))
     return fits, int((~mask).sum())
 

@@ -35,6 +35,8 @@ class FollowingData:
     limit on the agent's path and the distance to where it starts (inf: none), which SUMO's drivers brake for ahead;
     ego_v (T,) the ego's speed; limit (N, T): the speed limit of the lane the agent is on.
     start (N,) first valid step of each agent (it is placed there at its logged state).
+    counted (N, T): the valid steps whose position error counts in a fit (None: every valid step); steps around
+    the agent's own lane changes and around cut-ins ahead of it are left out (see ``lane_change_mask``).
     """
 
     ids: tuple[str, ...]
@@ -50,6 +52,11 @@ class FollowingData:
     stop_gap: np.ndarray | None = None  # None: no signals (all inf)
     next_limit: np.ndarray | None = None  # None: no lower limit ahead (all inf)
     next_dist: np.ndarray | None = None
+    counted: np.ndarray | None = None
+
+    def counted_steps(self) -> np.ndarray:
+        """counted as an array, also where every valid step counts."""
+        return self.valid if self.counted is None else self.counted
 
     def limit_drops(self) -> tuple[np.ndarray, np.ndarray]:
         """(next_limit, next_dist) as arrays, also where none were computed."""
@@ -98,14 +105,60 @@ def following_data(scenario: Scenario) -> FollowingData:
     tracks_rows = Tracks(tuple(a.ids[r] for r in rows), tuple(a.types[r] for r in rows), a.length[rows],
                          a.width[rows], x, y, yaw, a.vx[rows], a.vy[rows], valid)
     speed_limits = np.array([lane.speed_limit for lane in scenario.lane_graph.lanes])
-    for i, match in enumerate(match_tracks(index, tracks_rows)):
+    for i, match in enumerate(matches := match_tracks(index, tracks_rows)):
         if match is not None:
             limit[i, match.steps] = speed_limits[match.lane]
     next_limit, next_dist = _limit_drops(limit, valid, s_log)
     start = np.where(valid.any(axis=1), np.argmax(valid, axis=1), steps)
     ego_v = scenario.ego.speed[0] if scenario.has_ego else np.zeros(steps)
+    counted = valid & ~lane_change_mask(scenario.lane_graph, index, matches, leader, gap, valid, scenario.dt)
     return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, ego_v, limit, start,
-                         scenario.dt, stop_gap, next_limit, next_dist)
+                         scenario.dt, stop_gap, next_limit, next_dist, counted)
+
+
+#: Seconds before and after an agent's own lane change, and before and after a cut-in ahead of it, whose position
+#: errors a fit leaves out: around them drivers adapt their speed to gaps in another lane (SUMO's strategic and
+#: cooperative lane-change speeds, real drivers likewise), which car following does not model.
+LANE_CHANGE_MASK_S = (3.0, 3.0)
+CUT_IN_MASK_S = (3.0, 1.0)
+#: A new leader counts as cutting in when it appears at least this much closer than the one before (m).
+CUT_IN_GAP_DROP_M = 3.0
+
+
+def lane_change_mask(graph, index: LaneIndex, matches, leader: np.ndarray, gap: np.ndarray, valid: np.ndarray,
+                     dt: float) -> np.ndarray:
+    """(N, T) steps around each agent's lane changes (its matched lane becomes the left or right neighbour of the
+    one before), on lanes that end beside a lane that goes on (a lane drop, an acceleration lane: drivers there slow
+    for the lane's end and for a gap beside them), and around cut-ins (a new leader appears CUT_IN_GAP_DROP_M
+    closer than the previous one, or where there was none)."""
+    n, steps = valid.shape
+    mask = np.zeros((n, steps), dtype=bool)
+    lanes = index.lane_ids
+    by_id = graph.by_id
+
+    def cover(i: int, k: int, before_s: float, after_s: float) -> None:
+        mask[i, max(0, k - round(before_s / dt)):min(steps, k + round(after_s / dt) + 1)] = True
+
+    def continues(lane_id: str | None) -> bool:
+        return lane_id is not None and lane_id in by_id and bool(by_id[lane_id].successors)
+
+    dead_end = np.array([not by_id[lane_id].successors and (continues(by_id[lane_id].left)
+                                                           or continues(by_id[lane_id].right)) for lane_id in lanes])
+    for i, match in enumerate(matches):
+        if match is None:
+            continue
+        mask[i, match.steps[dead_end[match.lane]]] = True
+        for k_prev, k, a, b in zip(match.steps, match.steps[1:], match.lane, match.lane[1:], strict=False):
+            if a != b and k - k_prev == 1:
+                before = by_id[lanes[a]]
+                if lanes[b] in (before.left, before.right):
+                    cover(i, int(k), *LANE_CHANGE_MASK_S)
+    for i in range(n):
+        for k in np.flatnonzero(valid[i, 1:] & valid[i, :-1]) + 1:
+            new, old = leader[i, k], leader[i, k - 1]
+            if new != -1 and new != old and (old == -1 or gap[i, k] < gap[i, k - 1] - CUT_IN_GAP_DROP_M):
+                cover(i, int(k), *CUT_IN_MASK_S)
+    return mask
 
 
 #: SUMO's --tls.yellow.min-decel (default 3 m/s^2): whether a driver can still stop at a yellow or red light is
@@ -293,14 +346,15 @@ def _safe_stop_speed(gap, decel, dt):
 
 @njit(cache=True)
 def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, start, simulated, leaders_log, dt,
-                    trace, window, stop_gap, next_limit, next_dist):
+                    trace, window, stop_gap, next_limit, next_dist, counted):
     """(G, N) summed squared position errors of every agent for every parameter row (v0, s0, T, a, b).
 
     simulated (N,) bool: agents driven by IDM; the others (and the ego) replay their log and act only as leaders.
     leaders_log: leaders always follow their log (so that every agent's error depends on its own row only).
     trace: (N, T) array that receives the speeds of the first parameter row, or a (0, 0) array for none.
     window: every ``window`` steps the agents restart from their logged state (0: never), so that the error
-    measures car following over windows rather than the drift of a whole log.
+    measures car following over windows rather than the drift of a whole log. counted (N, T): the steps whose error
+    is summed (the others are simulated all the same).
     """
     g_count, n = params.shape[0], s_log.shape[0]
     steps = s_log.shape[1]
@@ -373,7 +427,7 @@ def _rollout_errors(params, s_log, v_log, valid, leader, gap_log, ego_v, limit, 
                 s[i], v[i] = new_s[i], new_v[i]
                 if g == 0 and trace.shape[0] > 0:
                     trace[i, k] = v[i]
-                if active[i] and valid[i, k] and simulated[i]:
+                if active[i] and counted[i, k] and simulated[i]:
                     e = s[i] - s_log[i, k]
                     errors[g, i] += e * e
     return errors
@@ -397,4 +451,5 @@ def _run(params, data: FollowingData, simulated, leaders_from_log: bool, trace, 
     return _rollout_errors(np.ascontiguousarray(params, dtype=np.float64), data.s_log, data.v_log, data.valid,
                            data.leader, data.gap_log, data.ego_v, data.limit, data.start,
                            np.ascontiguousarray(simulated, dtype=np.bool_), leaders_from_log, data.dt, trace,
-                           int(window), data.stops(), *data.limit_drops())
+                           int(window), data.stops(), *data.limit_drops(),
+                           np.ascontiguousarray(data.counted_steps(), dtype=np.bool_))
