@@ -115,9 +115,9 @@ def test_each_interactive_layout_shows_its_defining_event(city):
                     if a == "d1_1" and b in ("d1_0", "d2_0") and 0 < ahead < 40:
                         cut = True
             assert cut, city
-        elif layout == "stopgo":  # the ego comes to a stop in the waves after driving
+        elif layout == "stopgo":  # the ego comes to a stop in the waves after driving faster than 3 m/s
             v = _speed(ex, ey, dt)
-            assert v.max() > 4.0 and v[np.argmax(v):].min() < 1.0
+            assert (v > 3.0).any() and v[np.argmax(v > 3.0):].min() < 1.0
         else:  # a queue: the ego stands behind another vehicle
             v = _speed(ex, ey, dt)
             still = np.flatnonzero(v < 0.3)

@@ -60,16 +60,17 @@ class Style:
         return IDMParams(round(self.v0_factor * speed_limit, 4), self.s0, self.T, self.a, self.b)
 
 
-#: The prototypes, inside the fitting grid (v0 11.1-15.3 m/s at 50 km/h, s0 1-3 m, T 0.6-1.8 s, a 0.6-2.2,
-#: b 0.75-3 m/s^2), from the closest and hardest-braking driver to the slowest to accelerate.
+#: The prototypes, inside the fitting grid (v0 10.4-13.9 m/s at 50 km/h, s0 1-3 m, T 0.6-1.8 s, a 0.6-2.2,
+#: b 0.75-3 m/s^2), from the closest and hardest-braking driver to the slowest to accelerate. No factor exceeds 1:
+#: SUMO's and cosim's IDM drive at min(v0, the lane's limit), so a desired speed above the limit would not show.
 STYLES: dict[str, Style] = {
-    "tailgater": Style(1.05, 1.0, 0.6, 2.0, 3.0),
-    "aggressive": Style(1.10, 1.5, 0.9, 2.2, 2.5),
-    "nominal": Style(1.00, 2.0, 1.2, 1.5, 2.0),
-    "relaxed": Style(0.95, 2.5, 1.5, 1.2, 1.5),
-    "cautious": Style(0.90, 3.0, 1.8, 1.0, 1.25),
-    "hesitant": Style(0.85, 2.5, 1.5, 0.7, 1.0),
-    "sluggish": Style(0.80, 2.0, 1.2, 0.6, 0.75),
+    "tailgater": Style(1.00, 1.0, 0.6, 2.0, 3.0),
+    "aggressive": Style(1.00, 1.5, 0.9, 2.2, 2.5),
+    "nominal": Style(0.95, 2.0, 1.2, 1.5, 2.0),
+    "relaxed": Style(0.90, 2.5, 1.5, 1.2, 1.5),
+    "cautious": Style(0.85, 3.0, 1.8, 1.0, 1.25),
+    "hesitant": Style(0.80, 2.5, 1.5, 0.7, 1.0),
+    "sluggish": Style(0.75, 2.0, 1.2, 0.6, 0.75),
 }
 
 #: Each city's mixture over the styles (weights sum to 1).
@@ -161,8 +162,8 @@ def defining_events(scenario: Scenario) -> dict[str, float]:
     """What the log's layout is about, measured on its recording (positions, speeds, the ego's lanes):
     ``ego_lane_changes`` (changes between parallel lanes of one edge on the ego's route), ``ego_took_exit``,
     ``ego_merged`` (left the ramp for the main line), ``cut_ins`` (agents that moved into the ego's lane within
-    40 m ahead of it), ``stop_and_go`` (the ego's stops, below 1 m/s, each after it had got going again by at
-    least 2 m/s above its last low),
+    40 m ahead of it), ``stop_and_go`` (the ego's stops, below 1 m/s, each after it was going: faster than 3 m/s
+    at the start, or 2 m/s above its last low),
     ``ego_stopped`` (the ego stood still, speed < 0.3 m/s, for at least 1 s)."""
     route = scenario.route
     edges = [lane.rsplit("_", 1)[0] for lane in route if not lane.startswith(":")]
@@ -170,7 +171,7 @@ def defining_events(scenario: Scenario) -> dict[str, float]:
                        if not a.startswith(":") and not b.startswith(":") and a.rsplit("_", 1)[0] ==
                        b.rsplit("_", 1)[0])
     speed = np.hypot(scenario.ego.vx[0], scenario.ego.vy[0])
-    stop_and_go, low, going = 0, np.inf, True
+    stop_and_go, low, going = 0, float(speed[0]), bool(speed[0] > 3.0)  # a stop counts once the ego was going
     for v in speed:
         low = min(low, v)
         if v < 1.0 and going:
@@ -350,10 +351,10 @@ def split_jobs(n_logs: int, seed: int, cities=None, layouts=None) -> list[tuple[
 
 
 def nearest_style(params: dict) -> str:
-    """The prototype nearest to fitted parameters (v0 as a factor of the limit), in units of each parameter's
-    spread over the prototypes."""
+    """The prototype nearest to fitted parameters (v0 as a factor of the limit, capped at 1 as the drivers' desired
+    speed is), in units of each parameter's spread over the prototypes."""
     names = list(STYLES)
     proto = np.array([[STYLES[n].v0_factor, STYLES[n].s0, STYLES[n].T, STYLES[n].a, STYLES[n].b] for n in names])
-    x = np.array([params["v0"] / SPEED_LIMIT, params["s0"], params["T"], params["a"], params["b"]])
+    x = np.array([min(params["v0"] / SPEED_LIMIT, 1.0), params["s0"], params["T"], params["a"], params["b"]])
     scale = proto.std(axis=0)
     return names[int(np.argmin((((proto - x) / scale) ** 2).sum(axis=1)))]
