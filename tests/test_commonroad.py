@@ -95,3 +95,27 @@ def test_cli_converts_the_whole_folder(tmp_path):
     other = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(NGSIM), "--format", "nuplan", "--out",
                             str(tmp_path / "x")], capture_output=True, text=True)
     assert other.returncode == 2 and "no convertible files found" in other.stderr and not (tmp_path / "x").exists()
+
+
+@needs_data
+def test_every_converted_scene_has_an_expert_route_along_the_ego(tmp_path):
+    """cosim convert writes the expert route: route lanes exist, in driving order, and the logged ego starts on the
+    first and ends on the last (within the lane's half width plus a metre)."""
+    from cosim.scenario import find_scenarios
+
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "convert", str(NGSIM / "commonroad-io"), "--format",
+                           "commonroad", "--out", str(tmp_path / "scen"), "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    folders = find_scenarios([tmp_path / "scen"])
+    assert folders
+    for folder in folders:
+        s = load(folder)
+        lanes = s.lane_graph.by_id
+        assert s.route and all(lane in lanes for lane in s.route), s.id
+        assert len(set(s.route)) == len(s.route)
+        for step, lane_id in ((0, s.route[0]), (-1, s.route[-1])):
+            lane = lanes[lane_id]
+            d = np.hypot(lane.centerline[:, 0] - s.ego.x[0, step], lane.centerline[:, 1] - s.ego.y[0, step])
+            seg = np.diff(lane.centerline, axis=0)
+            assert d.min() < lane.width / 2 + 1.0 + np.linalg.norm(seg, axis=1).max() / 2, (s.id, step)
+        np.testing.assert_allclose(s.goal[:2], [s.ego.x[0, -1], s.ego.y[0, -1]])

@@ -4,7 +4,7 @@ import itertools
 
 import numpy as np
 import pytest
-from builders import DT, arc, curved_road, straight_road, tracks
+from builders import DT, arc, curved_road, scenario, straight_road, tracks
 
 from cosim.geometry.lanes import LaneIndex, lane_sequence, match_tracks
 from cosim.sumo.network import convert
@@ -84,3 +84,21 @@ def test_tracks_along_long_lane_chains_match_every_step_to_its_lane(n_lanes):
     got = [index.lane_ids[lane] for lane in match.lane]
     assert got == [f"c{int(v // 10)}" for v in x]
     assert lane_sequence(graph, index, match) == [f"c{k}" for k in range(n_lanes)]
+
+
+def test_importers_give_the_ego_its_expert_route_and_goal():
+    """A logged ego that starts in L0 and changes to L1 gets the route (L0, L1) and its last pose as goal; a
+    scenario that has a route keeps it."""
+    from cosim.io.common import with_expert_route
+
+    steps = 150
+    t = np.arange(steps) * 0.1
+    x = 20.0 + 12.0 * t
+    y = np.clip((t - 6.0) / 3.0, 0.0, 1.0) * 3.2  # L0 (y 0) to L1 (y 3.2) between 6 s and 9 s
+    ego = (x, y, np.zeros(steps), np.full(steps, 12.0), np.zeros(steps))
+    bare = scenario(straight_road(2, 600.0), ego)
+    assert bare.route == () and bare.goal is None
+    routed = with_expert_route(bare)
+    assert routed.route == ("L0", "L1")
+    np.testing.assert_allclose(routed.goal, [x[-1], y[-1], 0.0])
+    assert with_expert_route(routed) is routed

@@ -214,11 +214,12 @@ def _shortest_lane_path(graph: LaneGraph, start: str, goal: str, limit: int = 12
     return None
 
 
-def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch) -> list[str]:
+def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch, through_gaps: bool = False) -> list[str]:
     """Distinct matched lanes in driving order, gaps bridged through the lane graph.
 
     The sequence ends where a gap cannot be bridged (a map hole, a U-turn the map does not have): the vehicle
-    still follows its log there, since replayed vehicles are placed freely, but its SUMO route stops.
+    still follows its log there, since replayed vehicles are placed freely, but its SUMO route stops. With
+    ``through_gaps`` it goes on with the next matched lane instead (an expert route covers the whole drive).
     """
     raw = [index.lane_ids[i] for i in match.lane]
     seq = [raw[0]]
@@ -227,6 +228,8 @@ def lane_sequence(graph: LaneGraph, index: LaneIndex, match: LaneMatch) -> list[
             continue
         bridge = _shortest_lane_path(graph, seq[-1], lane_id)
         if bridge is None:
-            break
+            if not through_gaps:
+                break
+            bridge = [lane_id]
         seq.extend(bridge)
     return seq

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from cosim.core.scenario import Lane, Tracks
+from cosim.core.scenario import Lane, Scenario, Tracks
 
 #: Lanes whose centerline comes within this distance of any recorded position are kept when cropping a map.
 CROP_MARGIN_M = 60.0
@@ -258,3 +258,24 @@ def lanes_from_paths(paths: list[np.ndarray], width: float, speed_limit: float, 
     preds = predecessors_of(successors)
     return [replace(lane, successors=tuple(successors[lane.id]), predecessors=tuple(preds[lane.id]))
             for lane in lanes]
+
+
+def with_expert_route(scenario: Scenario) -> Scenario:
+    """The scenario with the ego's expert route and goal where its source gave none: the lanes the logged ego drove
+    (lane matching of its track, in driving order, gaps bridged through the lane graph where it can) and its last
+    logged pose. Route-dependent planners (PDM-Closed, the IDM planners) plan on this route, as nuPlan's do on the
+    scenario's route roadblocks; without one they would score every lane as on route."""
+    from cosim.geometry.lanes import LaneIndex, lane_sequence, match_tracks
+
+    if scenario.route or not scenario.has_ego or not scenario.lane_graph.lanes:
+        return scenario
+    index = LaneIndex.build(scenario.lane_graph)
+    match = match_tracks(index, scenario.ego)[0]
+    if match is None:
+        return scenario
+    route = tuple(lane_sequence(scenario.lane_graph, index, match, through_gaps=True))
+    goal = scenario.goal
+    if goal is None:
+        e, last = scenario.ego, int(np.flatnonzero(scenario.ego.valid[0])[-1])
+        goal = np.array([e.x[0, last], e.y[0, last], e.yaw[0, last]])
+    return replace(scenario, route=route, goal=goal)

@@ -93,7 +93,13 @@ def find_sources(paths, fmt: str = "auto") -> tuple[list[Source], list[Path]]:
 
 
 def convert_source(source: Source, options: ConvertOptions) -> list[Scenario]:
-    """The scenarios of one source."""
+    """The scenarios of one source, each with the ego's expert route and goal (``with_expert_route``)."""
+    from cosim.io.common import with_expert_route
+
+    return [with_expert_route(s) for s in _convert(source, options)]
+
+
+def _convert(source: Source, options: ConvertOptions) -> list[Scenario]:
     if source.format == "commonroad":
         from cosim.io.commonroad import convert_commonroad
 
