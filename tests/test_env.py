@@ -29,7 +29,7 @@ def _scene():
     b = track_from_speeds(20.0, 3.2, np.full(STEPS, 9.0))
     valid = np.ones((2, STEPS), dtype=bool)
     valid[1, :5] = False
-    s = scenario(straight_road(2, 900.0), ego, ["A", "B"], [a, b])
+    s = scenario(straight_road(2, 900.0), ego, ["A", "B"], [a, b], route=("L0",))
     s = replace(s, agents=replace(s.agents, valid=valid))
     t = (np.arange(-PAST, 0)) * DT
     ego_past = tracks(["ego"], [(50.0 + 8.0 * t, np.zeros(PAST), np.zeros(PAST), np.full(PAST, 8.0),
@@ -114,3 +114,11 @@ def test_planners_get_the_scenarios_names():
     s = _scene()
     planner = make_planner("pdm-closed", s)
     assert (planner.init.city, planner.init.scenario_id) == (s.city, s.id)
+
+
+def test_route_planners_refuse_a_scenario_without_a_route():
+    s = replace(_scene(), route=())
+    for name in ("pdm-closed", "idm", "idm-pdm"):
+        with pytest.raises(CosimError, match=f"planner '{name}' needs the scenario's expert route"):
+            make_planner(name, s)
+    make_planner("log-replay", s)  # the expert needs none

@@ -36,6 +36,9 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
     from cosim.geometry.frames import VehicleGeometry
     from cosim.planning.base import PlannerInit
 
+    if not scenario.route:  # PDM's scorer would count every lane as on route; the IDM planners follow the route
+        raise CosimError(f"planner {name!r} needs the scenario's expert route, which {scenario.id} has not "
+                         "(cosim convert writes one: convert the log again)")
     init = PlannerInit(scenario.lane_graph, scenario.route, scenario.goal, scenario.dt, scenario.city, scenario.id)
     geometry = VehicleGeometry.scaled(float(scenario.ego.length[0]), float(scenario.ego.width[0]))
     if name == "idm":
