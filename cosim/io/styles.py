@@ -39,6 +39,7 @@ from cosim.io.synthetic import (
     Vehicle,
     WaveMaker,
     draw_vehicles,
+    perturb,
     record_log,
 )
 
@@ -135,7 +136,7 @@ STYLE_LAYOUTS: dict[str, StyleLayout] = {
     "queue": StyleLayout("signal", ((("g1", "g2"), 0.65),), "best", ("g1", "g2"), "best", 250.0),
 }
 #: How often a log is simulated again (next seed) when its defining event did not happen.
-MAX_ATTEMPTS = 6
+MAX_ATTEMPTS = 10  # the seeds of log k are 10 k .. 10 k + 9 (split_jobs), so retries never reach the next log
 #: The designated ego enters this long before the recording starts (s).
 EGO_LEAD_S = 1.0
 
@@ -234,7 +235,7 @@ def generate_style_log(city: str, layout: str, seed: int, scenario_id: str, conf
         ego_id = None
         if spec.interactive:
             ego_id = "ego_0"
-            ego_params = draw_vehicles([(spec.ego_route, 1.0)], log_params, config, rng)[0].params
+            ego_params = perturb(log_params, config.agent_noise_sigma, rng, config.spread)
             vehicles.append(Vehicle(ego_id, spec.ego_route, round(config.warmup_s - EGO_LEAD_S, 1), ego_params,
                                     float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6)), 1.85, spec.ego_lane,
                                     f"{spec.ego_pos:.1f}", "max"))

@@ -78,7 +78,7 @@ class SyntheticConfig:
     spread: tuple[str, ...] = ("s0", "T", "a", "b")
 
 
-def _perturb(base: IDMParams, sigma: float, rng: np.random.Generator, names: tuple[str, ...]) -> IDMParams:
+def perturb(base: IDMParams, sigma: float, rng: np.random.Generator, names: tuple[str, ...]) -> IDMParams:
     """Multiply each parameter in ``names`` by a log-normal factor, clipped to the plausible ranges."""
     values = base.to_dict()
     for name in names:
@@ -97,7 +97,7 @@ def generate_log(city: str, layout: str, seed: int, scenario_id: str, config: Sy
     if city not in CITY_PROFILES:
         raise CosimError(f"unknown city profile {city!r} (expected one of {', '.join(CITY_PROFILES)})")
     rng = np.random.default_rng(seed)
-    log_params = _perturb(CITY_PROFILES[city], config.log_style_sigma, rng, config.spread)
+    log_params = perturb(CITY_PROFILES[city], config.log_style_sigma, rng, config.spread)
     vehicles = draw_vehicles(LAYOUT_DEMAND[layout], log_params, config, rng)
     return record_log(RecordedLog(city, layout, layout, seed, scenario_id, f"synthetic_{layout}"), vehicles, config,
                       rng, {"city": CITY_PROFILES[city].to_dict(), "log": log_params.to_dict()})
@@ -198,7 +198,7 @@ def draw_vehicles(demand: list[tuple[tuple[str, ...], float]], log_params: IDMPa
     for k, (edges, rate) in enumerate(demand):
         t = rng.exponential(1.0 / rate)
         while t < total_s:
-            params = _perturb(log_params, config.agent_noise_sigma, rng, config.spread)
+            params = perturb(log_params, config.agent_noise_sigma, rng, config.spread)
             length = float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
             vehicles.append(Vehicle(f"v{k}_{len(vehicles)}", edges, round(t, 1), params, length, 1.85, depart_lane,
                                     lc_strategic=lc_strategic))
