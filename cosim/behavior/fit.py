@@ -221,16 +221,16 @@ def following_datas(scenarios: list[Scenario], progress: bool = True) -> list[Fo
     return [following_data(s) for s in tqdm(scenarios, desc="following data", disable=not progress, leave=False)]
 
 
-def _fit_group(level: str, keys: list[str], datas: list[FollowingData], grid, window_s: float
+def _fit_group(level: str, key: str, datas: list[FollowingData], grid, window_s: float
                ) -> tuple[dict[str, dict], int]:
-    """One unit of a fit (a log's agents, a log, a city): its PARAMS.json entries and the agents left out. A
-    module-level function so that worker processes can run it."""
+    """One unit of a fit (a log's agents, a log, a city; ``key`` its scenario id or city): its PARAMS.json entries
+    and the agents left out. A module-level function so that worker processes can run it."""
     if level == "agent":
-        (scenario_id,), (data,) = keys, datas
+        (data,) = datas
         fits, out = fit_agents(data, grid, prior=fit_logs([data], grid, window_s)[0].params)
-        return {f"{scenario_id}/{agent}": f.to_dict(level) for agent, f in fits.items()}, out
+        return {f"{key}/{agent}": f.to_dict(level) for agent, f in fits.items()}, out
     f, out = fit_logs(datas, grid, window_s)
-    return {keys[0] if level == "log" else keys[1]: f.to_dict(level)}, out
+    return {key: f.to_dict(level)}, out
 
 
 def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool = True,
@@ -249,9 +249,9 @@ def fit(scenarios: list[Scenario], level: str, grid=DEFAULT_GRID, progress: bool
     if datas is None:
         datas = following_datas(scenarios, progress)
     if level in ("agent", "log"):
-        groups = [(level, [s.id], [d]) for s, d in zip(scenarios, datas, strict=True)]
+        groups = [(level, s.id, [d]) for s, d in zip(scenarios, datas, strict=True)]
     else:
-        groups = [(level, ["", city], [d for s, d in zip(scenarios, datas, strict=True) if s.city == city])
+        groups = [(level, city, [d for s, d in zip(scenarios, datas, strict=True) if s.city == city])
                   for city in sorted({s.city for s in scenarios})]
     bar = tqdm(total=len(groups), desc=f"fit {level}s", disable=not progress, leave=False)
     if workers > 1 and len(groups) > 1:

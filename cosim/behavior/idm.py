@@ -153,11 +153,11 @@ def lane_change_mask(graph, index: LaneIndex, matches, leader: np.ndarray, gap: 
                 before = by_id[lanes[a]]
                 if lanes[b] in (before.left, before.right):
                     cover(i, int(k), *LANE_CHANGE_MASK_S)
-    for i in range(n):
-        for k in np.flatnonzero(valid[i, 1:] & valid[i, :-1]) + 1:
-            new, old = leader[i, k], leader[i, k - 1]
-            if new != -1 and new != old and (old == -1 or gap[i, k] < gap[i, k - 1] - CUT_IN_GAP_DROP_M):
-                cover(i, int(k), *CUT_IN_MASK_S)
+    new, previous = leader[:, 1:], leader[:, :-1]
+    cut_in = (valid[:, 1:] & valid[:, :-1] & (new != -1) & (new != previous)
+              & ((previous == -1) | (gap[:, 1:] < gap[:, :-1] - CUT_IN_GAP_DROP_M)))
+    for i, k in zip(*np.nonzero(cut_in), strict=True):
+        cover(int(i), int(k) + 1, *CUT_IN_MASK_S)
     return mask
 
 

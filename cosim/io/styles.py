@@ -41,6 +41,7 @@ from cosim.io.synthetic import (
     draw_vehicles,
     perturb,
     record_log,
+    vehicle_length,
 )
 
 #: Every road of the style world has this limit (m/s); styles set v0 as a factor of it.
@@ -237,7 +238,7 @@ def generate_style_log(city: str, layout: str, seed: int, scenario_id: str, conf
             ego_id = "ego_0"
             ego_params = perturb(log_params, config.agent_noise_sigma, rng, config.spread)
             vehicles.append(Vehicle(ego_id, spec.ego_route, round(config.warmup_s - EGO_LEAD_S, 1), ego_params,
-                                    float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6)), 1.85, spec.ego_lane,
+                                    vehicle_length(rng), 1.85, spec.ego_lane,
                                     f"{spec.ego_pos:.1f}", "max"))
             vehicles.sort(key=lambda v: (v.depart, v.id))
         log = RecordedLog(city, layout, spec.network, seed + attempt, scenario_id, f"styles_{layout}", ego_id,

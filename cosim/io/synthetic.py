@@ -189,6 +189,11 @@ class Vehicle:
     lc_strategic: float | None = None
 
 
+def vehicle_length(rng: np.random.Generator) -> float:
+    """A car's length (m): normal around 4.6 m, sigma 0.35, within 3.6-5.6 m."""
+    return float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
+
+
 def draw_vehicles(demand: list[tuple[tuple[str, ...], float]], log_params: IDMParams, config: SyntheticConfig,
                    rng: np.random.Generator, depart_lane: str = "best", lc_strategic: float | None = None
                    ) -> list[Vehicle]:
@@ -199,7 +204,7 @@ def draw_vehicles(demand: list[tuple[tuple[str, ...], float]], log_params: IDMPa
         t = rng.exponential(1.0 / rate)
         while t < total_s:
             params = perturb(log_params, config.agent_noise_sigma, rng, config.spread)
-            length = float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
+            length = vehicle_length(rng)
             vehicles.append(Vehicle(f"v{k}_{len(vehicles)}", edges, round(t, 1), params, length, 1.85, depart_lane,
                                     lc_strategic=lc_strategic))
             t += rng.exponential(1.0 / rate) + 0.5

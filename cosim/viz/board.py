@@ -198,7 +198,7 @@ def _render_gifs(jobs: list[tuple[Path, Path]], workers: int, progress: bool) ->
     from cosim.viz.render import render_run
 
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(render_run, folder, out, True, 10, "fixed", 2) for folder, out in jobs]
+        futures = [pool.submit(render_run, folder, out, plans=True, frame="fixed", stride=2) for folder, out in jobs]
         for future in tqdm(futures, desc="board gifs", unit="gif", disable=not progress, leave=False):
             future.result()
 
@@ -223,30 +223,26 @@ def write_board(sources: list[Path], out: Path, gifs: bool = False, workers: int
         for name in ("board.js", "board.css"):
             shutil.copyfile(ASSETS / name, site / name)
         gif_of: dict[tuple[str, str], str] = {}
-        manifest: dict[str, str] = {}
+        manifest: dict[str, str] = {}  # GIF path -> content hash of the run folder it shows
         todo = []
-        for run in runs:
-            for scenario_id, folder in run.folders.items():
-                (site / "replays" / run.key).mkdir(parents=True, exist_ok=True)
-                if gifs:
-                    rel = f"gifs/{run.key}/{_slug(scenario_id)}.gif"
-                    digest = content_hash(folder / "history.npz") + content_hash(folder / "result.json")
-                    manifest[rel] = digest
-                    gif_of[run.key, scenario_id] = rel
-                    (site / rel).parent.mkdir(parents=True, exist_ok=True)
-                    if old_manifest.get(rel) == digest and (out / rel).is_file():
-                        shutil.copyfile(out / rel, site / rel)
-                    else:
-                        todo.append((folder, site / rel))
         jobs = [(run, sid, folder) for run in runs for sid, folder in run.folders.items()]
         for run, scenario_id, folder in tqdm(jobs, desc="board replays", unit="scn", disable=not progress,
                                              leave=False):
+            (site / "replays" / run.key).mkdir(parents=True, exist_ok=True)
             (site / "replays" / run.key / f"{_slug(scenario_id)}.js").write_text(
                 _script("BOARD_REPLAY", f"{run.key}/{scenario_id}", _replay(folder)))
+            if gifs:
+                rel = f"gifs/{run.key}/{_slug(scenario_id)}.gif"
+                manifest[rel] = content_hash(folder / "history.npz") + content_hash(folder / "result.json")
+                gif_of[run.key, scenario_id] = rel
+                (site / rel).parent.mkdir(parents=True, exist_ok=True)
+                if old_manifest.get(rel) == manifest[rel] and (out / rel).is_file():
+                    shutil.copyfile(out / rel, site / rel)
+                else:
+                    todo.append((folder, site / rel))
         if todo:
             _render_gifs(todo, workers, progress)
-            (site / "gifs" / "manifest.json").write_text(json.dumps(manifest, indent=1))
-        elif manifest:
+        if manifest:
             (site / "gifs" / "manifest.json").write_text(json.dumps(manifest, indent=1))
         rows = [_result_row(run, r, gif_of.get((run.key, r.scenario_id))) for run in runs for r in run.results]
         data = {"metrics": list(METRIC_NAMES), "runs": [_run_row(run) for run in runs if run.results],
