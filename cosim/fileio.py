@@ -74,3 +74,8 @@ def content_hash(path: str | Path) -> str:
         digest.update(file.read_bytes())
         digest.update(b"\0")
     return digest.hexdigest()[:20]
+
+
+def cache_root() -> Path:
+    """Where derived data is cached (converted networks, learning samples): ``$COSIM_CACHE`` or ``~/.cache/cosim``."""
+    return Path(os.environ.get("COSIM_CACHE", Path.home() / ".cache" / "cosim"))

@@ -12,8 +12,8 @@ from pathlib import Path
 from defusedxml import ElementTree
 
 from cosim.errors import CosimError
-from cosim.fileio import atomic_folder
-from cosim.sumo.network import cache_root, run_netconvert
+from cosim.fileio import atomic_folder, cache_root
+from cosim.sumo.network import run_netconvert
 
 LAYOUTS = ("straight3", "onramp", "intersection", "arterial", "signal")
 LAYOUT_FLAGS = ("--offset.disable-normalization", "true", "--precision", "3", "--no-turnarounds", "true",

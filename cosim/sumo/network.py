@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 import subprocess
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ import numpy as np
 
 from cosim.core.scenario import Lane, LaneGraph
 from cosim.errors import CosimError
-from cosim.fileio import atomic_folder
+from cosim.fileio import atomic_folder, cache_root
 
 NETCONVERT_FLAGS = (
     "--offset.disable-normalization", "true", "--precision", "3", "--default.junctions.radius", "0",
@@ -34,11 +33,6 @@ NETCONVERT_FLAGS = (
 )
 _MAP_NAME = "lanemap.json"
 _NET_NAME = "network.net.xml"
-
-
-def cache_root() -> Path:
-    """Where converted networks are kept: ``$COSIM_CACHE`` or ``~/.cache/cosim``."""
-    return Path(os.environ.get("COSIM_CACHE", Path.home() / ".cache" / "cosim"))
 
 
 def netconvert_binary() -> str:

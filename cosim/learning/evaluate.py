@@ -1,0 +1,162 @@
+"""How well a BehaviorNet head predicts on scenarios it never saw (``cosim predict ... --report DIR``).
+
+- city head: accuracy per anchor and per log (the log's mean log-probability over its anchors), the confusion
+  matrix of logs, and the accuracy among right-hand cities only (left-hand driving is an easy tell: the argmax is
+  then taken over the right-hand cities' classes);
+- log head: top-1 / top-3 against each log's true cluster (its log fit's nearest centroid, in the clusters'
+  standardised space) and two baselines: always the training set's majority cluster, and the cluster nearest the
+  log's city fit;
+- agent head: mean absolute error per parameter against the agents' fits and, on synthetic logs, their truth.
+
+Synthetic logs carry their truth in the scenario (``metadata.truth``); real ones need the fit files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cosim.core.params import PARAM_NAMES
+from cosim.errors import CosimError
+from cosim.learning.labels import read_json
+
+
+def _row(record: dict) -> np.ndarray:
+    return np.array([record[k] for k in PARAM_NAMES], dtype=np.float64)
+
+
+def _log_probs(anchors: list[dict], names: list[str]) -> np.ndarray:
+    """(anchors, classes) log-probabilities of a scenario's anchors."""
+    p = np.array([[a["probs"][n] for n in names] for a in anchors], dtype=np.float64)
+    return np.log(np.clip(p, 1e-12, 1.0))
+
+
+def city_report(pred: dict, lefthand: dict[str, bool]) -> dict:
+    names = list(pred["labels"]["cities"])
+    anchors_hit, logs_hit, right_hit, right_logs = [], [], [], 0
+    confusion = {t: dict.fromkeys(names, 0) for t in sorted({s["city"] for s in pred["scenarios"].values()})}
+    left_classes = {s["city"] for sid, s in pred["scenarios"].items() if lefthand.get(sid)}
+    right_columns = [i for i, n in enumerate(names) if n not in left_classes]
+    for sid, s in pred["scenarios"].items():
+        lp = _log_probs(s["anchors"], names)
+        anchors_hit.extend(np.array(names)[lp.argmax(axis=1)] == s["city"])
+        guess = names[int(lp.mean(axis=0).argmax())]
+        logs_hit.append(guess == s["city"])
+        confusion[s["city"]][guess] += 1
+        if not lefthand.get(sid) and s["city"] in names:
+            right_logs += 1
+            right_hit.append(names[right_columns[int(lp[:, right_columns].mean(axis=0).argmax())]] == s["city"])
+    return {"anchor_accuracy": round(float(np.mean(anchors_hit)), 4),
+            "log_accuracy": round(float(np.mean(logs_hit)), 4),
+            "right_hand_log_accuracy": round(float(np.mean(right_hit)), 4) if right_hit else None,
+            "right_hand_logs": right_logs, "logs": len(logs_hit), "anchors": len(anchors_hit),
+            "confusion": confusion}
+
+
+def _nearest(rows: np.ndarray, centroids: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    z, c = (rows - mean) / std, (centroids - mean) / std
+    return ((z[:, None] - c[None]) ** 2).sum(axis=2).argmin(axis=1)
+
+
+def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | None) -> dict:
+    clusters = pred["labels"]["clusters"]
+    names = [str(c["id"]) for c in clusters]
+    centroids = np.stack([_row(c["params"]) for c in clusters])
+    mean, std = np.array(pred["labels"]["mean"]), np.array(pred["labels"]["std"])
+    counts = model_doc["training"]["class_counts"]
+    majority = max(counts, key=lambda k: (counts[k], -int(k)))
+    city_cluster = {}
+    if city_fits is not None:
+        fitted = {c: e for c, e in city_fits["params"].items() if e.get("fitted", True)}
+        rows = np.stack([_row(e) for e in fitted.values()]) if fitted else np.zeros((0, 5))
+        city_cluster = dict(zip(fitted, (str(i) for i in _nearest(rows, centroids, mean, std)), strict=True))
+    rows = {"top1": [], "top3": [], "log_top1": [], "log_top3": [], "majority": [], "city_fit": []}
+    missing = 0
+    for sid, s in pred["scenarios"].items():
+        entry = log_fits["params"].get(sid)
+        if entry is None or not entry.get("fitted", True):
+            missing += 1
+            continue
+        truth = str(int(_nearest(_row(entry)[None], centroids, mean, std)[0]))
+        lp = _log_probs(s["anchors"], names)
+        ranked = np.argsort(-lp, axis=1)
+        rows["top1"].extend(np.array(names)[ranked[:, 0]] == truth)
+        rows["top3"].extend((np.array(names)[ranked[:, :3]] == truth).any(axis=1))
+        log_ranked = np.argsort(-lp.mean(axis=0))
+        rows["log_top1"].append(names[log_ranked[0]] == truth)
+        rows["log_top3"].append(truth in [names[i] for i in log_ranked[:3]])
+        rows["majority"].append(majority == truth)
+        if city_cluster:
+            rows["city_fit"].append(city_cluster.get(s["city"]) == truth)
+    if not rows["top1"]:
+        raise CosimError("no scenario of the prediction has a fitted entry in the --fits file (a --level log fit of "
+                         "the same scenarios is needed)")
+    out = {k: round(float(np.mean(v)), 4) if v else None for k, v in rows.items()}
+    return {"anchor_top1": out["top1"], "anchor_top3": out["top3"], "log_top1": out["log_top1"],
+            "log_top3": out["log_top3"], "majority_baseline": out["majority"], "city_fit_baseline": out["city_fit"],
+            "majority_cluster": int(majority), "logs": len(rows["log_top1"]), "unfitted_logs": missing}
+
+
+def agent_report(pred: dict, truths: dict[str, dict], agent_fits: dict | None) -> dict:
+    against: dict[str, list[np.ndarray]] = {"truth": [], "fit": []}
+    for sid, s in pred["scenarios"].items():
+        truth_agents = truths.get(sid, {})
+        for anchor in s["anchors"]:
+            for agent, params in anchor["agents"].items():
+                guess = _row(params)
+                if agent in truth_agents:
+                    against["truth"].append(np.abs(guess - _row(truth_agents[agent])))
+                entry = agent_fits["params"].get(f"{sid}/{agent}") if agent_fits else None
+                if entry is not None and entry.get("fitted", True):
+                    against["fit"].append(np.abs(guess - _row(entry)))
+    return {f"mae_vs_{k}": ({n: round(float(x), 4) for n, x in zip(PARAM_NAMES, np.mean(v, axis=0), strict=True)}
+                            if v else None) for k, v in against.items()} | {
+        "predictions_vs_truth": len(against["truth"]), "predictions_vs_fit": len(against["fit"])}
+
+
+def evaluate_prediction(pred: dict, model_doc: dict, folders: list[Path], fits: Path | None = None,
+                        city_fits: Path | None = None) -> dict:
+    """The report of a PRED.json document on the scenario folders it was made from."""
+    from cosim.scenario import load
+
+    lefthand, truths = {}, {}
+    for folder in folders:
+        scenario = load(folder)
+        lefthand[scenario.id] = scenario.lefthand
+        truths[scenario.id] = scenario.metadata.get("truth", {}).get("agents", {})
+    head = pred["head"]
+    if head == "city":
+        return city_report(pred, lefthand)
+    if head == "log":
+        if fits is None:
+            raise CosimError("evaluating a log head needs --fits (a --level log fit of the evaluated scenarios)")
+        return log_report(pred, model_doc, read_json(fits, "fits"),
+                          read_json(city_fits, "fits") if city_fits else None)
+    return agent_report(pred, truths, read_json(fits, "fits") if fits else None)
+
+
+def evaluate_model(model: str | Path, paths: list[Path], fits: Path | None = None, city_fits: Path | None = None,
+                   progress: bool = False) -> dict:
+    """Predict with ``model`` on the scenarios under ``paths`` and report (see the module docstring)."""
+    from cosim.learning.predict import load_model, predict
+    from cosim.scenario import find_scenarios
+
+    folders = find_scenarios(paths)
+    pred = predict(model, folders, progress=progress)
+    return evaluate_prediction(pred, load_model(model).doc, folders, fits, city_fits)
+
+
+def report_markdown(head: str, report: dict) -> str:
+    """The evaluation as Markdown (the confusion matrix of a city head as a table)."""
+    lines = [f"# BehaviorNet {head} head: evaluation", ""]
+    for key, value in report.items():
+        if key != "confusion":
+            lines.append(f"- {key}: {value}")
+    if "confusion" in report:
+        names = list(next(iter(report["confusion"].values())))
+        lines += ["", "Logs by true city (rows) and predicted city (columns):", "",
+                  "| true \\ predicted | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        for city, row in report["confusion"].items():
+            lines.append(f"| {city} | " + " | ".join(str(row[n]) for n in names) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,75 @@
+"""Rebuild the shipped BehaviorNet checkpoints (cosim/learning/checkpoints/<head>/) from generated training sets.
+
+    python tools/make_checkpoints.py city            # about 15 min on 2 cores
+    python tools/make_checkpoints.py log agent --work /tmp/ckpt
+
+Each head is trained on a generated split it is never evaluated on, with the cosim commands a user would type
+(printed as they run): the city head on the synthetic-cities world made with another seed than the shipped set, the
+log and agent heads on a generated driver-style split. The model is then evaluated on the shipped set
+(scenarios/synthetic-cities or scenarios/synthetic-styles) and that evaluation is written into its model.json as
+``metrics.test`` (what tests/test_learning.py reproduces).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECKPOINTS = ROOT / "cosim" / "learning" / "checkpoints"
+PYTHON = sys.executable
+
+
+def run(args: list[str]) -> None:
+    print("$ " + " ".join(shlex.quote(str(a)) for a in args), flush=True)
+    subprocess.run([str(a) for a in args], check=True, cwd=ROOT)
+
+
+def cosim(*args) -> list:
+    return [PYTHON, "-m", "cosim.cli", *args]
+
+
+def city(work: Path, epochs: int) -> None:
+    data = work / "cities-train"
+    if not (data / "ground_truth.json").exists():
+        run([PYTHON, "tools/make_synthetic_cities.py", "--out", data, "--logs-per-layout", "12", "--seed", "1"])
+    fits = work / "cities-train-city.json"
+    if not fits.exists():
+        run(cosim("fit", data, "--level", "city", "--out", fits, "--workers", "2"))
+    run(cosim("train", data, "--head", "city", "--fits", fits, "--out", CHECKPOINTS / "city", "--epochs", epochs,
+              "--quiet"))
+    record_test(CHECKPOINTS / "city", ROOT / "scenarios" / "synthetic-cities")
+
+
+def record_test(model: Path, shipped: Path) -> None:
+    """Evaluate ``model`` on a shipped set it never saw and keep the figures in its model.json."""
+    from cosim.learning.evaluate import evaluate_model
+
+    doc = json.loads((model / "model.json").read_text())
+    doc["metrics"]["test"] = {"scenarios": str(shipped.relative_to(ROOT)), **evaluate_model(model, [shipped])}
+    (model / "model.json").write_text(json.dumps(doc, indent=1))
+    print(json.dumps(doc["metrics"]["test"], indent=1))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("heads", nargs="+", choices=("city",))
+    parser.add_argument("--work", type=Path, default=Path("/tmp/cosim-checkpoints"),
+                        help="where the generated training sets and fits go (reused when present)")
+    parser.add_argument("--epochs", type=int, default=30)
+    args = parser.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    for head in args.heads:
+        started = time.perf_counter()
+        {"city": city}[head](args.work, args.epochs)
+        print(f"{head}: {time.perf_counter() - started:.0f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
