@@ -3,7 +3,8 @@
 1. background traffic: the log-replay ego under log agents, IDM agents with the true parameters and with nuPlan's
    defaults (validity, realism, CLS per city);
 2. planners: log replay, nuPlan's IDM planner and PDM-Closed, NR-CLS and R-CLS;
-3. the city-level IDM fit (Eq. 1) beside the true city parameters;
+3. the city-level IDM fit (Eq. 1) beside the true city parameters, and the shipped City-BehaviorNet's prediction of
+   every log's city from 2 s of its traffic (``cosim predict shipped:city``) beside the truth;
 4. the example sweep (s0 and T of the true parameters scaled) and its report;
 then the results board over all of it (``cosim board``: open ``board/index.html`` in a browser).
 
@@ -55,6 +56,7 @@ def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -
 
     _say(f"\nstage 3/4: city-level IDM fit of {len(folders)} logs")
     fit_path = _fit(folders, out / "city_fit.json", workers)
+    predictions = _predict_cities(folders, out / "city_predictions.json")
 
     _say("\nstage 4/4: the example sweep")
     report = _sweep(out, workers, full)
@@ -62,7 +64,7 @@ def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -
     from cosim.viz.board import write_board
 
     board = write_board([out, out / "sweep.sqlite"], out / "board", progress=sys.stdout.isatty())
-    return [out, fit_path, out / "sweep.sqlite", report, board]
+    return [out, fit_path, predictions, out / "sweep.sqlite", report, board]
 
 
 def _fit(folders: list[Path], path: Path, workers: int) -> Path:
@@ -98,6 +100,38 @@ def _fit(folders: list[Path], path: Path, workers: int) -> Path:
         bounds = ", ".join(f"{k} +-{v * 100:g} %" if kind == "relative" else f"{k} +-{v:g}{units[k]}"
                            for k, (kind, v) in RECOVERY_TOLERANCE.items())
         _say(f"\n{sum(within)} of {len(within)} cities recovered within {bounds}; {doc['reliable_rule']}")
+    return path
+
+
+def _predict_cities(folders: list[Path], path: Path) -> Path:
+    """The shipped city head on every log (trained on synthetic cities of another seed: these logs are unseen):
+    per true city, the logs whose mean prediction over their anchors names each city; kept in ``path``."""
+    import numpy as np
+
+    from cosim.learning.predict import predict
+
+    if path.is_file():
+        doc = json.loads(path.read_text())
+    else:
+        doc = predict("shipped:city", folders, progress=sys.stdout.isatty())
+        atomic_write_text(path, json.dumps(doc, indent=1))
+    names = list(doc["labels"]["cities"])
+    rows: dict[str, dict[str, int]] = {}
+    anchors = hits = 0
+    for entry in doc["scenarios"].values():
+        probs = np.array([[a["probs"][n] for n in names] for a in entry["anchors"]])
+        guess = names[int(np.log(np.clip(probs, 1e-12, 1)).mean(axis=0).argmax())]
+        rows.setdefault(entry["city"], dict.fromkeys(names, 0))[guess] += 1
+        anchors += len(probs)
+        hits += int((np.array(names)[probs.argmax(axis=1)] == entry["city"]).sum())
+    logs = sum(sum(r.values()) for r in rows.values())
+    right = sum(r.get(c, 0) for c, r in rows.items())
+    _say(f"\nCity-BehaviorNet (shipped:city) on the same {logs} logs: {right} of {logs} logs named right from "
+         f"their mean prediction, {hits / max(anchors, 1):.0%} of {anchors} single 2-s anchors\n")
+    _say("| true city | " + " | ".join(f"predicted {n}" for n in names) + " |")
+    _say("|---" * (len(names) + 1) + "|")
+    for city, row in sorted(rows.items()):
+        _say(f"| {city} | " + " | ".join(str(row[n]) for n in names) + " |")
     return path
 
 
@@ -138,7 +172,9 @@ def main(folders: list[Path], out: Path, workers: int, full: bool) -> int:
     _say(f"\ndone in {time.perf_counter() - t0:.0f} s; written (and reused by a rerun):")
     descriptions = ("runs: one folder per set-up, <scenario>/result.json and history.npz each "
                     "(cosim evaluate DIR/<set-up>, cosim render DIR/<set-up>/<scenario>)",
-                    "the city-level fit (--params file:...)", "the sweep's results (cosim export, cosim report)",
+                    "the city-level fit (--params file:...)",
+                    "City-BehaviorNet's predictions (PRED.json: every anchor's city probabilities)",
+                    "the sweep's results (cosim export, cosim report)",
                     "the sweep's report (Markdown + PNGs)",
                     "the results board: every table sortable, a replay per scenario (open it in a browser)")
     for path, what in zip(paths, descriptions, strict=True):

@@ -253,3 +253,13 @@ def test_shipped_city_checkpoint_reproduces_its_recorded_test_metrics():
     assert again["log_accuracy"] == recorded["log_accuracy"]
     assert again["anchor_accuracy"] == recorded["anchor_accuracy"]
     assert again["confusion"] == recorded["confusion"]
+
+
+def test_best_city_accuracy_by_hand():
+    from cosim.learning.evaluate import best_city_accuracy
+
+    mixtures = {"A": {"x": 0.8, "y": 0.2}, "B": {"x": 0.3, "y": 0.7}, "C": {"x": 0.5, "y": 0.5}}
+    # knowing the style: x -> A (0.8), y -> B (0.7): (0.8 + 0.7) / 3 cities
+    assert best_city_accuracy(mixtures) == pytest.approx(1.5 / 3)
+    # C drives on the left: it is told apart by its side alone
+    assert best_city_accuracy(mixtures, frozenset({"C"})) == pytest.approx((1.0 + 0.8 + 0.7) / 3)

@@ -1,11 +1,17 @@
 """Realism audit: ADE/FDE of SUMO-simulated agents against their log for default, city, log and agent parameters.
 
     python tools/audit_realism.py [SCENARIOS ...] [--workers 2] [--window-s 5]
+    python tools/audit_realism.py scenarios/synthetic-styles --model shipped:log --clusters CLUSTERS.json
 
 Fits IDM parameters at the city, log and agent level (``cosim fit``), then runs every scenario with the log-replay
 ego and SUMO's IDM agents under each parameter source (``--params default`` and ``file:PARAMS.json`` per level), and
 prints mean ADE and FDE per source, overall and per city, with the ranking the issue expects: agent <= log <= city
 <= default. Default scenarios: the shipped synthetic cities (also with their true parameters as a reference row).
+
+BehaviorNet's world-model error (issue 16): ``--model SPEC`` (repeatable) adds a row per model (``--params
+model:SPEC``, the prediction at each log's first anchor) and ``--clusters CLUSTERS.json`` the log-cluster oracle
+(every log's fit replaced by its nearest centroid, as the log head's label); a model is then compared against the
+log-fit oracle, the cluster oracle, the city fit, nuPlan's default and the truth.
 """
 
 from __future__ import annotations
@@ -19,6 +25,24 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def centroid_fit(log_fit: dict, clusters: dict) -> dict:
+    """A log-level fit document whose every fitted entry is its nearest cluster centroid (standardised as the
+    clusters were made)."""
+    import numpy as np
+
+    names = ("v0", "s0", "T", "a", "b")
+    centroids = np.array([[c[k] for k in names] for c in clusters["centroids"]])
+    mean, std = np.array(clusters["mean"]), np.array(clusters["std"])
+    params = {}
+    for key, entry in log_fit["params"].items():
+        if entry.get("fitted", True):
+            z = (np.array([entry[k] for k in names]) - mean) / std
+            nearest = centroids[int((((centroids - mean) / std - z) ** 2).sum(axis=1).argmin())]
+            entry = {**entry, **dict(zip(names, nearest.round(4).tolist(), strict=True))}
+        params[key] = entry
+    return {**log_fit, "params": params}
+
+
 def main() -> None:
     from cosim.behavior import DEFAULT_WINDOW_S
     from cosim.behavior.fit import fit, following_datas
@@ -28,6 +52,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("scenarios", nargs="*", type=Path, default=[ROOT / "scenarios" / "synthetic-cities"])
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--model", action="append", default=[], metavar="MODEL_DIR|shipped:HEAD",
+                        help="also run SUMO's agents with this BehaviorNet's predictions (repeatable)")
+    parser.add_argument("--clusters", type=Path, metavar="CLUSTERS.json",
+                        help="also the cluster oracle: each log's fit replaced by its nearest centroid")
     parser.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
                         help=f"fit rollout window in seconds (default {DEFAULT_WINDOW_S:g}; 0: the whole log)")
     args = parser.parse_args()
@@ -43,6 +71,11 @@ def main() -> None:
             path = tmp / f"{level}.json"
             path.write_text(json.dumps(doc))
             sources.append((level, f"file:{path}"))
+            if level == "log" and args.clusters is not None:
+                path = tmp / "cluster.json"
+                path.write_text(json.dumps(centroid_fit(doc, json.loads(args.clusters.read_text()))))
+                sources.append(("log cluster", f"file:{path}"))
+        sources += [(f"model {spec}", f"model:{spec}") for spec in args.model]
         batches = [(folders, RunConfig("log-replay", "idm", params), tmp / name) for name, params in sources]
         done = run_batches(batches, workers=args.workers, desc="audit")
     cities = sorted({s.city for s in scenarios})

@@ -46,19 +46,60 @@ def city(work: Path, epochs: int) -> None:
     record_test(CHECKPOINTS / "city", ROOT / "scenarios" / "synthetic-cities")
 
 
-def record_test(model: Path, shipped: Path) -> None:
+def styles_split(work: Path) -> tuple[Path, Path, Path]:
+    """The driver-style training split with its log and agent fits and K = 16 clusters; the shipped set's fits."""
+    data = work / "styles-train"
+    if not (data / "ground_truth.json").exists():
+        run([PYTHON, "tools/make_synthetic_styles.py", "--logs", "600", "--seed", "11", "--out", data, "--workers",
+             "2", "--quiet"])
+    fits = {}
+    for level in ("log", "agent"):
+        fits[level] = work / f"styles-train-{level}.json"
+        if not fits[level].exists():
+            run(cosim("fit", data, "--level", level, "--out", fits[level], "--workers", "2"))
+    clusters = work / "styles-train-clusters.json"
+    if not clusters.exists():
+        run(cosim("cluster", fits["log"], "--k", "16", "--out", clusters))
+    return data, fits["log"], clusters
+
+
+def shipped_fits(work: Path, level: str) -> Path:
+    """A fit of the shipped driver-style set (the log head's evaluation needs each log's true cluster)."""
+    path = work / f"styles-shipped-{level}.json"
+    if not path.exists():
+        run(cosim("fit", ROOT / "scenarios" / "synthetic-styles", "--level", level, "--out", path, "--workers", "2"))
+    return path
+
+
+def log(work: Path, epochs: int) -> None:
+    data, log_fits, clusters = styles_split(work)
+    run(cosim("train", data, "--head", "log", "--fits", log_fits, "--clusters", clusters, "--out",
+              CHECKPOINTS / "log", "--epochs", epochs, "--quiet"))
+    record_test(CHECKPOINTS / "log", ROOT / "scenarios" / "synthetic-styles", fits=shipped_fits(work, "log"),
+                city_fits=shipped_fits(work, "city"))
+
+
+def agent(work: Path, epochs: int) -> None:
+    data, _, _ = styles_split(work)
+    run(cosim("train", data, "--head", "agent", "--fits", work / "styles-train-agent.json", "--out",
+              CHECKPOINTS / "agent", "--epochs", epochs, "--quiet"))
+    record_test(CHECKPOINTS / "agent", ROOT / "scenarios" / "synthetic-styles", fits=shipped_fits(work, "agent"))
+
+
+def record_test(model: Path, shipped: Path, fits: Path | None = None, city_fits: Path | None = None) -> None:
     """Evaluate ``model`` on a shipped set it never saw and keep the figures in its model.json."""
     from cosim.learning.evaluate import evaluate_model
 
     doc = json.loads((model / "model.json").read_text())
-    doc["metrics"]["test"] = {"scenarios": str(shipped.relative_to(ROOT)), **evaluate_model(model, [shipped])}
+    doc["metrics"]["test"] = {"scenarios": str(shipped.relative_to(ROOT)),
+                              **evaluate_model(model, [shipped], fits, city_fits)}
     (model / "model.json").write_text(json.dumps(doc, indent=1))
     print(json.dumps(doc["metrics"]["test"], indent=1))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("heads", nargs="+", choices=("city",))
+    parser.add_argument("heads", nargs="+", choices=("city", "log", "agent"))
     parser.add_argument("--work", type=Path, default=Path("/tmp/cosim-checkpoints"),
                         help="where the generated training sets and fits go (reused when present)")
     parser.add_argument("--epochs", type=int, default=30)
@@ -66,7 +107,7 @@ def main() -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     for head in args.heads:
         started = time.perf_counter()
-        {"city": city}[head](args.work, args.epochs)
+        {"city": city, "log": log, "agent": agent}[head](args.work, args.epochs)
         print(f"{head}: {time.perf_counter() - started:.0f} s", flush=True)
     return 0
 

@@ -14,7 +14,9 @@ Every source implements :class:`ParamSource`: ``params_for(scenario, agent_ids, 
   has no fit (no identifiable agent, ``"fitted": false``) falls back to ``default``, and the run's record says so
   (``warnings``), as it does for an entry the fit marked unreliable.
 
-A new kind of source (a learned model, say ``model:MODEL_DIR``) is a class with ``params_for`` and a factory
+* ``model:MODEL_DIR`` or ``model:shipped:HEAD``: BehaviorNet's prediction (``cosim/learning/source.py``).
+
+A new kind of source is a class with ``params_for`` and a factory
 taking the text after ``NAME:``; :func:`register_source` adds it under its name, as ``"module:attribute"`` so that
 worker processes (which import cosim afresh) resolve it too. ``time`` is the scenario time (s) the parameters are
 asked for; the closed loop asks once, at 0, when SUMO's vTypes are written.
@@ -187,6 +189,7 @@ SOURCES: dict[str, str] = {
     "default": "cosim.agents.sources:_default",
     "truth": "cosim.agents.sources:_truth",
     "file": "cosim.agents.sources:FitFileSource.read",
+    "model": "cosim.learning.source:ModelSource.read",  # BehaviorNet (a plug-in: agents never imports learning)
 }
 #: Names written bare (no ``:ARGUMENT``).
 BARE = ("default", "truth")

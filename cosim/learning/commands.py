@@ -31,7 +31,7 @@ def add_parsers(sub) -> dict:
     p.add_argument("--map-blocks", type=int, default=1, help="LaneConv blocks of MapNet (default 1)")
     p.add_argument("--l2l-blocks", type=int, default=1, help="LaneConv blocks of the lane-to-lane fusion (default 1)")
     p.add_argument("--context-layers", type=int, default=1, help="layers per A2L / L2A / A2A stage (default 1)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true", help="no progress bars (a line per epoch is still printed)")
 
     p = sub.add_parser("predict", help="BehaviorNet's IDM parameters for scenarios, every 1 s",
                        description="Predict with a model directory or a shipped checkpoint (shipped:city, "
@@ -73,7 +73,7 @@ def cmd_train(args) -> int:
     command = "cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
     files = tuple(f for f in (args.fits, args.clusters) if f is not None)
     doc = train(folders, labels, args.out, options, architecture, hold_out_city=args.hold_out_city,
-                label_files=files, command=command, progress=not args.quiet)
+                label_files=files, command=command, progress=not args.quiet, report_epochs=True)
     val = doc["metrics"]["val"]
     shown = (f"val top-1 {val['top1']:.3f} per anchor, {val['log_top1']:.3f} per log" if "top1" in val
              else f"val MAE {val.get('mae')}")

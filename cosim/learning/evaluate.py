@@ -32,7 +32,22 @@ def _log_probs(anchors: list[dict], names: list[str]) -> np.ndarray:
     return np.log(np.clip(p, 1e-12, 1.0))
 
 
-def city_report(pred: dict, lefthand: dict[str, bool]) -> dict:
+def best_city_accuracy(mixtures: dict[str, dict[str, float]], lefthand: frozenset[str] = frozenset()) -> float:
+    """The accuracy of a classifier that knows each log's true style and driving side and nothing else, every city
+    equally likely: the sum over (side, style) of the max over cities of P(city) P(style | city). The driver-style
+    world's bound: it ignores the layout's calming of styles, so a classifier that sees the layout can do slightly
+    better."""
+    styles = sorted({s for m in mixtures.values() for s in m})
+    total = 0.0
+    for side in (True, False):
+        cities = sorted(c for c in mixtures if (c in lefthand) == side)
+        if cities:
+            joint = np.array([[mixtures[c].get(s, 0.0) / sum(mixtures[c].values()) for s in styles] for c in cities])
+            total += float(joint.max(axis=0).sum())
+    return total / len(mixtures)
+
+
+def city_report(pred: dict, lefthand: dict[str, bool], mixtures: dict[str, dict[str, float]] | None = None) -> dict:
     names = list(pred["labels"]["cities"])
     anchors_hit, logs_hit, right_hit, right_logs = [], [], [], 0
     confusion = {t: dict.fromkeys(names, 0) for t in sorted({s["city"] for s in pred["scenarios"].values()})}
@@ -51,6 +66,8 @@ def city_report(pred: dict, lefthand: dict[str, bool]) -> dict:
             "log_accuracy": round(float(np.mean(logs_hit)), 4),
             "right_hand_log_accuracy": round(float(np.mean(right_hit)), 4) if right_hit else None,
             "right_hand_logs": right_logs, "logs": len(logs_hit), "anchors": len(anchors_hit),
+            **({"best_accuracy_knowing_style_and_side": round(best_city_accuracy(mixtures, frozenset(
+                pred["scenarios"][sid]["city"] for sid, left in lefthand.items() if left)), 4)} if mixtures else {}),
             "confusion": confusion}
 
 
@@ -120,14 +137,17 @@ def evaluate_prediction(pred: dict, model_doc: dict, folders: list[Path], fits: 
     """The report of a PRED.json document on the scenario folders it was made from."""
     from cosim.scenario import load
 
-    lefthand, truths = {}, {}
+    lefthand, truths, mixtures = {}, {}, {}
     for folder in folders:
         scenario = load(folder)
         lefthand[scenario.id] = scenario.lefthand
-        truths[scenario.id] = scenario.metadata.get("truth", {}).get("agents", {})
+        truth = scenario.metadata.get("truth", {})
+        truths[scenario.id] = truth.get("agents", {})
+        if "mixture" in truth:  # the driver-style world: each city's mixture of styles
+            mixtures[scenario.city] = truth["mixture"]
     head = pred["head"]
     if head == "city":
-        return city_report(pred, lefthand)
+        return city_report(pred, lefthand, {c: m for c, m in mixtures.items() if c in pred["labels"]["cities"]})
     if head == "log":
         if fits is None:
             raise CosimError("evaluating a log head needs --fits (a --level log fit of the evaluated scenarios)")

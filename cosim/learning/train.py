@@ -192,14 +192,15 @@ def _curve(history: list[dict], path: Path, head: str) -> None:
 def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions = TrainOptions(),
           architecture: dict | None = None, settings: SampleSettings | None = None,
           hold_out_city: str | None = None, label_files: tuple[Path, ...] = (), command: str = "",
-          progress: bool = True) -> dict:
+          progress: bool = True, report_epochs: bool | None = None) -> dict:
     """Train ``labels``' head on the scenario folders and write ``out/`` (model.pt, model.json, curve.png); returns
-    model.json's document."""
+    model.json's document. ``progress``: bars; ``report_epochs`` (default: as progress): a line per epoch."""
     from tqdm import tqdm
 
     from cosim.fileio import atomic_folder
 
     settings = settings or SampleSettings()
+    report_epochs = progress if report_epochs is None else report_epochs
     if options.device == "cuda" and not torch.cuda.is_available():
         raise CosimError("--device cuda: no CUDA device is available to torch here")
     started = time.perf_counter()
@@ -244,7 +245,7 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
         val = evaluate_examples(model, val_set, labels, options.device)
         history.append({"epoch": epoch, "train_loss": round(float(np.mean(running)), 5), "val": val})
-        if progress:
+        if report_epochs:
             shown = (f"top-1 {val.get('top1', 0):.3f} (logs {val.get('log_top1', 0):.3f})"
                      if "top1" in val else f"MAE {val.get('mae')}")
             tqdm.write(f"epoch {epoch}: train loss {np.mean(running):.4f}, val loss {val['loss']:.4f}, {shown}")

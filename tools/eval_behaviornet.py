@@ -1,0 +1,128 @@
+"""BehaviorNet's acceptance figures (issue 16), from the shipped checkpoints and the generated splits.
+
+    python tools/eval_behaviornet.py --work /tmp/cosim-checkpoints       # after tools/make_checkpoints.py
+
+Prints, each from cosim commands a user could type (shown as they run):
+1. the shipped city head on scenarios/synthetic-cities (unseen logs): accuracy per anchor and per log, right-hand
+   cities only, the confusion matrix;
+2. a city head trained on the driver-style split, evaluated on scenarios/synthetic-styles, beside the best accuracy
+   any classifier can reach knowing each log's style and driving side (from the ground-truth mixtures);
+3. the shipped log head on scenarios/synthetic-styles: top-1 / top-3 against each log's cluster, against the
+   majority and the nearest-city-fit baselines, and how often the predicted centroid's nearest style prototype is
+   the log's true style (next to the same for the log's own fit);
+4. the shipped agent head's MAE per parameter against the truth and against the agents' fits;
+5. leave-one-city-out: a log head trained without CITY (default OSL), and the shipped one, on CITY's logs;
+6. the world-model error: ADE of SUMO's IDM agents with the predicted parameters against the oracles, the city fit,
+   nuPlan's default and the truth (tools/audit_realism.py on scenarios/synthetic-styles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON = sys.executable
+STYLES = ROOT / "scenarios" / "synthetic-styles"
+
+
+def run(args: list) -> None:
+    print("$ " + " ".join(shlex.quote(str(a)) for a in args), flush=True)
+    subprocess.run([str(a) for a in args], check=True, cwd=ROOT)
+
+
+def cosim(*args) -> list:
+    return [PYTHON, "-m", "cosim.cli", *args]
+
+
+def report(work: Path, name: str, model: str, scenarios: Path, *extra) -> dict:
+    out = work / "eval" / name
+    if not (out / "evaluation.json").exists():
+        run(cosim("predict", model, scenarios, "--out", work / "eval" / f"{name}.json", "--report", out, "--quiet",
+                  *extra))
+    return json.loads((out / "evaluation.json").read_text())
+
+
+def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, float]:
+    """(predicted centroid's nearest prototype == true style, log fit's nearest prototype == true style) over
+    the shipped style logs."""
+    from cosim.core.params import PARAM_NAMES
+    from cosim.io.styles import nearest_style
+
+    truth = json.loads((STYLES / "ground_truth.json").read_text())
+    pred = json.loads(pred_path.read_text())
+    fits = json.loads(log_fits.read_text())["params"]
+    hits_pred, hits_fit = [], []
+    for sid, entry in pred["scenarios"].items():
+        style = truth["logs"][sid]["style"]
+        names = list(entry["anchors"][0]["probs"])
+        mean_log_prob = np.log(np.clip([[a["probs"][n] for n in names] for a in entry["anchors"]], 1e-12, 1)).mean(0)
+        cluster = pred["labels"]["clusters"][int(np.argmax(mean_log_prob))]["params"]
+        hits_pred.append(nearest_style(cluster) == style)
+        if fits.get(sid, {}).get("fitted"):
+            hits_fit.append(nearest_style({k: fits[sid][k] for k in PARAM_NAMES}) == style)
+    return float(np.mean(hits_pred)), float(np.mean(hits_fit))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", type=Path, default=Path("/tmp/cosim-checkpoints"))
+    parser.add_argument("--hold-out-city", default="OSL")
+    parser.add_argument("--epochs", type=int, default=25)
+    parser.add_argument("--skip-ade", action="store_true", help="leave out step 6 (SUMO runs, several minutes)")
+    args = parser.parse_args()
+    work = args.work
+    (work / "eval").mkdir(parents=True, exist_ok=True)
+    shipped_log, shipped_city = work / "styles-shipped-log.json", work / "styles-shipped-city.json"
+    for level, path in (("log", shipped_log), ("city", shipped_city), ("agent", work / "styles-shipped-agent.json")):
+        if not path.exists():
+            run(cosim("fit", STYLES, "--level", level, "--out", path, "--workers", "2"))
+
+    city = report(work, "city-shipped", "shipped:city", ROOT / "scenarios" / "synthetic-cities")
+    print("\n1. shipped:city on scenarios/synthetic-cities:", json.dumps(city, indent=1))
+
+    styles_city_fit = work / "styles-train-city.json"
+    if not styles_city_fit.exists():
+        run(cosim("fit", work / "styles-train", "--level", "city", "--out", styles_city_fit, "--workers", "2"))
+    styles_city_model = work / "models" / "styles-city"
+    if not (styles_city_model / "model.json").exists():
+        run(cosim("train", work / "styles-train", "--head", "city", "--fits", styles_city_fit, "--out",
+                  styles_city_model, "--epochs", args.epochs, "--quiet"))
+    styles_city = report(work, "city-styles", styles_city_model, STYLES)
+    print("\n2. city head trained on the driver-style split, on scenarios/synthetic-styles:",
+          json.dumps(styles_city, indent=1))
+
+    log = report(work, "log-shipped", "shipped:log", STYLES, "--fits", shipped_log, "--city-fits", shipped_city)
+    predicted, fitted = style_recovery(work, work / "eval" / "log-shipped.json", shipped_log)
+    print("\n3. shipped:log on scenarios/synthetic-styles:", json.dumps(log, indent=1))
+    print(f"   nearest prototype = true style: predicted centroid {predicted:.3f}, the log's own fit {fitted:.3f}")
+
+    agent = report(work, "agent-shipped", "shipped:agent", STYLES, "--fits", work / "styles-shipped-agent.json")
+    print("\n4. shipped:agent on scenarios/synthetic-styles:", json.dumps(agent, indent=1))
+
+    held = args.hold_out_city
+    loco_model = work / "models" / f"log-without-{held}"
+    if not (loco_model / "model.json").exists():
+        run(cosim("train", work / "styles-train", "--head", "log", "--fits", work / "styles-train-log.json",
+                  "--clusters", work / "styles-train-clusters.json", "--hold-out-city", held, "--out", loco_model,
+                  "--epochs", args.epochs, "--quiet"))
+    without = report(work, f"log-without-{held}", loco_model, STYLES / held, "--fits", shipped_log)
+    with_all = report(work, f"log-all-on-{held}", "shipped:log", STYLES / held, "--fits", shipped_log)
+    print(f"\n5. leave-one-city-out on {held}'s shipped logs: trained without {held}:", json.dumps(without),
+          f"\n   trained on all cities: {json.dumps(with_all)}")
+
+    if not args.skip_ade:
+        print("\n6. world-model error (ADE of SUMO's IDM agents, log-replay ego):", flush=True)
+        run([PYTHON, "tools/audit_realism.py", STYLES, "--model", "shipped:log", "--model", "shipped:agent",
+             "--model", styles_city_model, "--clusters", work / "styles-train-clusters.json"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
