@@ -35,14 +35,16 @@ def cosim(*args) -> list:
 
 
 def city(work: Path, epochs: int) -> None:
-    data = work / "cities-train"
+    data = work / "cities-train-big"
     if not (data / "ground_truth.json").exists():
-        run([PYTHON, "tools/make_synthetic_cities.py", "--out", data, "--logs-per-layout", "12", "--seed", "1"])
-    fits = work / "cities-train-city.json"
+        run([PYTHON, "tools/make_synthetic_cities.py", "--out", data, "--logs-per-layout", "60", "--seed", "3"])
+    fits = work / "cities-train-city.json"  # the city fit of a 300-log set (seed 1): the label space's parameters
     if not fits.exists():
-        run(cosim("fit", data, "--level", "city", "--out", fits, "--workers", "2"))
+        small = work / "cities-train"
+        run([PYTHON, "tools/make_synthetic_cities.py", "--out", small, "--logs-per-layout", "12", "--seed", "1"])
+        run(cosim("fit", small, "--level", "city", "--out", fits, "--workers", "2"))
     run(cosim("train", data, "--head", "city", "--fits", fits, "--out", CHECKPOINTS / "city", "--epochs", epochs,
-              "--quiet"))
+              "--train-every-s", "4", "--quiet"))
     record_test(CHECKPOINTS / "city", ROOT / "scenarios" / "synthetic-cities")
 
 
@@ -91,6 +93,7 @@ def record_test(model: Path, shipped: Path, fits: Path | None = None, city_fits:
     from cosim.learning.evaluate import evaluate_model
 
     doc = json.loads((model / "model.json").read_text())
+    doc["training"]["rebuild"] = f"python tools/make_checkpoints.py {model.name}  # from a checkout, 2 cores"
     doc["metrics"]["test"] = {"scenarios": str(shipped.relative_to(ROOT)),
                               **evaluate_model(model, [shipped], fits, city_fits)}
     (model / "model.json").write_text(json.dumps(doc, indent=1))
