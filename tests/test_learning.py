@@ -148,8 +148,9 @@ def city_fit(tmp_path_factory):
 
 
 def _folders():
+    """Six shipped logs: the first straight-road and on-ramp log of three cities."""
     return [f for f in find_scenarios([SHIPPED]) if f.parent.name in ("BOS", "PIT", "SIN")
-            and any(layout in f.name for layout in ("straight3", "onramp"))]
+            and any(f.name.endswith(f"{layout}-00") for layout in ("straight3", "onramp"))]
 
 
 def test_tiny_training_lowers_the_loss_and_repeats_itself(tmp_path, city_fit):
@@ -243,16 +244,28 @@ def test_train_and_predict_from_the_command_line(tmp_path, city_fit):
     assert not (tmp_path / "m2").exists()
 
 
-@pytest.mark.skipif(not (shipped_dir() / "city" / "model.json").exists(), reason="no shipped city checkpoint")
-def test_shipped_city_checkpoint_reproduces_its_recorded_test_metrics():
-    from cosim.learning.evaluate import evaluate_model
+@pytest.mark.parametrize("head", ["city", "log", "agent"])
+def test_shipped_checkpoint_reproduces_its_recorded_test_predictions(head):
+    """Each shipped checkpoint, run on the shipped set it was evaluated on, concludes what its model.json says."""
+    from cosim.learning.evaluate import prediction_digest
+    from cosim.learning.predict import predict
 
-    doc = json.loads((shipped_dir() / "city" / "model.json").read_text())
+    doc = json.loads((shipped_dir() / head / "model.json").read_text())
     recorded = doc["metrics"]["test"]
-    again = evaluate_model("shipped:city", [ROOT / recorded["scenarios"]])
-    assert again["log_accuracy"] == recorded["log_accuracy"]
-    assert again["anchor_accuracy"] == recorded["anchor_accuracy"]
-    assert again["confusion"] == recorded["confusion"]
+    pred = predict(f"shipped:{head}", find_scenarios([ROOT / recorded["scenarios"]]), progress=False)
+    again = prediction_digest(pred)
+    assert set(again) == set(recorded["predicted"])
+    for sid, value in recorded["predicted"].items():
+        if head == "agent":
+            assert again[sid] == pytest.approx(value, abs=2e-3), sid
+        else:
+            assert again[sid] == value, sid
+    if head == "city":
+        from cosim.learning.evaluate import evaluate_prediction
+
+        folders = find_scenarios([ROOT / recorded["scenarios"]])
+        report = evaluate_prediction(pred, doc, folders)
+        assert report["log_accuracy"] == recorded["log_accuracy"] and report["confusion"] == recorded["confusion"]
 
 
 def test_best_city_accuracy_by_hand():

@@ -27,6 +27,9 @@ def add_parsers(sub) -> dict:
     p.add_argument("--seed", type=int, default=0, help="weights, split and shuffling (default 0)")
     p.add_argument("--patience", type=int, default=6, help="stop after so many epochs without a better val loss")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--train-every-s", type=float, default=1.0,
+                   help="train on a log's anchors every so many seconds only (default 1: all; val keeps all): "
+                        "more logs with fewer anchors each generalise better for the same training time")
     p.add_argument("--hidden", type=int, default=64, help="feature width (default 64)")
     p.add_argument("--map-blocks", type=int, default=1, help="LaneConv blocks of MapNet (default 1)")
     p.add_argument("--l2l-blocks", type=int, default=1, help="LaneConv blocks of the lane-to-lane fusion (default 1)")
@@ -60,6 +63,8 @@ def cmd_train(args) -> int:
             raise CosimError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if not args.lr > 0:
         raise CosimError(f"--lr must be positive, got {args.lr}")
+    if not args.train_every_s >= 1.0:
+        raise CosimError(f"--train-every-s must be at least 1 (the anchors are 1 s apart), got {args.train_every_s}")
     from cosim.learning.labels import read_labels
     from cosim.learning.train import TrainOptions, train
     from cosim.scenario import find_scenarios
@@ -67,7 +72,7 @@ def cmd_train(args) -> int:
     labels = read_labels(args.head, args.fits, args.clusters, args.hold_out_city)
     folders = find_scenarios(args.scenarios)
     options = TrainOptions(epochs=args.epochs, lr=args.lr, batch=args.batch, seed=args.seed, patience=args.patience,
-                           device=args.device)
+                           device=args.device, train_every_s=args.train_every_s)
     architecture = {"hidden": args.hidden, "map_blocks": args.map_blocks, "l2l_blocks": args.l2l_blocks,
                     "context_layers": args.context_layers}
     command = "cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""

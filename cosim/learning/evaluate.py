@@ -115,21 +115,51 @@ def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | No
             "majority_cluster": int(majority), "logs": len(rows["log_top1"]), "unfitted_logs": missing}
 
 
-def agent_report(pred: dict, truths: dict[str, dict], agent_fits: dict | None) -> dict:
-    against: dict[str, list[np.ndarray]] = {"truth": [], "fit": []}
+def agent_report(pred: dict, truths: dict[str, dict], agent_fits: dict | None, median: dict | None) -> dict:
+    """MAE per parameter of the agent head against the truth and the fits; beside it the same for the training
+    labels' median (a constant guess) and, where both exist, for the fits against the truth (how good the labels
+    the head learnt from are)."""
+    errors: dict[str, list[np.ndarray]] = {k: [] for k in ("truth", "fit", "median_vs_truth", "median_vs_fit",
+                                                            "fit_vs_truth")}
+    constant = _row(median) if median else None
     for sid, s in pred["scenarios"].items():
         truth_agents = truths.get(sid, {})
         for anchor in s["anchors"]:
             for agent, params in anchor["agents"].items():
                 guess = _row(params)
-                if agent in truth_agents:
-                    against["truth"].append(np.abs(guess - _row(truth_agents[agent])))
                 entry = agent_fits["params"].get(f"{sid}/{agent}") if agent_fits else None
-                if entry is not None and entry.get("fitted", True):
-                    against["fit"].append(np.abs(guess - _row(entry)))
-    return {f"mae_vs_{k}": ({n: round(float(x), 4) for n, x in zip(PARAM_NAMES, np.mean(v, axis=0), strict=True)}
-                            if v else None) for k, v in against.items()} | {
-        "predictions_vs_truth": len(against["truth"]), "predictions_vs_fit": len(against["fit"])}
+                fitted = _row(entry) if entry is not None and entry.get("fitted", True) else None
+                if agent in truth_agents:
+                    truth = _row(truth_agents[agent])
+                    errors["truth"].append(np.abs(guess - truth))
+                    if constant is not None:
+                        errors["median_vs_truth"].append(np.abs(constant - truth))
+                    if fitted is not None:
+                        errors["fit_vs_truth"].append(np.abs(fitted - truth))
+                if fitted is not None:
+                    errors["fit"].append(np.abs(guess - fitted))
+                    if constant is not None:
+                        errors["median_vs_fit"].append(np.abs(constant - fitted))
+    out = {f"mae_{k}" if k.startswith(("median", "fit_vs")) else f"mae_vs_{k}":
+           ({n: round(float(x), 4) for n, x in zip(PARAM_NAMES, np.mean(v, axis=0), strict=True)} if v else None)
+           for k, v in errors.items()}
+    return {**out, "predictions_vs_truth": len(errors["truth"]), "predictions_vs_fit": len(errors["fit"])}
+
+
+def prediction_digest(pred: dict) -> dict[str, object]:
+    """Per scenario what the model concluded: the label of its mean log-probability over the anchors (city and log
+    heads), or the mean predicted parameters over its anchors and agents (agent head). A shipped checkpoint keeps
+    it in model.json, and tests reproduce it."""
+    out: dict[str, object] = {}
+    for sid, s in pred["scenarios"].items():
+        if pred["head"] == "agent":
+            rows = [_row(p) for a in s["anchors"] for p in a["agents"].values()]
+            out[sid] = ({k: round(float(v), 3) for k, v in zip(PARAM_NAMES, np.mean(rows, axis=0), strict=True)}
+                        if rows else None)
+            continue
+        names = list(s["anchors"][0]["probs"])
+        out[sid] = names[int(_log_probs(s["anchors"], names).mean(axis=0).argmax())]
+    return out
 
 
 def evaluate_prediction(pred: dict, model_doc: dict, folders: list[Path], fits: Path | None = None,
@@ -153,7 +183,8 @@ def evaluate_prediction(pred: dict, model_doc: dict, folders: list[Path], fits: 
             raise CosimError("evaluating a log head needs --fits (a --level log fit of the evaluated scenarios)")
         return log_report(pred, model_doc, read_json(fits, "fits"),
                           read_json(city_fits, "fits") if city_fits else None)
-    return agent_report(pred, truths, read_json(fits, "fits") if fits else None)
+    return agent_report(pred, truths, read_json(fits, "fits") if fits else None,
+                        model_doc["training"].get("label_median"))
 
 
 def evaluate_model(model: str | Path, paths: list[Path], fits: Path | None = None, city_fits: Path | None = None,
@@ -164,7 +195,8 @@ def evaluate_model(model: str | Path, paths: list[Path], fits: Path | None = Non
 
     folders = find_scenarios(paths)
     pred = predict(model, folders, progress=progress)
-    return evaluate_prediction(pred, load_model(model).doc, folders, fits, city_fits)
+    return {**evaluate_prediction(pred, load_model(model).doc, folders, fits, city_fits),
+            "predicted": prediction_digest(pred)}
 
 
 def report_markdown(head: str, report: dict) -> str:

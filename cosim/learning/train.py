@@ -6,7 +6,7 @@ kept). On CPU the run is deterministic for a seed and a thread count.
 
 The default learning rate is 1e-3, LaneGCN's own, not the paper's 5e-5: the paper fine-tuned for 10 epochs on
 nuPlan's millions of samples; here a few thousand samples and CPU budgets of minutes need the larger steps LaneGCN
-was trained with (measured: 5e-5 had not left the majority-class plateau after 10 epochs on the synthetic cities).
+was trained with.
 """
 
 from __future__ import annotations
@@ -38,6 +38,9 @@ class TrainOptions:
     val_fraction: float = 0.15
     patience: int = 6  # epochs without a better val loss before stopping
     device: str = "cpu"
+    #: Train on the anchors every so many seconds only (val keeps every anchor): a log's anchors 1 s apart are
+    #: nearly the same scene, so for a fixed budget of samples more logs with fewer anchors each generalise better.
+    train_every_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -213,7 +216,8 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
         raise CosimError(f"{len(log_cities)} labelled log(s) among the scenarios: training needs at least 2 "
                          f"(do the fit file's keys match these scenarios?)")
     train_logs, val_logs = split_logs(log_cities, options.val_fraction, options.seed)
-    train_set = [e for e in examples if e.sample.scenario_id in train_logs]
+    train_set = [e for e in examples if e.sample.scenario_id in train_logs
+                 and _on_stride(e.sample.time, options.train_every_s)]
     val_set = [e for e in examples if e.sample.scenario_id in val_logs]
     outputs = 5 if labels.space.head == "agent" else len(labels.space.names)
     arch = Architecture(head=labels.space.head, outputs=outputs, history_steps=settings.history_steps,
@@ -274,6 +278,7 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
             "seconds": round(time.perf_counter() - started, 1), "threads": torch.get_num_threads(),
             "parameters": sum(p.numel() for p in model.parameters()),
             "class_counts": _class_counts(train_set, labels),
+            **({"label_median": _label_median(train_set, labels)} if labels.space.head == "agent" else {}),
         },
         "history": history,
         "metrics": {"val": final_val},
@@ -283,6 +288,21 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
         (tmp / "model.json").write_text(json.dumps(doc, indent=1))
         _curve(history, tmp / "curve.png", labels.space.head)
     return doc
+
+
+def _on_stride(time: float, every_s: float) -> bool:
+    """Whether an anchor at ``time`` is one of those every ``every_s`` seconds (counted from 0)."""
+    return every_s <= 1.0 or abs(time / every_s - round(time / every_s)) < 1e-6
+
+
+def _label_median(examples: list[Example], labels: Labels) -> dict[str, float]:
+    """The training labels' median per parameter (physical units): the agent head's constant baseline."""
+    from cosim.core.params import PARAM_NAMES
+
+    lo, hi = labels.space.ranges[:, 0], labels.space.ranges[:, 1]
+    rows = np.concatenate([e.agent_targets[e.agent_weights > 0] for e in examples])
+    return {k: round(float(v), 4) for k, v in zip(PARAM_NAMES, lo + np.median(rows, axis=0) * (hi - lo),
+                                                  strict=True)}
 
 
 def _class_counts(examples: list[Example], labels: Labels) -> dict[str, int]:
