@@ -82,6 +82,8 @@ CASES = {
                             "needs ground-truth"),
     "unknown planner": (lambda tmp: _good(tmp).parent, ["--planner", "adaptive-city"], "unknown planner"),
     "ego off the map": (lambda tmp: _ego_off_the_map(tmp).parent, [], "the ego's path does not match"),
+    "params from no model": (lambda tmp: _good(tmp).parent, ["--agents", "idm", "--params", "model:/no/such/model"],
+                             "not a model directory"),
 }
 
 
@@ -99,6 +101,6 @@ def test_bad_input(tmp_path, case):
 
 
 def test_help_on_every_command():
-    for args in ([], ["run"], ["demo"]):
+    for args in ([], ["run"], ["demo"], ["train"], ["predict"]):
         proc = _cosim(*args, "--help")
         assert proc.returncode == 0 and "usage: cosim" in proc.stdout
