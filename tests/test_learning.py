@@ -130,10 +130,8 @@ def test_outputs_do_not_depend_on_the_batch(head, outputs):
     with torch.no_grad():
         together = net(collate(samples))
         alone = [net(collate([s])) for s in samples]
-    if head == "agent":
-        assert torch.allclose(torch.cat(alone), together, atol=1e-5)
-    else:
-        assert torch.allclose(torch.cat(alone), together, atol=1e-5)
+    assert torch.allclose(torch.cat(alone), together, atol=1e-5)
+    if head == "log":
         assert not torch.allclose(alone[0], alone[3])  # different scenes do give different outputs
 
 
