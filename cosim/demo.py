@@ -106,8 +106,7 @@ def _fit(folders: list[Path], path: Path, workers: int) -> Path:
 def _predict_cities(folders: list[Path], path: Path) -> Path:
     """The shipped city head on every log (trained on synthetic cities of another seed: these logs are unseen):
     per true city, the logs whose mean prediction over their anchors names each city; kept in ``path``."""
-    import numpy as np
-
+    from cosim.learning.evaluate import city_report
     from cosim.learning.predict import predict
 
     if path.is_file():
@@ -116,18 +115,12 @@ def _predict_cities(folders: list[Path], path: Path) -> Path:
         doc = predict("shipped:city", folders, progress=sys.stdout.isatty())
         atomic_write_text(path, json.dumps(doc, indent=1))
     names = list(doc["labels"]["cities"])
-    rows: dict[str, dict[str, int]] = {}
-    anchors = hits = 0
-    for entry in doc["scenarios"].values():
-        probs = np.array([[a["probs"][n] for n in names] for a in entry["anchors"]])
-        guess = names[int(np.log(np.clip(probs, 1e-12, 1)).mean(axis=0).argmax())]
-        rows.setdefault(entry["city"], dict.fromkeys(names, 0))[guess] += 1
-        anchors += len(probs)
-        hits += int((np.array(names)[probs.argmax(axis=1)] == entry["city"]).sum())
-    logs = sum(sum(r.values()) for r in rows.values())
+    report = city_report(doc, {})
+    rows = report["confusion"]
     right = sum(r.get(c, 0) for c, r in rows.items())
-    _say(f"\nCity-BehaviorNet (shipped:city) on the same {logs} logs: {right} of {logs} logs named right from "
-         f"their mean prediction, {hits / max(anchors, 1):.0%} of {anchors} single 2-s anchors\n")
+    _say(f"\nCity-BehaviorNet (shipped:city) on the same {report['logs']} logs: {right} of {report['logs']} logs "
+         f"named right from their mean prediction, {report['anchor_accuracy']:.0%} of {report['anchors']} single "
+         "2-s anchors\n")
     _say("| true city | " + " | ".join(f"predicted {n}" for n in names) + " |")
     _say("|---" * (len(names) + 1) + "|")
     for city, row in sorted(rows.items()):

@@ -30,14 +30,16 @@ def centroid_fit(log_fit: dict, clusters: dict) -> dict:
     clusters were made)."""
     import numpy as np
 
-    names = ("v0", "s0", "T", "a", "b")
+    from cosim.core.params import PARAM_NAMES as names
+    from cosim.learning.evaluate import nearest_centroid
+
     centroids = np.array([[c[k] for k in names] for c in clusters["centroids"]])
     mean, std = np.array(clusters["mean"]), np.array(clusters["std"])
     params = {}
     for key, entry in log_fit["params"].items():
         if entry.get("fitted", True):
-            z = (np.array([entry[k] for k in names]) - mean) / std
-            nearest = centroids[int((((centroids - mean) / std - z) ** 2).sum(axis=1).argmin())]
+            row = np.array([[entry[k] for k in names]])
+            nearest = centroids[int(nearest_centroid(row, centroids, mean, std)[0])]
             entry = {**entry, **dict(zip(names, nearest.round(4).tolist(), strict=True))}
         params[key] = entry
     return {**log_fit, "params": params}

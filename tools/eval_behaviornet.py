@@ -54,16 +54,15 @@ def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, 
     the shipped style logs."""
     from cosim.core.params import PARAM_NAMES
     from cosim.io.styles import nearest_style
+    from cosim.learning.evaluate import prediction_digest
 
     truth = json.loads((STYLES / "ground_truth.json").read_text())
     pred = json.loads(pred_path.read_text())
     fits = json.loads(log_fits.read_text())["params"]
     hits_pred, hits_fit = [], []
-    for sid, entry in pred["scenarios"].items():
+    for sid, label in prediction_digest(pred).items():
         style = truth["logs"][sid]["style"]
-        names = list(entry["anchors"][0]["probs"])
-        mean_log_prob = np.log(np.clip([[a["probs"][n] for n in names] for a in entry["anchors"]], 1e-12, 1)).mean(0)
-        cluster = pred["labels"]["clusters"][int(np.argmax(mean_log_prob))]["params"]
+        cluster = pred["labels"]["clusters"][int(label)]["params"]
         hits_pred.append(nearest_style(cluster) == style)
         if fits.get(sid, {}).get("fitted"):
             hits_fit.append(nearest_style({k: fits[sid][k] for k in PARAM_NAMES}) == style)

@@ -71,7 +71,8 @@ def city_report(pred: dict, lefthand: dict[str, bool], mixtures: dict[str, dict[
             "confusion": confusion}
 
 
-def _nearest(rows: np.ndarray, centroids: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+def nearest_centroid(rows: np.ndarray, centroids: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """(N,) index of the nearest centroid of each (N, 5) parameter row, in the clusters' standardised space."""
     z, c = (rows - mean) / std, (centroids - mean) / std
     return ((z[:, None] - c[None]) ** 2).sum(axis=2).argmin(axis=1)
 
@@ -87,7 +88,7 @@ def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | No
     if city_fits is not None:
         fitted = {c: e for c, e in city_fits["params"].items() if e.get("fitted", True)}
         rows = np.stack([_row(e) for e in fitted.values()]) if fitted else np.zeros((0, 5))
-        city_cluster = dict(zip(fitted, (str(i) for i in _nearest(rows, centroids, mean, std)), strict=True))
+        city_cluster = dict(zip(fitted, (str(i) for i in nearest_centroid(rows, centroids, mean, std)), strict=True))
     rows = {"top1": [], "top3": [], "log_top1": [], "log_top3": [], "majority": [], "city_fit": []}
     missing = 0
     for sid, s in pred["scenarios"].items():
@@ -95,7 +96,7 @@ def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | No
         if entry is None or not entry.get("fitted", True):
             missing += 1
             continue
-        truth = str(int(_nearest(_row(entry)[None], centroids, mean, std)[0]))
+        truth = str(int(nearest_centroid(_row(entry)[None], centroids, mean, std)[0]))
         lp = _log_probs(s["anchors"], names)
         ranked = np.argsort(-lp, axis=1)
         rows["top1"].extend(np.array(names)[ranked[:, 0]] == truth)

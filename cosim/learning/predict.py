@@ -45,8 +45,6 @@ def resolve(spec: str | Path) -> Path:
 
 @dataclass(frozen=True)
 class LoadedModel:
-    name: str
-    folder: Path
     doc: dict
     net: BehaviorNet
     space: LabelSpace
@@ -82,7 +80,7 @@ def load_model(spec: str | Path) -> LoadedModel:
         first = str(err).splitlines()[1 if len(str(err).splitlines()) > 1 else 0].strip()
         raise CosimError(f"checkpoint of another architecture than model.json describes ({first})", weights) from None
     net.eval()
-    return LoadedModel(str(spec), folder, doc, net, space, settings)
+    return LoadedModel(doc, net, space, settings)
 
 
 def _record(row: np.ndarray) -> dict:
