@@ -103,6 +103,21 @@ def _add_run(sub) -> None:
     p.add_argument("--params", default="default",
                    help="IDM parameter source: default | truth | file:PARAMS.json (from cosim fit) | "
                         "v0=..,s0=..,T=..,a=..,b=.. (default: default)")
+    p.add_argument("--world", default="", metavar="SOURCE",
+                   help="adaptive-driver's world model: constant-velocity (PDM-Closed exactly) | default (nuPlan's "
+                        "reactive-agent parameters; the default) | city-oracle | log-oracle (need --fits) | truth "
+                        "(synthetic logs) | city-net | log-net | agent-net | ensemble (need --model)")
+    p.add_argument("--fits", default="", metavar="FITS.json",
+                   help="city-oracle: a cosim fit --level city file; log-oracle: a --level log file")
+    p.add_argument("--clusters", default="", metavar="CLUSTERS.json",
+                   help="log-oracle: use the centroid of the log's cluster (cosim cluster) instead of its own fit")
+    p.add_argument("--model", default="", metavar="MODEL",
+                   help="the *-net and ensemble worlds: a BehaviorNet MODEL_DIR or shipped:city|log|agent")
+    p.add_argument("--ensemble", default="weighted", choices=("weighted", "worst"),
+                   help="ensemble: choose by the probability-weighted score over the top-3 clusters, or the worst")
+    p.add_argument("--unroll", default="coupled", choices=("coupled", "fixed"),
+                   help="adaptive-driver: the ego's unrolling and the world's reaction advance together (coupled), "
+                        "or the world reacts to PDM's constant-velocity unrolling (fixed)")
     p.add_argument("--seed", type=int, default=0, help="SUMO random seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="processes, one libsumo simulation each (default 1)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
@@ -234,8 +249,10 @@ def _cmd_run(args) -> int:
     from cosim.experiment.runner import check_config, run_many
     from cosim.scenario import find_scenarios, load
 
+    world = args.world or ("default" if args.planner == "adaptive-driver" else "")
     config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed,
-                       corrected_metrics=args.corrected_metrics)
+                       corrected_metrics=args.corrected_metrics, world=world, fits=args.fits,
+                       clusters=args.clusters, model=args.model, ensemble=args.ensemble, unroll=args.unroll)
     check_config(config)
     folders = find_scenarios(args.scenarios)
     ids = {}

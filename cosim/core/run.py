@@ -17,7 +17,8 @@ class RunConfig:
     planner: a planner name (``cosim.planning.PLANNERS``); agents: ``log`` (replayed) or ``idm`` (SUMO's IDM);
     params: a parameter-source spec (``cosim.agents.sources``); overrides: sweep values on top of the source, e.g.
     (("s0", 2.0),), set (``absolute``) or multiplied (``scale``); corrected_metrics: nuPlan's quirks fixed (see
-    ``cosim.metrics.closed_loop``).
+    ``cosim.metrics.closed_loop``). world, fits, clusters, model, ensemble, unroll: AdaptiveDriver's world model
+    (``cosim.planning.worlds``; empty / unused for the other planners).
     """
 
     planner: str = "log-replay"
@@ -27,6 +28,12 @@ class RunConfig:
     corrected_metrics: bool = False
     overrides: tuple[tuple[str, float], ...] = ()
     override_mode: str = "absolute"
+    world: str = ""
+    fits: str = ""
+    clusters: str = ""
+    model: str = ""
+    ensemble: str = "weighted"
+    unroll: str = "coupled"
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -31,6 +31,7 @@ from cosim.geometry.frames import wrap_angle
 from cosim.metrics import MetricOptions, compute_metrics, realism
 from cosim.planning import check_planner, make_planner
 from cosim.planning.base import Trajectory
+from cosim.planning.worlds import WorldOptions, check_world
 from cosim.scenario import load
 
 HORIZON_S = 8.0
@@ -41,7 +42,21 @@ def check_config(config: RunConfig) -> None:
     check_agent_mode(config.agents)
     parse_source(config.params)
     check_planner(config.planner)
+    options = world_options(config)
+    if options is not None:
+        check_world(options)
+    elif config.world:
+        raise CosimError(f"--world applies to --planner adaptive-driver only, not {config.planner}")
     apply_overrides({"probe": IDMParams(v0=10.0)}, config.overrides, config.override_mode)
+
+
+def world_options(config: RunConfig) -> WorldOptions | None:
+    """AdaptiveDriver's world options of a run configuration (None for the other planners); the world defaults to
+    nuPlan's reactive-agent parameters."""
+    if config.planner != "adaptive-driver":
+        return None
+    return WorldOptions(config.world or "default", config.fits, config.clusters, config.model, config.ensemble,
+                        unroll=config.unroll)
 
 
 def simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None = None, fcd: bool = False
@@ -63,7 +78,7 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None, fc
     wall0 = time.perf_counter()
     with ClosedLoopEnv(bundle_dir, fcd) as env:
         obs = env.reset(scenario, config)
-        drive = EgoDriver(scenario, config.planner)
+        drive = EgoDriver(scenario, config.planner, world_options(config))
         while not env.done:
             obs = env.step(drive.next_state(obs))
         outcome = env.close()
@@ -97,9 +112,9 @@ class EgoDriver:
     """The ego's side of the closed loop: plans on each observation and turns the plan into the next ego state;
     keeps every plan, the proposals it weighed and the planning times."""
 
-    def __init__(self, scenario: Scenario, planner_name: str) -> None:
+    def __init__(self, scenario: Scenario, planner_name: str, world: WorldOptions | None = None) -> None:
         steps, dt = scenario.num_steps, scenario.dt
-        self.planner = make_planner(planner_name, scenario)
+        self.planner = make_planner(planner_name, scenario, world)
         self.dt = dt
         self.horizon = round(HORIZON_S / dt) + 1
         self.plans = np.full((max(steps - 1, 0), self.horizon, 4), np.nan, dtype=np.float32)

@@ -56,3 +56,18 @@ def format_table(doc: dict, fmt: str, by: str | None, score_label: str = "score"
     for name, block in rows:
         lines.append("| " + " | ".join([name, *(str(block.get(c, "")) for c in columns)]) + " |")
     return "\n".join(lines)
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, resamples: int = 10000, seed: int = 0,
+                      level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of the paired per-scenario differences a - b and its percentile-bootstrap interval (lo, hi): the
+    scenarios are resampled with replacement, ``resamples`` times, from a fixed seed (so a report repeats itself).
+    a, b: (N,) scores of the same N scenarios under two set-ups."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != b.shape or a.ndim != 1 or not len(a):
+        raise ValueError(f"paired scores must be two equal non-empty vectors, got {a.shape} and {b.shape}")
+    diff = a - b
+    rng = np.random.default_rng(seed)
+    means = diff[rng.integers(0, len(diff), size=(resamples, len(diff)))].mean(axis=1)
+    tail = (1.0 - level) / 2.0
+    return float(diff.mean()), float(np.quantile(means, tail)), float(np.quantile(means, 1.0 - tail))

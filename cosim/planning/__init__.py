@@ -13,10 +13,12 @@ from cosim.errors import CosimError
 if TYPE_CHECKING:
     from cosim.core.scenario import Scenario
     from cosim.planning.base import Planner
+    from cosim.planning.worlds import WorldOptions
 
 #: log-replay: the expert; idm: nuPlan's IDM planner; idm-pdm: IDM on PDM-Closed's centerline behind its
-#: constant-velocity forecasts (0.1-s steps); pdm-closed: tuplan_garage's PDM-Closed.
-PLANNERS = ("log-replay", "idm", "idm-pdm", "pdm-closed")
+#: constant-velocity forecasts (0.1-s steps); pdm-closed: tuplan_garage's PDM-Closed; adaptive-driver: PDM-Closed
+#: scoring against a reactive IDM world (``--world``, cosim.planning.worlds).
+PLANNERS = ("log-replay", "idm", "idm-pdm", "pdm-closed", "adaptive-driver")
 
 
 def check_planner(name: str) -> None:
@@ -25,9 +27,10 @@ def check_planner(name: str) -> None:
         raise CosimError(f"unknown planner {name!r} (available: {', '.join(PLANNERS)})")
 
 
-def make_planner(name: str, scenario: Scenario) -> Planner:
+def make_planner(name: str, scenario: Scenario, world: WorldOptions | None = None) -> Planner:
     """The planner called ``name`` for one scenario. Only log replay (the expert) reads the scenario's log; the
-    others get the map, route, goal, step and the scenario's names (a PlannerInit) and then observations."""
+    others get the map, route, goal, step and the scenario's names (a PlannerInit) and then observations;
+    adaptive-driver's oracle and truth worlds (``world``) are built from the scenario's fits or truth."""
     check_planner(name)
     if name == "log-replay":
         from cosim.planning.log_replay import LogReplayPlanner
@@ -49,6 +52,12 @@ def make_planner(name: str, scenario: Scenario) -> Planner:
         from cosim.planning.idm_planner import IDMPlanner
 
         return IDMPlanner(init, geometry)
+    if name == "adaptive-driver":
+        from cosim.planning.adaptive import AdaptiveDriver
+        from cosim.planning.worlds import WorldOptions, make_world
+
+        options = world or WorldOptions()
+        return AdaptiveDriver(init, geometry, make_world(options, scenario), options)
     from cosim.planning.pdm import PDMClosedPlanner
 
     return PDMClosedPlanner(init, geometry)

@@ -65,10 +65,33 @@ class Forecast:
     length: np.ndarray  # (N,)
     width: np.ndarray  # (N,)
 
-    def at(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Occupancy-map sampling: step k (0.1 s units) reads the forecast at 0.2 * (k // 2) s."""
-        idx = np.minimum((np.asarray(k) // 2) * 2, self.x.shape[1] - 1)
-        return self.x[:, idx], self.y[:, idx]
+    def occupancy(self) -> Occupancy:
+        """The forecast as the scorer reads it: one world shared by every proposal."""
+        return Occupancy(self.x[None], self.y[None], self.yaw[None], self.speed[None, :, None])
+
+
+@dataclass(frozen=True)
+class Occupancy:
+    """Where the scorer sees the agents: x, y, yaw (W, N, F) at t = 0.1 k, and speed (W, N, F or 1), W = 1 (one
+    world for every proposal: PDM's constant-velocity forecast) or J (each proposal's own reactive world)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+
+    def at(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Occupancy-map sampling: step k (0.1 s units) reads the world at 0.2 * (k // 2) s; (W, N, *k.shape)."""
+        idx = np.minimum((np.asarray(k) // 2) * 2, self.x.shape[2] - 1)
+        return self.x[:, :, idx], self.y[:, :, idx], self.yaw[:, :, idx]
+
+    def speed_of(self, world: np.ndarray, agent: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """The speeds of (world, agent, step) triples, sampled as ``at`` samples positions."""
+        return self.speed[world, agent, np.minimum((np.asarray(k) // 2) * 2, self.speed.shape[2] - 1)]
+
+    def world_of(self, proposals: np.ndarray) -> np.ndarray:
+        """The world row each proposal index reads."""
+        return proposals if self.x.shape[0] > 1 else np.zeros_like(proposals)
 
 
 def make_forecast(obs: Observation, ego_center: np.ndarray, p: PDMParams, ignore: set[str],
@@ -109,9 +132,38 @@ def make_forecast(obs: Observation, ego_center: np.ndarray, p: PDMParams, ignore
                     np.array(lengths, dtype=float), np.array(widths, dtype=float))
 
 
+@dataclass(frozen=True)
+class LeaderInputs:
+    """The forecast agents as each proposal's IDM unrolling sees them, at the occupancy-map times (every 0.2 s):
+    arc (J, N, F2) of the agent centre on the proposal's path, along (J, N, F2) its half extent along the path,
+    corridor (J, N, F2) whether it is in the proposal's corridor, v_along (J, N, F2) its speed along the path.
+    lengths (J,) the paths' lengths; idm (10,) the unrolling's constants (see ``_idm_unroll``)."""
+
+    arc: np.ndarray
+    along: np.ndarray
+    corridor: np.ndarray
+    v_along: np.ndarray
+    lengths: np.ndarray
+    idm: np.ndarray
+
+
 def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.ndarray, v_start: float,
            forecast: Forecast, geometry: VehicleGeometry, steps: int, p: PDMParams) -> tuple[np.ndarray, np.ndarray]:
     """IDM unrolling of every proposal along its path behind its lead agent: progress and speed (J, steps + 1)."""
+    lead = leader_inputs(paths, path_of, v0, s_start, forecast, geometry, steps, p)
+    return unroll_behind(lead, s_start[path_of], v_start, v0, steps)
+
+
+def unroll_behind(lead: LeaderInputs, start: np.ndarray, v_start: float, v0: np.ndarray, steps: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """PDM's IDM unrolling (J, steps + 1) from each proposal's start arc (J,) behind the agents ``lead`` holds."""
+    return _idm_unroll(start.astype(np.float64), float(v_start), v0.astype(np.float64), lead.lengths, lead.arc,
+                       lead.along, lead.corridor, lead.v_along, lead.idm, steps)
+
+
+def leader_inputs(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.ndarray, forecast: Forecast,
+                  geometry: VehicleGeometry, steps: int, p: PDMParams) -> LeaderInputs:
+    """Every forecast agent projected on every proposal's path at the occupancy-map times (PDM's corridor)."""
     j_count = len(path_of)
     front = geometry.length / 2 + geometry.rear_axle_to_center  # rear axle -> front bumper
     horizon = min(steps, forecast.x.shape[1] - 1)
@@ -143,8 +195,7 @@ def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.n
         corridor = np.zeros((j_count, 0, f_count), dtype=bool)
     idm = np.array([p.s0, p.headway, p.accel, p.decel, p.exponent, p.dt, front, geometry.length / 2,
                     p.leader_every, horizon])
-    return _idm_unroll(s_start[path_of].astype(np.float64), float(v_start), v0.astype(np.float64), lengths, arc,
-                       along, corridor, v_along, idm, steps)
+    return LeaderInputs(arc, along, corridor, v_along, lengths, idm)
 
 
 @njit(cache=True)
@@ -202,6 +253,32 @@ def _masked_obb(mask, geometry: VehicleGeometry, ex, ey, eyaw, ax, ay, ayaw, len
     return out
 
 
+@dataclass(frozen=True)
+class PlanContext:
+    """One plan call's inputs to the unrolling: state (7,) rear-axle x, y, yaw, v, a, steering, rate; paths (P);
+    the constant-velocity forecast; path_of, v0 (J,) each proposal's path and target speed; s_start (P,) the
+    state's arc on each path; v_start."""
+
+    state: np.ndarray
+    paths: list[Path]
+    forecast: Forecast
+    path_of: np.ndarray
+    v0: np.ndarray
+    s_start: np.ndarray
+    v_start: float
+
+
+@dataclass(frozen=True)
+class WorldPlan:
+    """One world's unrolling of every proposal: its weight (probability), the rear-axle progress and speed
+    (J, K + 1) along each proposal's path, and where the scorer sees the agents."""
+
+    weight: float
+    progress: np.ndarray
+    speed: np.ndarray
+    occupancy: Occupancy
+
+
 class PDMClosedPlanner:
     """tuplan_garage's PDM-Closed on the cosim planner contract."""
 
@@ -220,6 +297,7 @@ class PDMClosedPlanner:
         self.centerline_lanes: list[int] = []
         self.collided: set[str] = set()
         self.last_scores: np.ndarray | None = None
+        self.last_world = 0
 
     # ------------------------------------------------------------------------------------------- pieces
     def _rear_axle_state(self, obs: Observation) -> np.ndarray:
@@ -254,6 +332,14 @@ class PDMClosedPlanner:
         return path_of, np.tile(np.array(p.speed_fractions) * speed_limit, len(p.lateral_offsets))
 
     def plan(self, obs: Observation) -> Trajectory:
+        c = self._context(obs)
+        progress, speed = unroll(c.paths, c.path_of, c.v0, c.s_start, c.v_start, c.forecast, self.geometry,
+                                 self.params.output_steps, self.params)
+        return self._decide(obs, c, [WorldPlan(1.0, progress, speed, c.forecast.occupancy())])
+
+    def _context(self, obs: Observation) -> PlanContext:
+        """Everything a plan call derives before unrolling: the rear-axle state, the paths (built once), the
+        constant-velocity forecast (and PDM's collided memory), the proposals' paths, target speeds, start arcs."""
         p, g = self.params, self.geometry
         state = self._rear_axle_state(obs)
         if self.paths is None:  # PDM-Closed builds its paths once
@@ -270,23 +356,42 @@ class PDMClosedPlanner:
             self.collided |= {forecast.ids[i] for i in np.flatnonzero(now) if forecast.kinds[i] != "red_light"}
         path_of, v0 = self.proposal_targets(self._speed_limit(state))
         s_start = np.array([float(path.project(state[:2])[0]) for path in paths])
-        progress, speed = unroll(paths, path_of, v0, s_start, float(state[3]), forecast, g, p.output_steps, p)
-        poses = np.stack([paths[i].interpolate(progress[j]) for j, i in enumerate(path_of)])  # (J, 81, 3) rear axle
-        sim = self._simulate(state, poses[:, : p.proposal_steps + 1])
-        scores, fault_step = self._score(sim, forecast, paths[0])
-        self.last_scores = scores
-        best = int(np.argmax(scores))
-        if fault_step[best] * p.dt <= p.brake_time and state[3] <= p.brake_max_speed:
+        return PlanContext(state, paths, forecast, path_of, v0, s_start, float(state[3]))
+
+    def _decide(self, obs: Observation, c: PlanContext, worlds: list[WorldPlan], mode: str = "weighted"
+                ) -> Trajectory:
+        """Simulate and score every proposal in every world, pick the best by the probability-weighted score
+        (``weighted``) or by its worst world's (``worst``), brake if it collides soon, output its unrolling.
+
+        With one world of weight 1 this is PDM-Closed's own choice."""
+        p, g = self.params, self.geometry
+        scored = []
+        for world in worlds:
+            poses = np.stack([c.paths[i].interpolate(world.progress[j]) for j, i in enumerate(c.path_of)])
+            sim = self._simulate(c.state, poses[:, : p.proposal_steps + 1])  # (J, 41, 7); poses: (J, 81, 3)
+            scores, fault_step = self._score(sim, c.forecast, world.occupancy, c.paths[0])
+            scored.append((poses, sim, scores, fault_step))
+        table = np.stack([entry[2] for entry in scored])  # (W, J)
+        weights = np.array([world.weight for world in worlds])
+        combined = table.min(axis=0) if mode == "worst" else weights @ table
+        self.last_scores = combined
+        best = int(np.argmax(combined))
+        ref = int(np.argmin(table[:, best])) if mode == "worst" else int(np.argmax(weights))
+        poses, sim, _, fault_step = scored[ref]
+        self.last_world = ref
+        if fault_step[best] * p.dt <= p.brake_time and c.state[3] <= p.brake_max_speed:
             return self._emergency_brake(obs)
-        centers = g.rear_to_center(np.column_stack([poses[best], speed[best]]))
+        centers = g.rear_to_center(np.column_stack([poses[best], worlds[ref].speed[best]]))
         return Trajectory(obs.time, p.dt, centers, sim[:, :, :2].astype(np.float32))
 
     def _simulate(self, state: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(J, 41, 7) states of the tracker + bicycle model following each proposal from the real ego state."""
         return simulate_batch(state, poses, self.geometry, self.tracker)
 
-    def _score(self, sim: np.ndarray, forecast: Forecast, center_path: Path) -> tuple[np.ndarray, np.ndarray]:
-        """PDM's proposal scores (J,) and each proposal's earliest at-fault collision step (inf if none)."""
+    def _score(self, sim: np.ndarray, forecast: Forecast, occ: Occupancy, center_path: Path
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """PDM's proposal scores (J,) and each proposal's earliest at-fault collision step (inf if none), against
+        the agents as ``occ`` places them (the forecast's boxes, kinds and ids)."""
         g = self.geometry
         j_count, n = sim.shape[:2]
         centers = g.rear_to_center(sim[..., :3])
@@ -302,25 +407,27 @@ class PDMClosedPlanner:
         relaxed = multiple | non_drivable | in_intersection
         speed, heading = sim[..., 3], sim[..., 2]
         steps = np.arange(n)
-        agent_x, agent_y = forecast.at(steps)  # (N, n)
+        agent_x, agent_y, agent_yaw = occ.at(steps)  # (W, N, n)
         real = np.array([kind != "red_light" for kind in forecast.kinds], dtype=bool)
         multiplier = np.ones(j_count)
         fault_step = np.full(j_count, np.inf)
         ignored = np.zeros((j_count, len(forecast.ids)), dtype=bool)
         if len(forecast.ids):
             hit = _masked_obb(real[None, :, None], g, centers[:, None, :, 0], centers[:, None, :, 1],
-                              centers[:, None, :, 2], agent_x[None], agent_y[None], forecast.yaw[None, :, :n],
+                              centers[:, None, :, 2], agent_x, agent_y, agent_yaw,
                               forecast.length[None, :, None], forecast.width[None, :, None])
             # every (proposal, agent) pair that touches, classified at its first contact with nuPlan's rules
             jj, aa = np.nonzero(hit.any(axis=2))
             kk = np.argmax(hit[jj, aa], axis=1)
             static = np.array([kind == "static" for kind in forecast.kinds], dtype=bool)[aa]
-            cx, cy = agent_x[aa, kk], agent_y[aa, kk]
+            ww = occ.world_of(jj)
+            cx, cy = agent_x[ww, aa, kk], agent_y[ww, aa, kk]
             ang = np.abs((np.arctan2(cy - sim[jj, kk, 1], cx - sim[jj, kk, 0]) - heading[jj, kk] + np.pi)
                          % (2 * np.pi) - np.pi)
             front = boxes_intersect(segment_as_box(corners[jj, kk, 0], corners[jj, kk, 3]),
-                                    box_corners(cx, cy, forecast.yaw[aa, kk], forecast.length[aa], forecast.width[aa]))
-            stopped_track = static | (forecast.speed[aa] <= 0.05)
+                                    box_corners(cx, cy, agent_yaw[ww, aa, kk], forecast.length[aa],
+                                                forecast.width[aa]))
+            stopped_track = static | (occ.speed_of(ww, aa, kk) <= 0.05)
             lateral_fault = multiple[jj, kk] | non_drivable[jj, kk]
             at_fault = (speed[jj, kk] > 0.05) & (stopped_track | ((ang <= math.radians(150)) & (front | lateral_fault)))
             np.minimum.at(multiplier, jj[at_fault], np.where(static[at_fault], 0.5, 0.0))
@@ -340,12 +447,12 @@ class PDMClosedPlanner:
         s_end, _, _ = center_path.project(centers[:, -1, :2])
         raw = np.maximum(0.0, s_end - s_start) * multiplier
         progress = raw / raw.max() if raw.max() > 0.1 else np.where(multiplier > 0, 1.0, 0.0)
-        ttc = self._ttc(sim, centers, forecast, relaxed, ignored, real)
+        ttc = self._ttc(sim, centers, forecast, occ, relaxed, ignored, real)
         comfort = self._comfort(sim)
         scores = multiplier * (5 * progress + 5 * ttc + 2 * comfort) / 12
         return scores, fault_step
 
-    def _ttc(self, sim, centers, forecast: Forecast, relaxed, ignored, real) -> np.ndarray:
+    def _ttc(self, sim, centers, forecast: Forecast, occ: Occupancy, relaxed, ignored, real) -> np.ndarray:
         """1 unless a look-ahead of 0, 0.3, 0.6 or 0.9 s meets an agent ahead (or not behind, when off-lane)."""
         g = self.geometry
         j_count, n = sim.shape[:2]
@@ -354,15 +461,13 @@ class PDMClosedPlanner:
             return ok
         deltas = np.array([0, 3, 6, 9])
         k = np.arange(n)[:, None] + deltas[None]  # (n, 4)
-        ax, ay = forecast.at(k.ravel())
-        ax, ay = ax.reshape(-1, n, 4), ay.reshape(-1, n, 4)  # (N, n, 4)
-        ayaw = forecast.yaw[:, np.minimum(k, forecast.yaw.shape[1] - 1)]
+        ax, ay, ayaw = occ.at(k)  # (W, N, n, 4)
         shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
         ex = centers[..., 0:1] + shift * np.cos(centers[..., 2:3])
         ey = centers[..., 1:2] + shift * np.sin(centers[..., 2:3])
         candidates = real[None, :, None, None] & ~ignored[:, :, None, None] & (sim[:, None, :, 3:4] >= 0.005)
-        hit = _masked_obb(candidates, g, ex[:, None], ey[:, None], centers[:, None, :, 2:3], ax[None], ay[None],
-                          ayaw[None], forecast.length[None, :, None, None], forecast.width[None, :, None, None])
+        hit = _masked_obb(candidates, g, ex[:, None], ey[:, None], centers[:, None, :, 2:3], ax, ay,
+                          ayaw, forecast.length[None, :, None, None], forecast.width[None, :, None, None])
         # per proposal and agent only the first hit (in time, then look-ahead) matters: a hit that does not count
         # puts the agent on the proposal's ignore list for the rest of the horizon
         jj, aa, kk, dd = np.nonzero(hit)
@@ -372,7 +477,8 @@ class PDMClosedPlanner:
         jj, aa, kk, dd = jj[order], aa[order], kk[order], dd[order]
         first = np.r_[True, (jj[1:] != jj[:-1]) | (aa[1:] != aa[:-1])]
         jj, aa, kk, dd = jj[first], aa[first], kk[first], dd[first]
-        vec_x, vec_y = ax[aa, kk, dd] - sim[jj, kk, 0], ay[aa, kk, dd] - sim[jj, kk, 1]
+        ww = occ.world_of(jj)
+        vec_x, vec_y = ax[ww, aa, kk, dd] - sim[jj, kk, 0], ay[ww, aa, kk, dd] - sim[jj, kk, 1]
         ang = np.abs((np.arctan2(vec_y, vec_x) - sim[jj, kk, 2] + np.pi) % (2 * np.pi) - np.pi)
         counts = (ang < math.radians(30)) | (relaxed[jj, kk] & (ang <= math.radians(150)))
         ok[jj[counts]] = 0.0

@@ -1,0 +1,94 @@
+"""AdaptiveDriver: PDM-Closed whose proposals are scored against a reactive IDM world (cosim.planning.world)
+with per-agent parameters from a world source (cosim.planning.worlds): an oracle, the truth, or BehaviorNet.
+
+Everything but the world is PDM-Closed's: centerline, 15 proposals, tracker simulation, scorer, emergency brake,
+output. Per world, each proposal's IDM unrolling and the agents' reaction to it are rolled out together
+(``coupled``, the default) or the agents react to PDM's own unrolling (``fixed``); the scorer then sees every
+rolled-out agent where its proposal's world put it, and every other agent (pedestrians, statics, vehicles on no lane
+or without parameters) at constant velocity. With several worlds (``ensemble``) a proposal's score is the
+probability-weighted mean of its scores, or its worst world's (``--ensemble worst``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from cosim.core.scenario import TL_RED
+from cosim.geometry.frames import VehicleGeometry
+from cosim.planning.base import Observation, PlannerInit, Trajectory
+from cosim.planning.pdm import Occupancy, PDMClosedPlanner, PDMParams, WorldPlan, leader_inputs, unroll_behind
+from cosim.planning.world import EgoInputs, Reactive, Rollout, WorldMap, agent_poses, rollout, select_reactive
+from cosim.planning.worlds import WorldOptions, WorldSource
+
+
+class AdaptiveDriver(PDMClosedPlanner):
+    """PDM-Closed with a reactive world model (see the module docstring)."""
+
+    name = "adaptive-driver"
+
+    def __init__(self, init: PlannerInit, geometry: VehicleGeometry, world: WorldSource,
+                 options: WorldOptions | None = None, params: PDMParams | None = None) -> None:
+        super().__init__(init, geometry, params)
+        self.world = world
+        self.options = options or WorldOptions()
+        self.world_map = WorldMap(init.lane_graph)
+        #: the chosen world's rollout at the last step (for renders): its reactive agents and their rollout
+        self.last_rollout: tuple[Reactive, Rollout] | None = None
+
+    def plan(self, obs: Observation) -> Trajectory:
+        worlds = self.world.worlds(obs)
+        if not worlds:
+            return super().plan(obs)
+        p, g = self.params, self.geometry
+        c = self._context(obs)
+        f = c.forecast
+        real = np.array([k != "red_light" for k in f.kinds], dtype=bool)
+        row_of = {a: i for i, a in enumerate(obs.agent_ids)}
+        states = np.zeros((len(f.ids), 4))
+        for n, agent in enumerate(f.ids):
+            if real[n]:
+                states[n] = obs.agent_states[row_of[agent]]
+        red_lanes = {self._lane_index[lane] for lane, state in obs.traffic_lights.items()
+                     if state == TL_RED and lane in self._lane_index}
+        steps = p.output_steps
+        s_start = c.s_start[c.path_of]
+        base = leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f, g, steps, p)
+        fixed = unroll_behind(base, s_start, c.v_start, c.v0, steps) if self.options.unroll == "fixed" else None
+        plans, rolls = [], []
+        for weight, world in worlds:
+            rows = world.rows(f.ids)
+            rows[~real] = np.nan
+            reactive = select_reactive(self.world_map, f.ids, f.kinds, states, f.length, f.width, rows)
+            corridor = base.corridor.copy()
+            corridor[:, reactive.rows] = False  # the reactive agents lead the ego from the rollout instead
+            lead = replace(base, corridor=corridor)
+            ego = EgoInputs(c.paths, c.path_of, s_start, c.v_start, c.v0, lead, fixed)
+            cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)
+            roll = rollout(self.world_map, reactive, ego, g, f.x[cv], f.y[cv], f.yaw[cv], f.speed[cv], f.length[cv],
+                           f.width[cv], red_lanes, steps)
+            plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed, _occupancy(f, reactive, roll)))
+            rolls.append((reactive, roll))
+        total = sum(plan.weight for plan in plans)
+        plans = [WorldPlan(plan.weight / total, plan.progress, plan.speed, plan.occupancy) for plan in plans]
+        trajectory = self._decide(obs, c, plans, self.options.ensemble)
+        self.last_rollout = rolls[self.last_world]
+        return trajectory
+
+
+def _occupancy(forecast, reactive: Reactive, roll: Rollout) -> Occupancy:
+    """The forecast with each reactive agent moved to where its proposal's rollout put it: (J, N, F)."""
+    j_count = roll.agent_s.shape[0]
+    x = np.repeat(forecast.x[None], j_count, axis=0)
+    y = np.repeat(forecast.y[None], j_count, axis=0)
+    yaw = np.repeat(forecast.yaw[None], j_count, axis=0)
+    speed = np.repeat(np.repeat(forecast.speed[None, :, None], forecast.x.shape[1], axis=2), j_count, axis=0)
+    if len(reactive.rows):
+        ax, ay, ayaw = agent_poses(reactive, roll)
+        f_count = min(forecast.x.shape[1], ax.shape[2])
+        x[:, reactive.rows, :f_count] = ax[:, :, :f_count]
+        y[:, reactive.rows, :f_count] = ay[:, :, :f_count]
+        yaw[:, reactive.rows, :f_count] = ayaw[:, :, :f_count]
+        speed[:, reactive.rows, :f_count] = roll.agent_v[:, :, :f_count]
+    return Occupancy(x, y, yaw, speed)

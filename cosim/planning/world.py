@@ -1,0 +1,551 @@
+"""AdaptiveDriver's reactive world model: the other vehicles rolled out with IDM along their lanes, reacting to each
+proposal of the ego and to each other.
+
+PDM-Closed scores its proposals against a world on rails (every agent at constant velocity). Here each vehicle the
+planner sees is matched to a lane (position and heading), follows that lane and then, at every fork, the straightest
+successor (continued straight on past the map's end), and drives SUMO's IDM (desired speed min(v0, the lane's limit),
+exponent 4, s* = s0 + max(0, v T + v dv / (2 sqrt(a b))), braking capped at SUMO's emergency deceleration, speeds never
+negative, positions advanced with the new speed) with its own parameters. Its leader is the nearest of: another
+rolled-out vehicle ahead on the lanes both share, the ego proposal's box where it covers the vehicle's path (the
+vehicle brakes for the ego), an agent kept at constant velocity on the path (pedestrians, statics, vehicles on no
+lane), and the stop line of a red connector on its path (a standing obstacle at the line, where the vehicle can
+still stop at max(3 m/s^2, b); its s0 holds it short of the line). Vehicles do not change lanes in the rollout.
+
+The ego's IDM unrolling of each proposal (PDM's own, behind the nearest agent in the proposal's corridor) and the
+agents' rollouts advance together, step by step, each seeing the other's previous state (``coupled``); or the ego's
+unrolling is PDM's behind the constant-velocity forecast and only the agents react to it (``fixed``).
+
+Geometry is precomputed once per call as 1-D lookup tables (the ego's centre along each proposal path projected on
+every agent path, every agent's centre along its path projected on every proposal path, at 1-m spacing), so the
+rollout itself is a numba loop over proposals x steps x agents on arc lengths only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numba import njit
+
+from cosim.core.params import SUMO_EMERGENCY_DECEL
+from cosim.core.scenario import LaneGraph
+from cosim.geometry.frames import VehicleGeometry
+from cosim.geometry.lanes import HEADING_WEIGHT_M_PER_RAD, LaneIndex
+from cosim.geometry.paths import Path
+
+#: Spacing of the geometry tables (m).
+TABLE_STEP_M = 1.0
+#: How far ahead of its lane's start an agent path reaches (m): 8 s at 30 m/s, with room.
+PATH_AHEAD_M = 300.0
+#: Matching an agent to a lane: the farthest its centre may lie from the centerline, the largest heading error.
+MATCH_DISTANCE_M = 2.5
+MATCH_HEADING_RAD = math.radians(45.0)
+#: SUMO's drivers stop for a red or yellow light only if they can at max(this, b) (m/s^2).
+STOP_DECEL = 3.0
+
+
+@dataclass(frozen=True)
+class LanePath:
+    """The way an agent on a lane most likely drives: the lane, then the straightest successor at every fork, and
+    a straight continuation past the map's end. path: the polyline (arc 0 = the lane's start); lanes (L,) lane
+    indices in order (the continuation as -1 - last lane); lane_start (L,) their start arcs; lane_limit (L,)."""
+
+    path: Path
+    lanes: tuple[int, ...]
+    lane_start: np.ndarray
+    lane_limit: np.ndarray
+
+
+class WorldMap:
+    """The lane graph as the world model uses it: lane matching and each lane's most likely path (built once per
+    scenario, paths cached per lane)."""
+
+    def __init__(self, graph: LaneGraph) -> None:
+        self.graph = graph
+        self.index = LaneIndex.build(graph)
+        self._pos = {lane.id: i for i, lane in enumerate(graph.lanes)}
+        self._paths: dict[int, LanePath] = {}
+
+    @cached_property
+    def connector_lanes(self) -> dict[str, int]:
+        return {lane.id: i for i, lane in enumerate(self.graph.lanes)}
+
+    def match(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lane (N,) index or -1, arc (N,) of the centre on it) for (N, 4) x, y, yaw, speed: the lane of least
+        distance + heading cost within MATCH_DISTANCE_M and MATCH_HEADING_RAD."""
+        lane = np.full(len(states), -1)
+        arc = np.zeros(len(states))
+        if not len(states):
+            return lane, arc
+        lanes, cost, dist, at = self.index.project(states[:, :2], states[:, 2])
+        if not len(lanes):
+            return lane, arc
+        heading_error = (cost - dist) / HEADING_WEIGHT_M_PER_RAD
+        ok = (dist <= MATCH_DISTANCE_M) & (heading_error <= MATCH_HEADING_RAD)
+        cost = np.where(ok, cost, np.inf)
+        best = np.argmin(cost, axis=1)
+        rows = np.arange(len(states))
+        found = np.isfinite(cost[rows, best])
+        lane[found] = lanes[best[found]]
+        arc[found] = at[rows, best][found]
+        return lane, arc
+
+    def path(self, lane: int) -> LanePath:
+        if lane not in self._paths:
+            self._paths[lane] = self._build(lane)
+        return self._paths[lane]
+
+    def _build(self, first: int) -> LanePath:
+        lanes = self.graph.lanes
+        order, starts, limits, pieces = [], [], [], []
+        total = 0.0
+        current = first
+        while True:
+            lane = lanes[current]
+            order.append(current)
+            starts.append(total)
+            limits.append(lane.speed_limit if lane.speed_limit > 0 else 70.0)
+            pieces.append(lane.centerline if not pieces else lane.centerline[1:])
+            total += lane.length
+            nxt = [self._pos[s] for s in lane.successors if s in self._pos]
+            if total >= PATH_AHEAD_M or not nxt or len(order) >= 200:
+                break
+            current = min(nxt, key=lambda n: (_turn(lanes[current].centerline, lanes[n].centerline), n))
+        points = np.concatenate(pieces)
+        if total < PATH_AHEAD_M:  # the map ends: straight on
+            end, before = points[-1], points[-2]
+            direction = (end - before) / max(np.linalg.norm(end - before), 1e-9)
+            points = np.vstack([points, end + direction * (PATH_AHEAD_M - total + 10.0)])
+            order.append(-1 - current)
+            starts.append(total)
+            limits.append(limits[-1])
+        return LanePath(Path.from_points(points), tuple(order), np.array(starts), np.array(limits))
+
+
+def _turn(a: np.ndarray, b: np.ndarray) -> float:
+    h0 = math.atan2(a[-1, 1] - a[-2, 1], a[-1, 0] - a[-2, 0])
+    h1 = math.atan2(b[-1, 1] - b[0, 1], b[-1, 0] - b[0, 0])
+    return abs((h1 - h0 + math.pi) % (2 * math.pi) - math.pi)
+
+
+@dataclass(frozen=True)
+class Reactive:
+    """The agents the world model rolls out (R of the forecast's N rows).
+
+    rows (R,) their forecast rows; paths: their LanePaths; s (R,) arc of the centre on the path, v (R,) speed;
+    params (R, 5) v0 (inf: the lane's limit), s0, T, a, b; length, width (R,).
+    """
+
+    rows: np.ndarray
+    paths: tuple[LanePath, ...]
+    s: np.ndarray
+    v: np.ndarray
+    params: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+
+
+def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str, ...], states: np.ndarray,
+                    lengths: np.ndarray, widths: np.ndarray, params: np.ndarray) -> Reactive:
+    """The vehicles among the forecast agents that have parameters (finite s0) and match a lane.
+
+    states (N, 4) x, y, yaw, speed now; params (N, 5) (NaN v0: the lane's limit; NaN s0: no parameters, the agent
+    stays at constant velocity)."""
+    vehicle = np.array([k == "vehicle" for k in kinds], dtype=bool) & np.isfinite(params[:, 1])
+    candidates = np.flatnonzero(vehicle)
+    lane, arc = world_map.match(states[candidates])
+    keep = lane >= 0
+    rows = candidates[keep]
+    paths = tuple(world_map.path(int(i)) for i in lane[keep])
+    p = params[rows].copy()
+    p[:, 0] = np.where(np.isfinite(p[:, 0]), p[:, 0], np.inf)
+    return Reactive(rows, paths, arc[keep], states[rows, 3].astype(np.float64), p, lengths[rows].astype(float),
+                    widths[rows].astype(float))
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """One world's rollout for every proposal: the ego's rear-axle progress and speed along its path (J, K + 1),
+    and every reactive agent's arc and speed along its own path (J, R, K + 1), at 0.1-s steps."""
+
+    ego_progress: np.ndarray
+    ego_speed: np.ndarray
+    agent_s: np.ndarray
+    agent_v: np.ndarray
+
+
+@dataclass(frozen=True)
+class EgoInputs:
+    """What the rollout needs of the ego: the proposal paths and which each proposal follows, its start arcs,
+    speed now, IDM target speeds, and PDM's leader inputs (pdm.LeaderInputs) for the agents kept at constant
+    velocity; ``fixed`` (progress, speed) (J, K + 1) where the ego's unrolling is not coupled to the world."""
+
+    paths: list[Path]
+    path_of: np.ndarray
+    s_start: np.ndarray  # (J,) start arc of each proposal
+    v_start: float
+    v0: np.ndarray  # (J,)
+    lead: object  # pdm.LeaderInputs, the reactive rows' corridor cleared
+    fixed: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: VehicleGeometry,
+            cv_x: np.ndarray, cv_y: np.ndarray, cv_yaw: np.ndarray, cv_speed: np.ndarray, cv_length: np.ndarray,
+            cv_width: np.ndarray, red_lanes: set[int], steps: int) -> Rollout:
+    """Roll the reactive agents (and, coupled, the ego) forward ``steps`` steps for every proposal.
+
+    cv_* are the agents kept at constant velocity (C of them, x, y, yaw (C, F) at 0.1-s steps, speed, length,
+    width (C,)): obstacles for the reactive agents. red_lanes: lanes whose light is red now (held over the horizon,
+    as PDM holds them).
+    """
+    r_count = len(reactive.rows)
+    lead = ego.lead
+    idm = lead.idm
+    dt = float(idm[5])
+    horizon = int(idm[9])
+    # the ego's centre along each proposal path, projected on every agent path
+    reach_e = (max(float(ego.v_start), float(ego.v0.max()) if len(ego.v0) else 0.0) * (steps + 5) * dt) + 10.0
+    m_e = math.ceil(reach_e / TABLE_STEP_M) + 1
+    e_start = np.array([float(ego.s_start[np.flatnonzero(ego.path_of == p)[0]]) - 5.0 if (ego.path_of == p).any()
+                        else 0.0 for p in range(len(ego.paths))])
+    samples = e_start[:, None] + np.arange(m_e)[None] * TABLE_STEP_M  # (P, M)
+    centres = []
+    for p, path in enumerate(ego.paths):
+        pose = path.interpolate(samples[p])
+        centres.append(pose[:, :2] + geometry.rear_axle_to_center * np.column_stack([np.cos(pose[:, 2]),
+                                                                                      np.sin(pose[:, 2])]))
+    centre_xy = np.concatenate(centres)  # (P * M, 2)
+    centre_h = np.concatenate([path.interpolate(samples[p])[:, 2] for p, path in enumerate(ego.paths)])
+    unique: dict[int, int] = {}
+    path_id = np.array([unique.setdefault(id(path), len(unique)) for path in reactive.paths], dtype=np.int64)
+    ordered = list({id(path): path for path in reactive.paths}.values())
+    vx, vy, varc, first = _stack([lp.path for lp in ordered])
+    arc, lat, head = _project(centre_xy[:, 0], centre_xy[:, 1], vx, vy, varc, first, 15.0)  # (U, P * M)
+    n_paths = len(ego.paths)
+    e2a_arc = arc.reshape(len(ordered), n_paths, m_e)[path_id].transpose(1, 0, 2).copy()  # (P, R, M)
+    e2a_lat = lat.reshape(len(ordered), n_paths, m_e)[path_id].transpose(1, 0, 2).copy()
+    e2a_rel = (centre_h.reshape(n_paths, m_e)[None] - head.reshape(len(ordered), n_paths, m_e))[path_id]
+    e2a_rel = e2a_rel.transpose(1, 0, 2).copy()
+    # every agent's centre along its path, projected on every proposal path
+    v_max = np.maximum(reactive.v, np.minimum(reactive.params[:, 0], 40.0)) if r_count else np.zeros(0)
+    reach_a = float(v_max.max()) * (steps + 5) * dt + 10.0 if r_count else 0.0
+    m_a = math.ceil(reach_a / TABLE_STEP_M) + 2
+    a_start = reactive.s - 2.0
+    a_samples = a_start[:, None] + np.arange(m_a)[None] * TABLE_STEP_M  # (R, M2)
+    a_xy = np.zeros((r_count, m_a, 2))
+    a_h = np.zeros((r_count, m_a))
+    for i, lp in enumerate(reactive.paths):
+        pose = lp.path.interpolate(a_samples[i])
+        a_xy[i], a_h[i] = pose[:, :2], pose[:, 2]
+    ex, ey, earc, efirst = _stack(ego.paths)
+    arc2, lat2, head2 = _project(a_xy[..., 0].ravel(), a_xy[..., 1].ravel(), ex, ey, earc, efirst, 15.0)
+    a2e_arc = arc2.reshape(n_paths, r_count, m_a)
+    a2e_lat = lat2.reshape(n_paths, r_count, m_a)
+    a2e_rel = a_h[None] - head2.reshape(n_paths, r_count, m_a)
+    # pairs of agents sharing lanes, constant-velocity obstacles on each agent path, red stop lines
+    nb_ptr, nb_j, nb_off, nb_lo, nb_hi = _pairs(reactive, path_id, ordered)
+    acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, ordered, cv_x, cv_y, cv_yaw, cv_speed,
+                                                     cv_length, cv_width)
+    stop_arc = np.full(r_count, np.inf)
+    lane_n = np.array([len(lp.lanes) for lp in reactive.paths], dtype=np.int64)
+    width = int(lane_n.max()) if r_count else 1
+    lane_start = np.full((r_count, width), np.inf)
+    lane_limit = np.full((r_count, width), 70.0)
+    for i, lp in enumerate(reactive.paths):
+        lane_start[i, :len(lp.lanes)] = lp.lane_start
+        lane_limit[i, :len(lp.lanes)] = lp.lane_limit
+        for lane, start in zip(lp.lanes, lp.lane_start, strict=True):
+            if lane in red_lanes and start > reactive.s[i] + reactive.length[i] / 2 - 0.5:
+                stop_arc[i] = start
+                break
+    fixed_p, fixed_v = ego.fixed if ego.fixed is not None else (np.zeros((0, 0)), np.zeros((0, 0)))
+    ego_consts = np.array([*idm[:8], idm[8], horizon, geometry.length, geometry.width,
+                           float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
+    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M])
+    out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
+                   float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
+                   lead.arc, lead.along, lead.corridor, lead.v_along,
+                   reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
+                   lane_start, lane_limit, lane_n, stop_arc, nb_ptr, nb_j, nb_off, nb_lo, nb_hi,
+                   acv_arc, acv_along, acv_corr, acv_v, e2a_arc, e2a_lat, e2a_rel, e_start,
+                   a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts)
+    return Rollout(*out)
+
+
+def agent_poses(reactive: Reactive, roll: Rollout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x, y, yaw (J, R, K + 1) of the reactive agents' box centres along their paths."""
+    j_count, r_count, k_count = roll.agent_s.shape
+    x, y, yaw = (np.zeros((j_count, r_count, k_count)) for _ in range(3))
+    for i, lp in enumerate(reactive.paths):
+        pose = lp.path.interpolate(roll.agent_s[:, i])
+        x[:, i], y[:, i], yaw[:, i] = pose[..., 0], pose[..., 1], pose[..., 2]
+    return x, y, yaw
+
+
+def _stack(paths: list[Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The vertices of many polylines as flat arrays: x, y, arc (V,) and first (P + 1,) offsets."""
+    if not paths:
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(1, dtype=np.int64)
+    first = np.r_[0, np.cumsum([len(p.points) for p in paths])].astype(np.int64)
+    pts = np.concatenate([p.points for p in paths])
+    return pts[:, 0].copy(), pts[:, 1].copy(), np.concatenate([p.arc for p in paths]), first
+
+
+@njit(cache=True)
+def _project(qx, qy, vx, vy, varc, first, margin):
+    """Projection of Q points on P polylines: arc, signed lateral offset (left positive), segment heading (P, Q);
+    NaN where the polyline passes no closer than ``margin``. Segments are scanned in chunks whose bounding boxes
+    are skipped when farther than the best distance so far."""
+    chunk = 16
+    n_paths = len(first) - 1
+    q_count = len(qx)
+    arc = np.full((n_paths, q_count), np.nan)
+    lat = np.full((n_paths, q_count), np.nan)
+    head = np.full((n_paths, q_count), np.nan)
+    for p in range(n_paths):
+        a, b = first[p], first[p + 1] - 1  # segments a .. b - 1
+        n_seg = b - a
+        if n_seg <= 0:
+            continue
+        n_chunk = (n_seg + chunk - 1) // chunk
+        lo_x = np.empty(n_chunk)
+        lo_y = np.empty(n_chunk)
+        hi_x = np.empty(n_chunk)
+        hi_y = np.empty(n_chunk)
+        for c in range(n_chunk):
+            s0 = a + c * chunk
+            s1 = min(s0 + chunk, b)
+            lo_x[c] = vx[s0:s1 + 1].min()
+            hi_x[c] = vx[s0:s1 + 1].max()
+            lo_y[c] = vy[s0:s1 + 1].min()
+            hi_y[c] = vy[s0:s1 + 1].max()
+        for q in range(q_count):
+            px, py = qx[q], qy[q]
+            best = margin * margin
+            best_seg = -1
+            best_t = 0.0
+            for c in range(n_chunk):
+                dx = max(lo_x[c] - px, 0.0, px - hi_x[c])
+                dy = max(lo_y[c] - py, 0.0, py - hi_y[c])
+                if dx * dx + dy * dy > best:
+                    continue
+                s0 = a + c * chunk
+                s1 = min(s0 + chunk, b)
+                for s in range(s0, s1):
+                    sx, sy = vx[s + 1] - vx[s], vy[s + 1] - vy[s]
+                    sq = max(sx * sx + sy * sy, 1e-12)
+                    t = min(max(((px - vx[s]) * sx + (py - vy[s]) * sy) / sq, 0.0), 1.0)
+                    ddx, ddy = px - vx[s] - t * sx, py - vy[s] - t * sy
+                    d2 = ddx * ddx + ddy * ddy
+                    if d2 < best:
+                        best, best_seg, best_t = d2, s, t
+            if best_seg >= 0:
+                s = best_seg
+                sx, sy = vx[s + 1] - vx[s], vy[s + 1] - vy[s]
+                arc[p, q] = varc[s] + best_t * math.sqrt(sx * sx + sy * sy)
+                cross = sx * (py - vy[s]) - sy * (px - vx[s])
+                lat[p, q] = math.copysign(math.sqrt(best), cross)
+                head[p, q] = math.atan2(sy, sx)
+    return arc, lat, head
+
+
+def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
+    """Which agents can lead which: CSR lists (ptr (R + 1,), j, offset, lo, hi) of every agent j whose path shares
+    lanes with agent i's: while j's centre arc lies in [lo, hi] (the shared lanes, in j's frame), it sits at arc
+    s_j + offset on i's path."""
+    relation: dict[tuple[int, int], tuple[float, float, float] | None] = {}
+    for u, pu in enumerate(ordered):
+        where = {lane: k for k, lane in enumerate(pu.lanes)}
+        for w, pw in enumerate(ordered):
+            found = None
+            for k, lane in enumerate(pw.lanes):
+                if lane in where:
+                    ku = where[lane]
+                    end = k
+                    while end + 1 < len(pw.lanes) and ku + end + 1 - k < len(pu.lanes) and \
+                            pu.lanes[ku + end + 1 - k] == pw.lanes[end + 1]:
+                        end += 1
+                    hi = pw.lane_start[end + 1] if end + 1 < len(pw.lanes) else pw.path.length
+                    found = (float(pu.lane_start[ku] - pw.lane_start[k]), float(pw.lane_start[k]), float(hi))
+                    break
+            relation[(u, w)] = found
+    ptr, js, off, lo, hi = [0], [], [], [], []
+    for i in range(len(reactive.rows)):
+        for j in range(len(reactive.rows)):
+            rel = relation[(int(path_id[i]), int(path_id[j]))] if i != j else None
+            if rel is not None:
+                js.append(j)
+                off.append(rel[0])
+                lo.append(rel[1])
+                hi.append(rel[2])
+        ptr.append(len(js))
+    return (np.array(ptr, dtype=np.int64), np.array(js, dtype=np.int64), np.array(off, dtype=np.float64),
+            np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64))
+
+
+def _obstacles(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath], cv_x, cv_y, cv_yaw, cv_speed,
+               cv_length, cv_width):
+    """The constant-velocity agents on each reactive agent's path at the occupancy times (every 0.2 s): arc,
+    half extent along the path, whether they cover the path, speed along it; (R, C, F2) each."""
+    r_count, c_count = len(reactive.rows), len(cv_speed)
+    f2 = (cv_x.shape[1] + 1) // 2 if c_count else 1
+    shape = (r_count, c_count, f2)
+    if not c_count or not r_count:
+        return np.zeros(shape), np.zeros(shape), np.zeros(shape, dtype=np.bool_), np.zeros(shape)
+    px, py, pyaw = cv_x[:, ::2], cv_y[:, ::2], cv_yaw[:, ::2]
+    vx, vy, varc, first = _stack([lp.path for lp in ordered])
+    arc, lat, head = _project(px.ravel(), py.ravel(), vx, vy, varc, first, 10.0)
+    arc = arc.reshape(len(ordered), c_count, f2)[path_id]
+    lat = lat.reshape(len(ordered), c_count, f2)[path_id]
+    rel = pyaw[None] - head.reshape(len(ordered), c_count, f2)[path_id]
+    along = 0.5 * (np.abs(np.cos(rel)) * cv_length[None, :, None] + np.abs(np.sin(rel)) * cv_width[None, :, None])
+    across = 0.5 * (np.abs(np.sin(rel)) * cv_length[None, :, None] + np.abs(np.cos(rel)) * cv_width[None, :, None])
+    corridor = np.isfinite(arc) & (np.abs(np.nan_to_num(lat, nan=np.inf)) <= reactive.width[:, None, None] / 2 + across)
+    v_along = np.nan_to_num(cv_speed[None, :, None] * np.cos(rel))
+    return np.nan_to_num(arc), np.nan_to_num(along), corridor, v_along
+
+
+@njit(cache=True)
+def _lookup(arc_t, lat_t, rel_t, p, i, x, start, step):
+    """The table row (p, i) read at arc x: linear in arc and lateral offset, nearest in heading; NaNs outside."""
+    m_count = arc_t.shape[2]
+    m = (x - start) / step
+    if m < 0.0 or m > m_count - 1:
+        return np.nan, np.nan, np.nan
+    m0 = min(int(m), m_count - 2)
+    f = m - m0
+    a = arc_t[p, i, m0] * (1.0 - f) + arc_t[p, i, m0 + 1] * f
+    d = lat_t[p, i, m0] * (1.0 - f) + lat_t[p, i, m0 + 1] * f
+    h = rel_t[p, i, m0] if f < 0.5 else rel_t[p, i, m0 + 1]
+    return a, d, h
+
+
+@njit(cache=True)
+def _idm_accel(v, desired, a_max, b, s0, headway, gap, lead_v, max_brake):
+    """SUMO's IDM acceleration (exponent 4), braking capped at max_brake; gap inf on a free road."""
+    free = 1.0 - (v / desired) ** 4 if desired > 0 else -1.0
+    if gap < np.inf:
+        s_star = s0 + max(0.0, v * headway + v * (v - lead_v) / (2.0 * math.sqrt(a_max * b)))
+        acc = a_max * (free - (s_star / max(gap, 1e-3)) ** 2)
+    else:
+        acc = a_max * free
+    return max(acc, -max_brake)
+
+
+@njit(cache=True)
+def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, ego_c, lengths_e,
+             cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, lane_start, lane_limit, lane_n,
+             stop_arc, nb_ptr, nb_j, nb_off, nb_lo, nb_hi, acv_arc, acv_along, acv_corr, acv_v,
+             e2a_arc, e2a_lat, e2a_rel, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c):
+    """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
+    agent arcs and speeds (J, R, K + 1)."""
+    s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon, ego_len, ego_wid, reach = \
+        ego_c[0], ego_c[1], ego_c[2], ego_c[3], ego_c[4], ego_c[5], ego_c[6], ego_c[7], ego_c[8], ego_c[9], \
+        ego_c[10], ego_c[11], ego_c[12]
+    max_brake, stop_decel, step = agent_c[0], agent_c[1], agent_c[2]
+    j_count = len(path_of)
+    r_count = len(s_init)
+    c_count = cv_arc.shape[1]
+    o_count = acv_arc.shape[1]
+    f2 = acv_arc.shape[2]
+    progress = np.zeros((j_count, steps + 1))
+    speed = np.zeros((j_count, steps + 1))
+    agent_s = np.zeros((j_count, r_count, steps + 1))
+    agent_v = np.zeros((j_count, r_count, steps + 1))
+    root = 2.0 * math.sqrt(a_max * b_max)
+    for j in range(j_count):
+        p = path_of[j]
+        progress[j, 0] = s_start[j]
+        speed[j, 0] = v_start
+        agent_s[j, :, 0] = s_init
+        agent_v[j, :, 0] = v_init
+        lead_progress, lead_v, lead_rear = 0.0, 0.0, 0.0
+        for k in range(1, steps + 1):
+            prev = progress[j, k - 1]
+            if coupled:
+                if k % int(leader_every) == 0:  # PDM's leader search, with the reactive agents as they were at k - 1
+                    fi = min(k, int(horizon)) // 2
+                    lead_progress, lead_v, lead_rear = lengths_e[j], 0.0, half_length
+                    best = np.inf
+                    for n in range(c_count):
+                        if cv_corr[j, n, fi] and cv_arc[j, n, fi] > prev:
+                            d = max(cv_arc[j, n, fi] - cv_along[j, n, fi] - (prev + front), 0.0)
+                            if d < best:
+                                best = d
+                                lead_progress, lead_v, lead_rear = prev + d, cv_v[j, n, fi], 0.0
+                    for i in range(r_count):
+                        arc, lat, rel = _lookup(a2e_arc, a2e_lat, a2e_rel, p, i, agent_s[j, i, k - 1], a_start[i],
+                                                step)
+                        if arc != arc or lat != lat:
+                            continue
+                        along = 0.5 * (abs(math.cos(rel)) * a_len[i] + abs(math.sin(rel)) * a_wid[i])
+                        across = 0.5 * (abs(math.sin(rel)) * a_len[i] + abs(math.cos(rel)) * a_wid[i])
+                        if abs(lat) <= ego_wid / 2 + across and arc >= s_start[j] - along and \
+                                arc <= s_start[j] + reach + along and arc > prev:
+                            d = max(arc - along - (prev + front), 0.0)
+                            if d < best:
+                                best = d
+                                lead_progress = prev + d
+                                lead_v = agent_v[j, i, k - 1] * math.cos(rel)
+                                lead_rear = 0.0
+                v = speed[j, k - 1]
+                gap = max(lead_progress - prev - lead_rear, s0)
+                s_star = s0 + v * headway + v * (v - lead_v) / root
+                a = a_max * (1.0 - (v / v0_e[j]) ** exponent - (s_star / gap) ** 2)
+                a = min(max(a, -b_max), a_max)
+                progress[j, k] = prev + dt * v
+                speed[j, k] = v + dt * a
+            else:
+                progress[j, k] = fixed_p[j, k]
+                speed[j, k] = fixed_v[j, k]
+            # the agents, from everyone's state at k - 1
+            ego_arc_prev = progress[j, k - 1]
+            ego_v_prev = speed[j, k - 1]
+            fo = min(min(k - 1, int(horizon)) // 2, f2 - 1)
+            for i in range(r_count):
+                s = agent_s[j, i, k - 1]
+                v = agent_v[j, i, k - 1]
+                front_i = s + a_len[i] / 2
+                limit = lane_limit[i, 0]
+                for m in range(lane_n[i]):
+                    if lane_start[i, m] <= s:
+                        limit = lane_limit[i, m]
+                desired = min(par[i, 0], limit)
+                gap = np.inf
+                lv = 0.0
+                for q in range(nb_ptr[i], nb_ptr[i + 1]):
+                    o = nb_j[q]
+                    so = agent_s[j, o, k - 1]
+                    if so < nb_lo[q] or so > nb_hi[q]:
+                        continue
+                    arc = so + nb_off[q]
+                    if arc <= s:
+                        continue
+                    g = arc - a_len[o] / 2 - front_i
+                    if g < gap:
+                        gap, lv = g, agent_v[j, o, k - 1]
+                arc, lat, rel = _lookup(e2a_arc, e2a_lat, e2a_rel, p, i, ego_arc_prev, e_start[p], step)
+                if arc == arc and lat == lat and arc > s:
+                    along = 0.5 * (abs(math.cos(rel)) * ego_len + abs(math.sin(rel)) * ego_wid)
+                    across = 0.5 * (abs(math.sin(rel)) * ego_len + abs(math.cos(rel)) * ego_wid)
+                    if abs(lat) <= a_wid[i] / 2 + across:
+                        g = arc - along - front_i
+                        if g < gap:
+                            gap, lv = g, ego_v_prev * math.cos(rel)
+                for c in range(o_count):
+                    if acv_corr[i, c, fo] and acv_arc[i, c, fo] > s:
+                        g = acv_arc[i, c, fo] - acv_along[i, c, fo] - front_i
+                        if g < gap:
+                            gap, lv = g, acv_v[i, c, fo]
+                if stop_arc[i] < np.inf:
+                    g = stop_arc[i] - front_i
+                    decel = max(stop_decel, par[i, 4])
+                    if g < gap and g >= v * v / (2.0 * decel) - v * dt:
+                        gap, lv = g, 0.0
+                acc = _idm_accel(v, desired, par[i, 3], par[i, 4], par[i, 1], par[i, 2], gap, lv, max_brake)
+                nv = max(0.0, v + acc * dt)
+                agent_v[j, i, k] = nv
+                agent_s[j, i, k] = s + nv * dt
+    return progress, speed, agent_s, agent_v

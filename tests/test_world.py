@@ -1,0 +1,159 @@
+"""AdaptiveDriver's reactive world model and its world sources, against hand-computed IDM and PDM-Closed itself."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from builders import DT, straight_road
+
+from cosim.core.params import SUMO_EMERGENCY_DECEL
+from cosim.errors import CosimError
+from cosim.experiment.runner import RunConfig, check_config, simulate
+from cosim.geometry import VehicleGeometry
+from cosim.planning.adaptive import AdaptiveDriver
+from cosim.planning.base import Observation, PlannerInit
+from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world
+from cosim.scenario import load
+
+GEOMETRY = VehicleGeometry.scaled(5.176, 2.297)
+STYLES = Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-styles"
+
+
+def _obs(ego_center, agents=()):
+    """agents: (id, x, y, yaw, speed, length, width), all vehicles."""
+    history = np.array([ego_center, ego_center], dtype=float)
+    ids = tuple(a[0] for a in agents)
+    states = np.array([a[1:5] for a in agents], dtype=float).reshape(len(agents), 4)
+    sizes = np.array([a[5:7] for a in agents], dtype=float).reshape(len(agents), 2)
+    past = np.full((len(ids), 20, 4), np.nan)
+    past[:, -1] = states
+    return Observation(0, 0.0, history, ids, ("vehicle",) * len(ids), states, sizes, {}, past,
+                       ~np.isnan(past[..., 0]))
+
+
+def _driver(per_agent: dict[str, tuple], graph=None, route=("L0",), unroll="coupled") -> AdaptiveDriver:
+    graph = graph or straight_road(2, 1000.0, speed=15.0)
+    world = FixedWorld(WorldParams(np.full(5, np.nan), {a: np.array(p, dtype=float) for a, p in per_agent.items()}))
+    return AdaptiveDriver(PlannerInit(graph, route, None, DT), GEOMETRY, world, WorldOptions("truth", unroll=unroll))
+
+
+def _textbook(v, desired, a, b, s0, headway, gap=math.inf, lead_v=0.0):
+    """Treiber's IDM (exponent 4) with SUMO's emergency-deceleration cap and no negative speeds: the next speed."""
+    free = 1 - (v / desired) ** 4
+    interaction = 0.0
+    if math.isfinite(gap):
+        s_star = s0 + max(0.0, v * headway + v * (v - lead_v) / (2 * math.sqrt(a * b)))
+        interaction = (s_star / gap) ** 2
+    return max(0.0, v + max(a * (free - interaction), -SUMO_EMERGENCY_DECEL) * DT)
+
+
+def test_rollout_is_sumos_idm_for_a_leader_and_its_follower():
+    """Two agents on lane L0 beside the ego's lane (4 m apart: no proposal covers L0): the leader drives free
+    towards min(v0, limit), the follower IDM behind it; every step equals the textbook IDM integrated as SUMO
+    integrates it (x += v_new dt)."""
+    leader_p, follower_p = (11.0, 2.0, 1.2, 1.5, 2.0), (20.0, 1.5, 0.8, 2.0, 3.0)  # follower's v0 above the limit
+    driver = _driver({"lead": leader_p, "follow": follower_p}, straight_road(2, 1000.0, width=4.0, speed=15.0),
+                     ("L1",))
+    driver.plan(_obs([380.0, 4.0, 0.0, 5.0], [("lead", 400.0, 0.0, 0.0, 6.0, 4.0, 1.8),
+                                               ("follow", 380.0, 0.0, 0.0, 14.0, 5.0, 2.0)]))
+    reactive, roll = driver.last_rollout
+    lead_row, follow_row = (list(reactive.rows).index(i) for i in (0, 1))
+    xl, vl, xf, vf = 400.0, 6.0, 380.0, 14.0
+    for k in range(1, roll.agent_s.shape[2]):
+        gap = (xl - 2.0) - (xf + 2.5)
+        new_vl = _textbook(vl, min(11.0, 15.0), 1.5, 2.0, 2.0, 1.2)
+        new_vf = _textbook(vf, min(20.0, 15.0), 2.0, 3.0, 1.5, 0.8, gap, vl)
+        xl, vl, xf, vf = xl + new_vl * DT, new_vl, xf + new_vf * DT, new_vf
+        for j in range(roll.agent_s.shape[0]):  # the ego is far behind: every proposal's world is the same
+            assert roll.agent_v[j, lead_row, k] == pytest.approx(vl, abs=1e-9)
+            assert roll.agent_v[j, follow_row, k] == pytest.approx(vf, abs=1e-9)
+            assert roll.agent_s[j, follow_row, k] == pytest.approx(xf, abs=1e-6)
+    assert vf < 14.0 - 3.0  # it did brake for the slower leader
+
+
+def test_an_agent_behind_brakes_for_the_egos_proposal():
+    """A car 25 m behind the slow ego at 14 m/s: in the rollout it brakes for whichever proposal the ego drives,
+    harder behind the slow proposals, and never reaches the ego; at constant velocity it would."""
+    driver = _driver({"behind": (15.0, 2.0, 1.2, 1.5, 2.0)})
+    driver.plan(_obs([100.0, 0.0, 0.0, 4.0], [("behind", 75.0, 0.0, 0.0, 14.0, 4.5, 1.8)]))
+    reactive, roll = driver.last_rollout
+    assert list(reactive.rows) == [0]
+    front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
+    ego_rear = roll.ego_progress - (front - GEOMETRY.length)  # rear bumper arc (the path is the lane, x = arc)
+    gap = ego_rear[:, :41] - (roll.agent_s[:, 0, :41] + 2.25)
+    assert gap.min() > 0.0  # no proposal is rear-ended in its world
+    slowest, fastest = 0, 4  # centerline proposals at 0.2 and 1.0 of the limit
+    assert roll.agent_v[slowest, 0, 30] < 10.0  # it braked hard behind the slow proposal
+    assert roll.agent_v[slowest, 0, 30] < roll.agent_v[fastest, 0, 30] - 1.0
+    assert ego_rear[slowest, 30] < 75.0 + 14.0 * 3.0 + 2.25  # constant velocity would have hit the ego by 3 s
+
+
+def test_the_ego_brakes_for_a_reactive_leader_as_pdm_does_for_one_on_rails():
+    """A car standing 40 m ahead that will pull away slowly (a = 0.5): the coupled unrolling follows it as it
+    is rolled out, so no proposal's front passes its rear, and the fast proposals gain on where it was at rest."""
+    driver = _driver({"ahead": (15.0, 2.0, 1.2, 0.5, 2.0)})
+    driver.plan(_obs([100.0, 0.0, 0.0, 10.0], [("ahead", 140.0, 0.0, 0.0, 0.0, 4.5, 1.8)]))
+    _, roll = driver.last_rollout
+    front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
+    assert (roll.ego_progress[:5] + front < roll.agent_s[:5, 0] - 2.25).all()
+    assert roll.agent_s[4, 0, -1] == pytest.approx(140.0 + 0.5 * 0.5 * 8.0 ** 2, abs=2.0)  # a t^2 / 2 while slow
+    assert (roll.ego_progress[4, -1] + front) > 140.0 - 2.25  # past the car's initial rear: it drove on behind it
+
+
+def _closed_loop(folder: Path, config: RunConfig):
+    result, history = simulate(load(folder), config)
+    return result, history
+
+
+@pytest.mark.parametrize("name", ["PIT/PIT-merge-00", "BOS/BOS-cutin-00"])
+def test_constant_velocity_world_is_pdm_closed_bit_for_bit(name):
+    pdm = _closed_loop(STYLES / name, RunConfig(planner="pdm-closed", agents="idm", params="truth"))
+    cv = _closed_loop(STYLES / name, RunConfig(planner="adaptive-driver", agents="idm", params="truth",
+                                               world="constant-velocity"))
+    assert pdm[0].metrics == cv[0].metrics
+    assert np.array_equal(pdm[1].ego, cv[1].ego)
+    assert np.array_equal(pdm[1].plans, cv[1].plans, equal_nan=True)
+
+
+def test_world_sources_read_the_scenarios_own_fit_truth_and_cluster(tmp_path):
+    scenario = load(STYLES / "PIT" / "PIT-merge-00")
+    city = tmp_path / "city.json"
+    city.write_text(json.dumps({"level": "city", "params": {"PIT": {"v0": 12.0, "s0": 2.5, "T": 0.7, "a": 1.4,
+                                                                     "b": 2.2}}}))
+    log = tmp_path / "log.json"
+    log.write_text(json.dumps({"level": "log", "params": {scenario.id: {"v0": 9.0, "s0": 1.5, "T": 1.1, "a": 0.9,
+                                                                         "b": 1.7}}}))
+    clusters = tmp_path / "clusters.json"
+    clusters.write_text(json.dumps({"labels": {scenario.id: 1}, "centroids": [
+        {"v0": 1, "s0": 1, "T": 1, "a": 1, "b": 1}, {"v0": 13.0, "s0": 3.0, "T": 1.8, "a": 1.0, "b": 1.25}]}))
+    obs = _obs([0.0, 0.0, 0.0, 0.0])
+    for options, expected in [(WorldOptions("city-oracle", fits=str(city)), [12.0, 2.5, 0.7, 1.4, 2.2]),
+                              (WorldOptions("log-oracle", fits=str(log)), [9.0, 1.5, 1.1, 0.9, 1.7]),
+                              (WorldOptions("log-oracle", fits=str(log), clusters=str(clusters)),
+                               [13.0, 3.0, 1.8, 1.0, 1.25])]:
+        [(weight, world)] = make_world(options, scenario).worlds(obs)
+        assert weight == 1.0 and world.default.tolist() == expected
+    [(_, truth)] = make_world(WorldOptions("truth"), scenario).worlds(obs)
+    agent, params = next(iter(scenario.metadata["truth"]["agents"].items()))
+    assert truth.rows((agent,))[0].tolist() == [params[k] for k in ("v0", "s0", "T", "a", "b")]
+    assert np.isnan(truth.rows(("not-an-agent",))).all()  # unknown agents stay at constant velocity
+    [(_, default)] = make_world(WorldOptions("default"), scenario).worlds(obs)
+    assert np.isnan(default.default[0]) and default.default[1:].tolist() == [1.0, 1.5, 1.0, 2.0]
+    with pytest.raises(CosimError, match="no log entry"):
+        make_world(WorldOptions("log-oracle", fits=str(log)), load(STYLES / "BOS" / "BOS-merge-00"))
+    with pytest.raises(CosimError, match="not a --level city fit file"):
+        make_world(WorldOptions("city-oracle", fits=str(log)), scenario)
+
+
+@pytest.mark.parametrize("config, message", [
+    (RunConfig(planner="adaptive-driver", world="sideways"), "unknown world 'sideways'"),
+    (RunConfig(planner="adaptive-driver", world="city-oracle"), "needs --fits"),
+    (RunConfig(planner="adaptive-driver", world="log-net"), "needs --model"),
+    (RunConfig(planner="adaptive-driver", world="city-oracle", fits="/no/such.json"), "no such file"),
+    (RunConfig(planner="pdm-closed", world="truth"), "adaptive-driver only"),
+])
+def test_bad_world_options_are_refused_in_one_line(config, message):
+    with pytest.raises(CosimError, match=message):
+        check_config(config)

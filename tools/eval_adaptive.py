@@ -1,0 +1,113 @@
+"""AdaptiveDriver against PDM-Closed in reactive closed loop (R-CLS), per layout and per city, with paired
+per-scenario differences and their bootstrap 95 % intervals.
+
+    python tools/eval_adaptive.py [--scenarios scenarios/synthetic-styles] [--worlds truth default ...]
+        [--fits-city CITY.json] [--fits-log LOG.json] [--model-log shipped:log] [--runs DIR] [--workers 2]
+        [--interactive-only] [--unroll coupled|fixed]
+
+Every set-up runs with SUMO's IDM agents driven by their true parameters (``--agents idm --params truth``), so the
+world the planner is scored in is the one ``truth`` models. Run folders are kept under --runs and reused when
+complete (delete one to rerun it). Prints Markdown tables and writes DIR/adaptive.csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cosim.core.run import RunConfig, load_run_folder
+from cosim.experiment.runner import check_config, run_many
+from cosim.metrics import paired_difference
+from cosim.scenario import find_scenarios, load
+
+
+def setups(args) -> dict[str, RunConfig]:
+    base = dict(agents="idm", params="truth")
+    out = {"pdm-closed": RunConfig(planner="pdm-closed", **base)}
+    for world in args.worlds:
+        extra = {}
+        if world == "city-oracle":
+            extra = {"fits": args.fits_city}
+        elif world == "log-oracle":
+            extra = {"fits": args.fits_log}
+        elif world in ("city-net",):
+            extra = {"model": args.model_city}
+        elif world in ("log-net", "ensemble"):
+            extra = {"model": args.model_log}
+        elif world == "agent-net":
+            extra = {"model": args.model_agent}
+        out[world] = RunConfig(planner="adaptive-driver", world=world, unroll=args.unroll, **base, **extra)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenarios", type=Path, default=Path("scenarios/synthetic-styles"))
+    ap.add_argument("--worlds", nargs="+", default=["truth", "default"])
+    ap.add_argument("--fits-city", default="")
+    ap.add_argument("--fits-log", default="")
+    ap.add_argument("--model-city", default="shipped:city")
+    ap.add_argument("--model-log", default="shipped:log")
+    ap.add_argument("--model-agent", default="shipped:agent")
+    ap.add_argument("--unroll", default="coupled", choices=("coupled", "fixed"))
+    ap.add_argument("--runs", type=Path, default=Path("runs/adaptive"))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--interactive-only", action="store_true", help="only the logs ground truth marks interactive")
+    args = ap.parse_args(argv)
+    folders = find_scenarios([args.scenarios])
+    if args.interactive_only:
+        folders = [f for f in folders if load(f).metadata.get("truth", {}).get("interactive", False)]
+    configs = setups(args)
+    for config in configs.values():
+        check_config(config)
+    results = {}
+    for name, config in configs.items():
+        out = args.runs / name
+        if not (out / "summary.json").is_file():
+            run_many(folders, config, out, workers=args.workers)
+        runs, problems = load_run_folder(out)
+        if problems:
+            print(f"{out}: {problems[0]}", file=sys.stderr)
+            return 1
+        results[name] = {r.scenario_id: r for r in runs}
+    ids = sorted(set.intersection(*(set(r) for r in results.values())))
+    base = results["pdm-closed"]
+    rows = []
+    groups = [("all", ids)]
+    for key in ("scenario_type", "city"):
+        for value in sorted({getattr(base[i], key) for i in ids}):
+            groups.append((value, [i for i in ids if getattr(base[i], key) == value]))
+    for group, members in groups:
+        ref = np.array([base[i].score for i in members])
+        row = {"group": group, "n": len(members), "pdm-closed": round(100 * ref.mean(), 2)}
+        for name in configs:
+            if name == "pdm-closed":
+                continue
+            scores = np.array([results[name][i].score for i in members])
+            mean, lo, hi = paired_difference(scores, ref)
+            row[name] = round(100 * scores.mean(), 2)
+            row[f"{name} - pdm"] = f"{100 * mean:+.2f} [{100 * lo:+.2f}, {100 * hi:+.2f}]"
+        rows.append(row)
+    columns = list(rows[0])
+    print("| " + " | ".join(columns) + " |")
+    print("|" + "---|" * len(columns))
+    for row in rows:
+        print("| " + " | ".join(str(row[c]) for c in columns) + " |")
+    timing = {name: float(np.median([r.timing["planner_ms_median"] for r in results[name].values()]))
+              for name in configs}
+    print("\nmedian of the scenarios' median planning call (ms): " +
+          ", ".join(f"{k} {v:.2f}" for k, v in timing.items()))
+    args.runs.mkdir(parents=True, exist_ok=True)
+    with open(args.runs / "adaptive.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
