@@ -118,6 +118,9 @@ def _add_run(sub) -> None:
     p.add_argument("--unroll", default="coupled", choices=("coupled", "fixed"),
                    help="adaptive-driver: the ego's unrolling and the world's reaction advance together (coupled), "
                         "or the world reacts to PDM's constant-velocity unrolling (fixed)")
+    p.add_argument("--lane-change", default="", choices=("on", "off"),
+                   help="proposals along the neighbouring route lanes (default: on for adaptive-driver, off for "
+                        "pdm-closed, as tuplan_garage's)")
     p.add_argument("--seed", type=int, default=0, help="SUMO random seed (default 0)")
     p.add_argument("--workers", type=int, default=1, help="processes, one libsumo simulation each (default 1)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
@@ -252,7 +255,8 @@ def _cmd_run(args) -> int:
     world = args.world or ("default" if args.planner == "adaptive-driver" else "")
     config = RunConfig(planner=args.planner, agents=args.agents, params=args.params, seed=args.seed,
                        corrected_metrics=args.corrected_metrics, world=world, fits=args.fits,
-                       clusters=args.clusters, model=args.model, ensemble=args.ensemble, unroll=args.unroll)
+                       clusters=args.clusters, model=args.model, ensemble=args.ensemble, unroll=args.unroll,
+                       lane_change=args.lane_change)
     check_config(config)
     folders = find_scenarios(args.scenarios)
     ids = {}

@@ -14,6 +14,7 @@ from cosim.experiment.runner import RunConfig, check_config, simulate
 from cosim.geometry import VehicleGeometry
 from cosim.planning.adaptive import AdaptiveDriver
 from cosim.planning.base import Observation, PlannerInit
+from cosim.planning.pdm import PDMParams
 from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world
 from cosim.scenario import load
 
@@ -33,10 +34,12 @@ def _obs(ego_center, agents=()):
                        ~np.isnan(past[..., 0]))
 
 
-def _driver(per_agent: dict[str, tuple], graph=None, route=("L0",), unroll="coupled") -> AdaptiveDriver:
+def _driver(per_agent: dict[str, tuple], graph=None, route=("L0",), unroll="coupled", lane_change=False
+            ) -> AdaptiveDriver:
     graph = graph or straight_road(2, 1000.0, speed=15.0)
     world = FixedWorld(WorldParams(np.full(5, np.nan), {a: np.array(p, dtype=float) for a, p in per_agent.items()}))
-    return AdaptiveDriver(PlannerInit(graph, route, None, DT), GEOMETRY, world, WorldOptions("truth", unroll=unroll))
+    return AdaptiveDriver(PlannerInit(graph, route, None, DT), GEOMETRY, world, WorldOptions("truth", unroll=unroll),
+                          PDMParams(lane_change=lane_change))
 
 
 def _textbook(v, desired, a, b, s0, headway, gap=math.inf, lead_v=0.0):
@@ -111,7 +114,7 @@ def _closed_loop(folder: Path, config: RunConfig):
 def test_constant_velocity_world_is_pdm_closed_bit_for_bit(name):
     pdm = _closed_loop(STYLES / name, RunConfig(planner="pdm-closed", agents="idm", params="truth"))
     cv = _closed_loop(STYLES / name, RunConfig(planner="adaptive-driver", agents="idm", params="truth",
-                                               world="constant-velocity"))
+                                               world="constant-velocity", lane_change="off"))
     assert pdm[0].metrics == cv[0].metrics
     assert np.array_equal(pdm[1].ego, cv[1].ego)
     assert np.array_equal(pdm[1].plans, cv[1].plans, equal_nan=True)
@@ -157,3 +160,41 @@ def test_world_sources_read_the_scenarios_own_fit_truth_and_cluster(tmp_path):
 def test_bad_world_options_are_refused_in_one_line(config, message):
     with pytest.raises(CosimError, match=message):
         check_config(config)
+
+
+def _merge_road():
+    """An acceleration lane A (y = 0, ends at x = 200) beside the main lane M (y = 3.5) that continues as M2: the
+    route (A, M, M2) needs the lane change into M before A ends."""
+    from cosim.core import Lane, LaneGraph
+
+    lanes = (Lane("A", np.array([[0.0, 0.0], [200.0, 0.0]]), 3.5, 15.0, left="M"),
+             Lane("M", np.array([[0.0, 3.5], [200.0, 3.5]]), 3.5, 15.0, successors=("M2",), right="A"),
+             Lane("M2", np.array([[200.0, 3.5], [1000.0, 3.5]]), 3.5, 15.0, predecessors=("M",)))
+    return LaneGraph(lanes)
+
+
+@pytest.mark.parametrize("style, ahead", [("yielding", True), ("not yielding", False)])
+def test_a_merge_goes_ahead_of_a_yielding_driver_and_behind_one_that_will_not_yield(style, ahead):
+    """The ego on the ending lane at 12 m/s, a car in the target lane 7 m behind it (2.2 m bumper to bumper) at
+    12 m/s. A yielding driver (v0 8 m/s, a 0.6) drops back: with its true parameters the planner merges ahead of
+    it; one that will not yield (v0 15 m/s, a 4) comes up alongside before the ego is in its lane: the planner does
+    not merge ahead of it and ends behind it. At constant velocity the car is the same in both cases, and merging
+    ahead looks safe."""
+    params = {"yielding": (8.0, 2.0, 1.5, 0.6, 1.5), "not yielding": (15.0, 1.0, 0.5, 4.0, 3.0)}[style]  # v0 s0 T a b
+    obs = _obs([150.0, 0.0, 0.0, 12.0], [("car", 143.0, 3.5, 0.0, 12.0, 4.5, 1.8)])
+    driver = _driver({"car": params}, _merge_road(), ("A", "M", "M2"), lane_change=True)
+    driver.plan(obs)
+    best = int(np.argmax(driver.last_scores))
+    _, roll = driver.last_rollout
+    c = driver.last_context
+    rear_axle = c.paths[c.path_of[best]].interpolate(roll.ego_progress[best, 40])[0]  # the paths run along +x
+    ego_front = rear_axle + GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
+    car = roll.agent_s[best, 0, 40]  # M starts at x = 0
+    if ahead:
+        assert best >= 15  # a lane-change proposal (the acceleration lane ends)
+        assert ego_front - GEOMETRY.length > car + 2.25  # the ego's rear ahead of the car's front after 4 s
+    else:
+        assert ego_front < car - 2.25  # the ego's front behind the car's rear after 4 s
+    cv = _driver({}, _merge_road(), ("A", "M", "M2"), lane_change=True)  # no parameters: constant velocity
+    cv.plan(obs)
+    assert int(np.argmax(cv.last_scores)) >= 15  # the car keeps 12 m/s: merging ahead looks safe either way

@@ -18,7 +18,8 @@ class RunConfig:
     params: a parameter-source spec (``cosim.agents.sources``); overrides: sweep values on top of the source, e.g.
     (("s0", 2.0),), set (``absolute``) or multiplied (``scale``); corrected_metrics: nuPlan's quirks fixed (see
     ``cosim.metrics.closed_loop``). world, fits, clusters, model, ensemble, unroll: AdaptiveDriver's world model
-    (``cosim.planning.worlds``; empty / unused for the other planners).
+    (``cosim.planning.worlds``; empty / unused for the other planners); lane_change: ``on`` / ``off`` lane-change
+    proposals (empty: the planner's default, on for adaptive-driver, off for pdm-closed).
     """
 
     planner: str = "log-replay"
@@ -34,6 +35,7 @@ class RunConfig:
     model: str = ""
     ensemble: str = "weighted"
     unroll: str = "coupled"
+    lane_change: str = ""
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -47,6 +47,10 @@ def check_config(config: RunConfig) -> None:
         check_world(options)
     elif config.world:
         raise CosimError(f"--world applies to --planner adaptive-driver only, not {config.planner}")
+    if config.lane_change not in ("", "on", "off"):
+        raise CosimError(f"--lane-change must be on or off, got {config.lane_change!r}")
+    if config.lane_change and config.planner not in ("pdm-closed", "adaptive-driver"):
+        raise CosimError(f"--lane-change applies to pdm-closed and adaptive-driver, not {config.planner}")
     apply_overrides({"probe": IDMParams(v0=10.0)}, config.overrides, config.override_mode)
 
 
@@ -78,7 +82,7 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None, fc
     wall0 = time.perf_counter()
     with ClosedLoopEnv(bundle_dir, fcd) as env:
         obs = env.reset(scenario, config)
-        drive = EgoDriver(scenario, config.planner, world_options(config))
+        drive = EgoDriver(scenario, config.planner, world_options(config), config.lane_change)
         while not env.done:
             obs = env.step(drive.next_state(obs))
         outcome = env.close()
@@ -112,9 +116,10 @@ class EgoDriver:
     """The ego's side of the closed loop: plans on each observation and turns the plan into the next ego state;
     keeps every plan, the proposals it weighed and the planning times."""
 
-    def __init__(self, scenario: Scenario, planner_name: str, world: WorldOptions | None = None) -> None:
+    def __init__(self, scenario: Scenario, planner_name: str, world: WorldOptions | None = None,
+                 lane_change: str = "") -> None:
         steps, dt = scenario.num_steps, scenario.dt
-        self.planner = make_planner(planner_name, scenario, world)
+        self.planner = make_planner(planner_name, scenario, world, lane_change)
         self.dt = dt
         self.horizon = round(HORIZON_S / dt) + 1
         self.plans = np.full((max(steps - 1, 0), self.horizon, 4), np.nan, dtype=np.float32)

@@ -19,7 +19,7 @@ from cosim.core.scenario import Scenario
 
 
 @lru_cache(maxsize=4)
-def _loaded(spec: str):
+def loaded_model(spec: str):
     """A model loaded once per process (a sweep asks for every scenario of a run)."""
     from cosim.learning.predict import load_model
 
@@ -34,7 +34,7 @@ class ModelSource:
         from cosim.learning.predict import predict_samples
         from cosim.learning.samples import scenario_samples
 
-        model = _loaded(self.spec)
+        model = loaded_model(self.spec)
         first = scenario_samples(scenario, model.settings)[0]
         anchor = predict_samples(model, [first])[0]
         world = IDMParams.from_dict(anchor["params"])
@@ -52,5 +52,5 @@ class ModelSource:
 
     @staticmethod
     def read(text: str) -> ModelSource:
-        _loaded(text)  # a bad model is refused when the source is named, not in the middle of a run
+        loaded_model(text)  # a bad model is refused when the source is named, not in the middle of a run
         return ModelSource(text)

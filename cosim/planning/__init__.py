@@ -27,11 +27,17 @@ def check_planner(name: str) -> None:
         raise CosimError(f"unknown planner {name!r} (available: {', '.join(PLANNERS)})")
 
 
-def make_planner(name: str, scenario: Scenario, world: WorldOptions | None = None) -> Planner:
+def make_planner(name: str, scenario: Scenario, world: WorldOptions | None = None, lane_change: str = "") -> Planner:
     """The planner called ``name`` for one scenario. Only log replay (the expert) reads the scenario's log; the
     others get the map, route, goal, step and the scenario's names (a PlannerInit) and then observations;
-    adaptive-driver's oracle and truth worlds (``world``) are built from the scenario's fits or truth."""
+    adaptive-driver's oracle and truth worlds (``world``) are built from the scenario's fits or truth.
+    lane_change: "on" / "off" lane-change proposals for pdm-closed and adaptive-driver ("": on for adaptive-driver
+    only)."""
     check_planner(name)
+    if lane_change not in ("", "on", "off"):
+        raise CosimError(f"--lane-change must be on or off, got {lane_change!r}")
+    if lane_change and name not in ("pdm-closed", "adaptive-driver"):
+        raise CosimError(f"--lane-change applies to pdm-closed and adaptive-driver, not {name}")
     if name == "log-replay":
         from cosim.planning.log_replay import LogReplayPlanner
 
@@ -52,15 +58,16 @@ def make_planner(name: str, scenario: Scenario, world: WorldOptions | None = Non
         from cosim.planning.idm_planner import IDMPlanner
 
         return IDMPlanner(init, geometry)
+    from cosim.planning.pdm import PDMClosedPlanner, PDMParams
+
     if name == "adaptive-driver":
         from cosim.planning.adaptive import AdaptiveDriver
         from cosim.planning.worlds import WorldOptions, make_world
 
         options = world or WorldOptions()
-        return AdaptiveDriver(init, geometry, make_world(options, scenario), options)
-    from cosim.planning.pdm import PDMClosedPlanner
-
-    return PDMClosedPlanner(init, geometry)
+        return AdaptiveDriver(init, geometry, make_world(options, scenario), options,
+                              PDMParams(lane_change=lane_change != "off"))
+    return PDMClosedPlanner(init, geometry, PDMParams(lane_change=lane_change == "on"))
 
 
 __all__ = ["PLANNERS", "check_planner", "make_planner"]

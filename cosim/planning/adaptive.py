@@ -30,7 +30,7 @@ class AdaptiveDriver(PDMClosedPlanner):
 
     def __init__(self, init: PlannerInit, geometry: VehicleGeometry, world: WorldSource,
                  options: WorldOptions | None = None, params: PDMParams | None = None) -> None:
-        super().__init__(init, geometry, params)
+        super().__init__(init, geometry, params or PDMParams(lane_change=True))  # lane changes on by default
         self.world = world
         self.options = options or WorldOptions()
         self.world_map = WorldMap(init.lane_graph)

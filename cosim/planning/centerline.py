@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import heapq
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -47,6 +48,23 @@ def centerline(graph: LaneGraph, metric_map: MetricMap, route: tuple[str, ...], 
     the starting lane to the last roadblock (or the deepest lane reached), continued straight on past the route."""
     blocks, allowed = route_lanes(metric_map, route)
     start = starting_lane(metric_map, allowed, rear_axle, heading)
+    found = route_path(metric_map, blocks, allowed, start)
+    return found.path, found.lanes
+
+
+@dataclass(frozen=True)
+class RoutePath:
+    """A centerline from one lane: path, its lanes, whether it reaches the route's last roadblock (``completes``)
+    and the arc where it leaves the route (its last route lane's end; inf where it completes)."""
+
+    path: Path
+    lanes: list[int]
+    completes: bool
+    route_end: float
+
+
+def route_path(metric_map: MetricMap, blocks: list[str], allowed: set[int], start: int) -> RoutePath:
+    """PDM's centerline search from lane ``start`` (see ``centerline``)."""
     goal_block = blocks[-1] if blocks else metric_map.lanes[start].roadblock
     lanes = metric_map.lanes
     best = {start: 0.0}
@@ -74,13 +92,15 @@ def centerline(graph: LaneGraph, metric_map: MetricMap, route: tuple[str, ...], 
     while parent[path[-1]] is not None:
         path.append(parent[path[-1]])
     path.reverse()
+    route_end = float(sum(lanes[i].baseline.length for i in path))
     extra = 0.0
     while extra < EXTENSION_M and lanes[path[-1]].outgoing and len(path) < 200:
         nxt = _straightest(metric_map, path[-1])
         path.append(nxt)
         extra += lanes[nxt].baseline.length
     points = np.concatenate([np.asarray(lanes[i].baseline.coords) for i in path])
-    return Path.from_points(points), path
+    completes = reached is not None and lanes[reached].roadblock == goal_block
+    return RoutePath(Path.from_points(points), path, completes, np.inf if completes else route_end)
 
 
 def _straightest(metric_map: MetricMap, lane: int) -> int:

@@ -25,7 +25,7 @@ from cosim.geometry.frames import VehicleGeometry
 from cosim.geometry.map import MetricMap
 from cosim.geometry.paths import Path
 from cosim.planning.base import Observation, PlannerInit, Trajectory
-from cosim.planning.centerline import centerline, route_lanes
+from cosim.planning.centerline import centerline, route_lanes, starting_lane
 from cosim.planning.control import TrackerParams, simulate_batch
 
 
@@ -50,6 +50,7 @@ class PDMParams:
     brake_time: float = 2.0
     brake_max_speed: float = 5.0
     leader_every: int = 2  # PDM looks for the lead agent on even steps only (step 1 reads an empty leader)
+    lane_change: bool = False  # beyond PDM-Closed: proposals along the neighbouring lanes (planning.lanechange)
 
 
 @dataclass(frozen=True)
@@ -257,7 +258,8 @@ def _masked_obb(mask, geometry: VehicleGeometry, ex, ey, eyaw, ax, ay, ayaw, len
 class PlanContext:
     """One plan call's inputs to the unrolling: state (7,) rear-axle x, y, yaw, v, a, steering, rate; paths (P);
     the constant-velocity forecast; path_of, v0 (J,) each proposal's path and target speed; s_start (P,) the
-    state's arc on each path; v_start."""
+    state's arc on each path; v_start. With lane changes, progress: each path's lane (progress is measured along
+    it), the arc on it beyond which progress is not credited (P,) and a factor on each path's scores (P,)."""
 
     state: np.ndarray
     paths: list[Path]
@@ -266,6 +268,7 @@ class PlanContext:
     v0: np.ndarray
     s_start: np.ndarray
     v_start: float
+    progress: tuple[list[Path], np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -298,6 +301,9 @@ class PDMClosedPlanner:
         self.collided: set[str] = set()
         self.last_scores: np.ndarray | None = None
         self.last_world = 0
+        self.last_context: PlanContext | None = None
+        self._lane_options = None
+        self._offset_paths: dict[int, list[Path]] = {}
 
     # ------------------------------------------------------------------------------------------- pieces
     def _rear_axle_state(self, obs: Observation) -> np.ndarray:
@@ -342,11 +348,15 @@ class PDMClosedPlanner:
         constant-velocity forecast (and PDM's collided memory), the proposals' paths, target speeds, start arcs."""
         p, g = self.params, self.geometry
         state = self._rear_axle_state(obs)
-        if self.paths is None:  # PDM-Closed builds its paths once
-            center, self.centerline_lanes = centerline(self.init.lane_graph, self.map, self.init.route, state[:2],
-                                                       state[2])
-            self.paths = [center if off == 0 else center.offset(off) for off in p.lateral_offsets]
-        paths = self.paths
+        progress = None
+        if p.lane_change:
+            paths, progress = self._lane_paths(state)
+        else:
+            if self.paths is None:  # PDM-Closed builds its paths once
+                center, self.centerline_lanes = centerline(self.init.lane_graph, self.map, self.init.route,
+                                                           state[:2], state[2])
+                self.paths = [center if off == 0 else center.offset(off) for off in p.lateral_offsets]
+            paths = self.paths
         ego_center = obs.ego_history[-1]
         forecast = make_forecast(obs, ego_center, p, self.collided, self._red_lights(obs), p.output_steps + 1)
         ego_box = box_corners(*ego_center[:3], g.length, g.width)
@@ -355,8 +365,35 @@ class PDMClosedPlanner:
                                                              forecast.length, forecast.width))
             self.collided |= {forecast.ids[i] for i in np.flatnonzero(now) if forecast.kinds[i] != "red_light"}
         path_of, v0 = self.proposal_targets(self._speed_limit(state))
+        if len(paths) > len(p.lateral_offsets):  # lane changes: PDM's speeds along each neighbour's path
+            extra = np.arange(len(p.lateral_offsets), len(paths))
+            path_of = np.r_[path_of, np.repeat(extra, len(p.speed_fractions))]
+            v0 = np.r_[v0, np.tile(v0[: len(p.speed_fractions)], len(extra))]
         s_start = np.array([float(path.project(state[:2])[0]) for path in paths])
-        return PlanContext(state, paths, forecast, path_of, v0, s_start, float(state[3]))
+        return PlanContext(state, paths, forecast, path_of, v0, s_start, float(state[3]), progress)
+
+    def _lane_paths(self, state: np.ndarray) -> tuple[list[Path], tuple[list[Path], np.ndarray, np.ndarray]]:
+        """Lane changes on: PDM's three paths along the ego's current lane (rebuilt as the ego changes lanes) and
+        a transition path into each neighbouring route lane, with their progress lanes, caps and score factors."""
+        from cosim.planning.lanechange import OVERTAKE_MARGIN, LaneOptions, transition_path
+
+        p = self.params
+        if self._lane_options is None:
+            self._lane_options = LaneOptions(self.init.lane_graph, self.map, self.blocks, self.on_route)
+        current = starting_lane(self.map, self.on_route, state[:2], state[2])
+        mine, neighbours = self._lane_options.around(current)
+        if current not in self._offset_paths:
+            center = mine.route.path
+            self._offset_paths[current] = [center if off == 0 else center.offset(off) for off in p.lateral_offsets]
+        self.centerline_lanes = mine.route.lanes
+        paths = list(self._offset_paths[current])
+        lanes, caps, factors = [mine.route.path] * len(paths), [mine.progress_cap] * len(paths), [1.0] * len(paths)
+        for option in neighbours:
+            paths.append(transition_path(option.route.path, state, float(state[3])))
+            lanes.append(option.route.path)
+            caps.append(option.progress_cap)
+            factors.append(1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0)
+        return paths, (lanes, np.array(caps), np.array(factors))
 
     def _decide(self, obs: Observation, c: PlanContext, worlds: list[WorldPlan], mode: str = "weighted"
                 ) -> Trajectory:
@@ -365,11 +402,13 @@ class PDMClosedPlanner:
 
         With one world of weight 1 this is PDM-Closed's own choice."""
         p, g = self.params, self.geometry
+        self.last_context = c
         scored = []
         for world in worlds:
             poses = np.stack([c.paths[i].interpolate(world.progress[j]) for j, i in enumerate(c.path_of)])
             sim = self._simulate(c.state, poses[:, : p.proposal_steps + 1])  # (J, 41, 7); poses: (J, 81, 3)
-            scores, fault_step = self._score(sim, c.forecast, world.occupancy, c.paths[0])
+            scores, fault_step = self._score(sim, c.forecast, world.occupancy, c.paths[0],
+                                             None if c.progress is None else (*c.progress, c.path_of))
             scored.append((poses, sim, scores, fault_step))
         table = np.stack([entry[2] for entry in scored])  # (W, J)
         weights = np.array([world.weight for world in worlds])
@@ -388,10 +427,14 @@ class PDMClosedPlanner:
         """(J, 41, 7) states of the tracker + bicycle model following each proposal from the real ego state."""
         return simulate_batch(state, poses, self.geometry, self.tracker)
 
-    def _score(self, sim: np.ndarray, forecast: Forecast, occ: Occupancy, center_path: Path
+    def _score(self, sim: np.ndarray, forecast: Forecast, occ: Occupancy, center_path: Path,
+               lane_progress: tuple[list[Path], np.ndarray, np.ndarray, np.ndarray] | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
         """PDM's proposal scores (J,) and each proposal's earliest at-fault collision step (inf if none), against
-        the agents as ``occ`` places them (the forecast's boxes, kinds and ids)."""
+        the agents as ``occ`` places them (the forecast's boxes, kinds and ids).
+
+        lane_progress (lane changes on): progress lanes, caps and score factors per path, and each proposal's path:
+        progress is measured along each proposal's own lane up to its cap (``planning.lanechange``)."""
         g = self.geometry
         j_count, n = sim.shape[:2]
         centers = g.rear_to_center(sim[..., :3])
@@ -443,13 +486,23 @@ class PDMClosedPlanner:
             worst[j] = max((run.sum() for run in np.split(against[j], change)), default=0.0)
         multiplier *= np.where(worst < 2.0, 1.0, np.where(worst < 6.0, 0.5, 0.0))
         # progress along the centerline, normalised by the best proposal
-        s_start, _, _ = center_path.project(centers[:, 0, :2])
-        s_end, _, _ = center_path.project(centers[:, -1, :2])
+        if lane_progress is None:
+            s_start, _, _ = center_path.project(centers[:, 0, :2])
+            s_end, _, _ = center_path.project(centers[:, -1, :2])
+        else:
+            along, caps, _, path_of = lane_progress
+            s_start, s_end = np.zeros(j_count), np.zeros(j_count)
+            for i in np.unique(path_of):
+                rows = np.flatnonzero(path_of == i)
+                s_start[rows] = np.minimum(along[i].project(centers[rows, 0, :2])[0], caps[i])
+                s_end[rows] = np.minimum(along[i].project(centers[rows, -1, :2])[0], caps[i])
         raw = np.maximum(0.0, s_end - s_start) * multiplier
         progress = raw / raw.max() if raw.max() > 0.1 else np.where(multiplier > 0, 1.0, 0.0)
         ttc = self._ttc(sim, centers, forecast, occ, relaxed, ignored, real)
         comfort = self._comfort(sim)
         scores = multiplier * (5 * progress + 5 * ttc + 2 * comfort) / 12
+        if lane_progress is not None:
+            scores = scores * lane_progress[2][lane_progress[3]]
         return scores, fault_step
 
     def _ttc(self, sim, centers, forecast: Forecast, occ: Occupancy, relaxed, ignored, real) -> np.ndarray:

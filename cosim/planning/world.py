@@ -6,10 +6,12 @@ planner sees is matched to a lane (position and heading), follows that lane and 
 successor (continued straight on past the map's end), and drives SUMO's IDM (desired speed min(v0, the lane's limit),
 exponent 4, s* = s0 + max(0, v T + v dv / (2 sqrt(a b))), braking capped at SUMO's emergency deceleration, speeds never
 negative, positions advanced with the new speed) with its own parameters. Its leader is the nearest of: another
-rolled-out vehicle ahead on the lanes both share, the ego proposal's box where it covers the vehicle's path (the
-vehicle brakes for the ego), an agent kept at constant velocity on the path (pedestrians, statics, vehicles on no
-lane), and the stop line of a red connector on its path (a standing obstacle at the line, where the vehicle can
-still stop at max(3 m/s^2, b); its s0 holds it short of the line). Vehicles do not change lanes in the rollout.
+rolled-out vehicle ahead on the lanes both share; the ego once its front bumper is in the vehicle's lane and its
+rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their lane: an ego that moves in
+beside or overlapping a vehicle is not braked for, so the scorer sees the collision); an agent kept at constant
+velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its path
+(a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of
+the line). Vehicles do not change lanes in the rollout.
 
 The ego's IDM unrolling of each proposal (PDM's own, behind the nearest agent in the proposal's corridor) and the
 agents' rollouts advance together, step by step, each seeing the other's previous state (``coupled``); or the ego's
@@ -135,7 +137,7 @@ class Reactive:
     """The agents the world model rolls out (R of the forecast's N rows).
 
     rows (R,) their forecast rows; paths: their LanePaths; s (R,) arc of the centre on the path, v (R,) speed;
-    params (R, 5) v0 (inf: the lane's limit), s0, T, a, b; length, width (R,).
+    params (R, 5) v0 (inf: the lane's limit), s0, T, a, b; length, width (R,); lane_width (R,).
     """
 
     rows: np.ndarray
@@ -145,6 +147,7 @@ class Reactive:
     params: np.ndarray
     length: np.ndarray
     width: np.ndarray
+    lane_width: np.ndarray  # (R,) of the lane each is on now
 
 
 def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str, ...], states: np.ndarray,
@@ -161,8 +164,9 @@ def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str,
     paths = tuple(world_map.path(int(i)) for i in lane[keep])
     p = params[rows].copy()
     p[:, 0] = np.where(np.isfinite(p[:, 0]), p[:, 0], np.inf)
+    lane_width = np.array([world_map.graph.lanes[int(i)].width for i in lane[keep]], dtype=float)
     return Reactive(rows, paths, arc[keep], states[rows, 3].astype(np.float64), p, lengths[rows].astype(float),
-                    widths[rows].astype(float))
+                    widths[rows].astype(float), lane_width)
 
 
 @dataclass(frozen=True)
@@ -205,17 +209,17 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     idm = lead.idm
     dt = float(idm[5])
     horizon = int(idm[9])
-    # the ego's centre along each proposal path, projected on every agent path
+    # the ego's front bumper along each proposal path, projected on every agent path
     reach_e = (max(float(ego.v_start), float(ego.v0.max()) if len(ego.v0) else 0.0) * (steps + 5) * dt) + 10.0
     m_e = math.ceil(reach_e / TABLE_STEP_M) + 1
     e_start = np.array([float(ego.s_start[np.flatnonzero(ego.path_of == p)[0]]) - 5.0 if (ego.path_of == p).any()
                         else 0.0 for p in range(len(ego.paths))])
     samples = e_start[:, None] + np.arange(m_e)[None] * TABLE_STEP_M  # (P, M)
-    centres = []
+    centres = []  # the front bumpers, in fact (what puts SUMO's ego on a lane)
+    to_front = geometry.rear_axle_to_center + geometry.length / 2
     for p, path in enumerate(ego.paths):
         pose = path.interpolate(samples[p])
-        centres.append(pose[:, :2] + geometry.rear_axle_to_center * np.column_stack([np.cos(pose[:, 2]),
-                                                                                      np.sin(pose[:, 2])]))
+        centres.append(pose[:, :2] + to_front * np.column_stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])]))
     centre_xy = np.concatenate(centres)  # (P * M, 2)
     centre_h = np.concatenate([path.interpolate(samples[p])[:, 2] for p, path in enumerate(ego.paths)])
     unique: dict[int, int] = {}
@@ -268,7 +272,8 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
                    lead.arc, lead.along, lead.corridor, lead.v_along,
                    reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
-                   lane_start, lane_limit, lane_n, stop_arc, nb_ptr, nb_j, nb_off, nb_lo, nb_hi,
+                   reactive.lane_width / 2, lane_start, lane_limit, lane_n, stop_arc, nb_ptr, nb_j, nb_off, nb_lo,
+                   nb_hi,
                    acv_arc, acv_along, acv_corr, acv_v, e2a_arc, e2a_lat, e2a_rel, e_start,
                    a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts)
     return Rollout(*out)
@@ -436,7 +441,8 @@ def _idm_accel(v, desired, a_max, b, s0, headway, gap, lead_v, max_brake):
 
 @njit(cache=True)
 def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, ego_c, lengths_e,
-             cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, lane_start, lane_limit, lane_n,
+             cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
+             lane_n,
              stop_arc, nb_ptr, nb_j, nb_off, nb_lo, nb_hi, acv_arc, acv_along, acv_corr, acv_v,
              e2a_arc, e2a_lat, e2a_rel, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c):
     """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
@@ -527,13 +533,10 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                     if g < gap:
                         gap, lv = g, agent_v[j, o, k - 1]
                 arc, lat, rel = _lookup(e2a_arc, e2a_lat, e2a_rel, p, i, ego_arc_prev, e_start[p], step)
-                if arc == arc and lat == lat and arc > s:
-                    along = 0.5 * (abs(math.cos(rel)) * ego_len + abs(math.sin(rel)) * ego_wid)
-                    across = 0.5 * (abs(math.sin(rel)) * ego_len + abs(math.cos(rel)) * ego_wid)
-                    if abs(lat) <= a_wid[i] / 2 + across:
-                        g = arc - along - front_i
-                        if g < gap:
-                            gap, lv = g, ego_v_prev * math.cos(rel)
+                if arc == arc and lat == lat and abs(lat) <= a_half_lane[i]:  # the ego's front is in its lane
+                    g = arc - abs(math.cos(rel)) * ego_len - front_i
+                    if 0.0 < g < gap:
+                        gap, lv = g, ego_v_prev * math.cos(rel)
                 for c in range(o_count):
                     if acv_corr[i, c, fo] and acv_arc[i, c, fo] > s:
                         g = acv_arc[i, c, fo] - acv_along[i, c, fo] - front_i

@@ -1,0 +1,92 @@
+"""Lane-change proposals (``--lane-change on``): besides PDM-Closed's 15 proposals along the current lane's
+centerline, 5 more (PDM's target speeds) along each neighbouring lane of the route, joined by a smooth lateral
+transition, so that the scorer, and with AdaptiveDriver the reactive world, decides when a gap is safe.
+
+Progress, the one scorer term a lane change is for, is measured along each proposal's own lane (the neighbour's
+centerline for a lane change) and is not credited within LANE_CHANGE_M metres per lane change still needed before
+the point where that lane leaves the route (an ending acceleration lane, the lane beside an exit): so the route's
+lane changes win as their lane's end nears, and the world model decides whether the gap is there. A lane change the
+route does not need (overtaking) must beat staying by OVERTAKE_MARGIN of the score, so that the planner does not
+weave between equal lanes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cosim.core.scenario import LaneGraph
+from cosim.geometry.map import MetricMap
+from cosim.geometry.paths import Path
+from cosim.planning.centerline import RoutePath, route_path
+
+LANE_CHANGE_M = 30.0
+#: The lateral transition takes max(MIN_TRANSITION_M, TRANSITION_S x the current speed): long enough for nuPlan's
+#: LQR tracker to follow without overshooting into the next lane (3 s overshot by 0.6 m at 12 m/s).
+TRANSITION_S = 4.0
+MIN_TRANSITION_M = 20.0
+OVERTAKE_MARGIN = 0.05
+
+
+@dataclass(frozen=True)
+class LaneOption:
+    """A lane the ego may drive in now: its route path and how many lane changes from it the route still needs."""
+
+    lane: int
+    route: RoutePath
+    hops: int
+
+    @property
+    def progress_cap(self) -> float:
+        """The arc beyond which progress along this lane is not credited."""
+        return self.route.route_end - LANE_CHANGE_M * self.hops
+
+
+class LaneOptions:
+    """The lanes beside the ego's, per roadblock, with their route paths (cached per lane)."""
+
+    def __init__(self, graph: LaneGraph, metric_map: MetricMap, blocks: list[str], allowed: set[int]) -> None:
+        self.graph, self.map, self.blocks, self.allowed = graph, metric_map, blocks, allowed
+        self._index = {lane.id: lane.index for lane in metric_map.lanes}
+        self._paths: dict[int, RoutePath] = {}
+
+    def route(self, lane: int) -> RoutePath:
+        if lane not in self._paths:
+            self._paths[lane] = route_path(self.map, self.blocks, self.allowed, lane)
+        return self._paths[lane]
+
+    def around(self, current: int) -> tuple[LaneOption, list[LaneOption]]:
+        """The current lane's option and its left and right neighbours' (those on the route)."""
+        chain = [current]
+        for side in ("left", "right"):
+            lane = current
+            while True:
+                nxt = getattr(self.graph.by_id[self.map.lanes[lane].id], side)
+                if nxt is None or self._index.get(nxt) not in self.allowed or self._index[nxt] in chain:
+                    break
+                lane = self._index[nxt]
+                chain.insert(0, lane) if side == "left" else chain.append(lane)
+        completing = [k for k, lane in enumerate(chain) if self.route(lane).completes]
+        me = chain.index(current)
+
+        def option(k: int) -> LaneOption:
+            hops = min((abs(k - c) for c in completing), default=0)
+            return LaneOption(chain[k], self.route(chain[k]), hops)
+
+        return option(me), [option(k) for k in (me - 1, me + 1) if 0 <= k < len(chain)]
+
+
+def transition_path(target: Path, rear_axle: np.ndarray, speed: float) -> Path:
+    """The target lane's centerline, starting at the ego's lateral offset from it and blending it to 0 over the
+    transition (a quintic smootherstep in arc length: no curvature jump at either end), then the centerline."""
+    s0, d0, _ = target.project(rear_axle[:2])
+    s0, d0 = float(s0), float(d0)
+    length = max(MIN_TRANSITION_M, TRANSITION_S * speed)
+    s = np.arange(max(s0 - 5.0, 1e-5), min(s0 + length, target.length), 1.0)
+    u = np.clip((s - s0) / length, 0.0, 1.0)
+    offset = d0 * (1.0 - u ** 3 * (10 - 15 * u + 6 * u ** 2))
+    pose = target.interpolate(s)
+    blended = pose[:, :2] + offset[:, None] * np.column_stack([-np.sin(pose[:, 2]), np.cos(pose[:, 2])])
+    rest = target.points[target.arc > s0 + length]
+    return Path.from_points(np.vstack([blended, rest]) if len(rest) else blended)
