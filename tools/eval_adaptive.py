@@ -6,7 +6,9 @@ per-scenario differences and their bootstrap 95 % intervals.
         [--interactive-only] [--unroll coupled|fixed]
 
 Every set-up runs with SUMO's IDM agents driven by their true parameters (``--agents idm --params truth``), so the
-world the planner is scored in is the one ``truth`` models. Run folders are kept under --runs and reused when
+world the planner is scored in is the one ``truth`` models. Baselines: PDM-Closed as tuplan_garage's (no lane
+changes) and PDM-Closed with the same lane-change proposals as adaptive-driver (``pdm-closed-lc``), so that a gain
+of the reactive world is told apart from one of the lane changes. Run folders are kept under --runs and reused when
 complete (delete one to rerun it). Prints Markdown tables and writes DIR/adaptive.csv.
 """
 
@@ -27,7 +29,8 @@ from cosim.scenario import find_scenarios, load
 
 def setups(args) -> dict[str, RunConfig]:
     base = dict(agents="idm", params="truth")
-    out = {"pdm-closed": RunConfig(planner="pdm-closed", **base)}
+    out = {"pdm-closed": RunConfig(planner="pdm-closed", **base),
+           "pdm-closed-lc": RunConfig(planner="pdm-closed", lane_change="on", **base)}
     for world in args.worlds:
         extra = {}
         if world == "city-oracle":
@@ -40,7 +43,8 @@ def setups(args) -> dict[str, RunConfig]:
             extra = {"model": args.model_log}
         elif world == "agent-net":
             extra = {"model": args.model_agent}
-        out[world] = RunConfig(planner="adaptive-driver", world=world, unroll=args.unroll, **base, **extra)
+        out[world] = RunConfig(planner="adaptive-driver", world=world, unroll=args.unroll, lane_change=args.lane_change,
+                               **base, **extra)
     return out
 
 
@@ -54,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model-log", default="shipped:log")
     ap.add_argument("--model-agent", default="shipped:agent")
     ap.add_argument("--unroll", default="coupled", choices=("coupled", "fixed"))
+    ap.add_argument("--lane-change", default="on", choices=("on", "off"), help="adaptive-driver's (default on)")
     ap.add_argument("--runs", type=Path, default=Path("runs/adaptive"))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--interactive-only", action="store_true", help="only the logs ground truth marks interactive")

@@ -22,6 +22,8 @@ class SimulationHistory:
     events: {"collisions": [...], "teleports": [...], "insertion_failures": [...], "emergency_brakes": [...]}.
     proposals: (T - 1, J, L, 2) float32 x, y of the candidates the planner weighed at each step (NaN where it gave
     none), or None for planners without candidates.
+    world: (T - 1, N, W, 3) float32 x, y, yaw of each agent as the planner's world model predicted it for its chosen
+    proposal, every 0.5 s (NaN where it predicted nothing), or None for planners without a world model.
     """
 
     dt: float
@@ -32,9 +34,12 @@ class SimulationHistory:
     plans: np.ndarray
     events: dict
     proposals: np.ndarray | None = None
+    world: np.ndarray | None = None
 
     def save(self, path: Path) -> None:
         extra = {} if self.proposals is None else {"proposals": self.proposals}
+        if self.world is not None:
+            extra["world"] = self.world
         np.savez_compressed(path, dt=np.float64(self.dt), ego=self.ego,
                             agent_ids=np.array(self.agent_ids, dtype=np.str_), agent_states=self.agent_states,
                             agent_present=self.agent_present, plans=self.plans,
@@ -47,6 +52,7 @@ class SimulationHistory:
                 return SimulationHistory(
                     float(npz["dt"]), npz["ego"], tuple(str(s) for s in npz["agent_ids"]), npz["agent_states"],
                     npz["agent_present"], npz["plans"], json.loads(str(npz["events"])),
-                    npz["proposals"] if "proposals" in npz.files else None)
+                    npz["proposals"] if "proposals" in npz.files else None,
+                    npz["world"] if "world" in npz.files else None)
         except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
             raise CosimError(f"corrupt history: {err}", path) from None

@@ -87,7 +87,7 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None, fc
             obs = env.step(drive.next_state(obs))
         outcome = env.close()
     history = SimulationHistory(scenario.dt, outcome.ego, scenario.agents.ids, outcome.agent_states,
-                                outcome.agent_present, drive.plans, outcome.events, drive.proposals)
+                                outcome.agent_present, drive.plans, outcome.events, drive.proposals, drive.world)
     m0 = time.perf_counter()
     metrics = compute_metrics(scenario, history, config.agents, MetricOptions(not config.corrected_metrics))
     details = metrics.pop("details")
@@ -124,6 +124,8 @@ class EgoDriver:
         self.horizon = round(HORIZON_S / dt) + 1
         self.plans = np.full((max(steps - 1, 0), self.horizon, 4), np.nan, dtype=np.float32)
         self.proposals: np.ndarray | None = None
+        self.world: np.ndarray | None = None
+        self._agent_row = {agent_id: i for i, agent_id in enumerate(scenario.agents.ids)}
         self.planner_ms: list[float] = []
         self.controller = None
         if planner_name != "log-replay":  # planned egos move as nuPlan's two-stage controller moves them
@@ -149,14 +151,31 @@ class EgoDriver:
                 self.proposals = np.full((len(self.plans), *trajectory.proposals.shape), np.nan, np.float32)
             if trajectory.proposals.shape == self.proposals.shape[1:]:
                 self.proposals[k] = trajectory.proposals
+        if trajectory.world is not None:
+            if self.world is None:
+                self.world = np.full((len(self.plans), len(self._agent_row), *trajectory.world.shape[1:]), np.nan,
+                                     np.float32)
+            rows = [self._agent_row.get(agent_id, -1) for agent_id in trajectory.world_ids]
+            keep = [i for i, row in enumerate(rows) if row >= 0]
+            self.world[k, [rows[i] for i in keep]] = trajectory.world[keep]
         if self.controller is None:
             return _state_at(trajectory, (k + 1) * self.dt)
         return self.controller.step(_resample(trajectory, k * self.dt, self.horizon, self.dt))
 
 
 def _resample(trajectory: Trajectory, t0: float, count: int, dt: float) -> np.ndarray:
-    """(count, 4) trajectory states at t0 + k * dt (the scenario's step), held at the last state past its end."""
-    return np.array([_state_at(trajectory, t0 + k * dt) for k in range(count)])
+    """(count, 4) trajectory states at t0 + k * dt (the scenario's step), held at the last state past its end:
+    ``_state_at`` for every k at once (the same arithmetic, element by element)."""
+    states = trajectory.states.astype(np.float64)
+    if len(states) == 1:
+        return np.repeat(states, count, axis=0)
+    u = (t0 + np.arange(count) * dt - trajectory.time) / trajectory.dt
+    k = np.clip(np.floor(u), 0, len(states) - 2).astype(np.int64)
+    w = np.clip(u - k, 0.0, 1.0)
+    a, b = states[k], states[k + 1]
+    out = a + w[:, None] * (b - a)
+    out[:, 2] = a[:, 2] + w * wrap_angle(b[:, 2] - a[:, 2])
+    return out
 
 
 def _state_at(trajectory: Trajectory, t: float) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,7 @@ class Path:
         than ``margin`` to the path (farther points get the nearest of those segments, at least ``margin`` away).
         """
         xy = np.asarray(xy, dtype=np.float64)
-        flat = xy.reshape(-1, 2)
+        flat = np.ascontiguousarray(xy.reshape(-1, 2))
         a, seg = self.points[:-1], np.diff(self.points, axis=0)
         idx = np.arange(len(a))
         if len(flat):
@@ -52,17 +53,8 @@ class Path:
             near = np.flatnonzero(np.all((np.maximum(a, a + seg) >= lo) & (np.minimum(a, a + seg) <= hi), axis=1))
             if len(near):
                 idx = near
-        a, seg = a[idx], seg[idx]
-        sq = np.maximum((seg ** 2).sum(axis=1), 1e-12)
-        rel = flat[:, None] - a[None]
-        t = np.clip((rel * seg[None]).sum(axis=2) / sq, 0.0, 1.0)
-        d = np.linalg.norm(rel - t[..., None] * seg[None], axis=2)
-        j = np.argmin(d, axis=1)
-        rows = np.arange(len(flat))
-        index = idx[j]
-        s = self.arc[index] + t[rows, j] * np.sqrt(sq[j])
-        cross = seg[j, 0] * rel[rows, j, 1] - seg[j, 1] * rel[rows, j, 0]
-        lateral = np.sign(cross) * d[rows, j]
+        s, lateral, index = _nearest(flat, np.ascontiguousarray(a[idx]), np.ascontiguousarray(seg[idx]), idx,
+                                     self.arc)
         shape = xy.shape[:-1]
         return s.reshape(shape), lateral.reshape(shape), self.heading[index].reshape(shape)
 
@@ -70,3 +62,34 @@ class Path:
         """The path shifted sideways (left positive), vertex by vertex along heading + pi/2, headings kept."""
         shifted = self.points + distance * np.column_stack([-np.sin(self.heading), np.cos(self.heading)])
         return Path(shifted, self.heading, np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(shifted, axis=0), axis=1))])
+
+
+@njit(cache=True)
+def _nearest(points, starts, segs, idx, arc):
+    """Per point, the nearest of the given segments (the first of equals): arc length, signed lateral offset and
+    the segment's index. The arithmetic of the numpy formulation it replaces, point by point (no points x
+    segments matrices)."""
+    count = len(points)
+    s_out = np.empty(count)
+    lat_out = np.empty(count)
+    index_out = np.empty(count, dtype=np.int64)
+    for q in range(count):
+        px, py = points[q, 0], points[q, 1]
+        best, best_j, best_t = np.inf, 0, 0.0
+        for j in range(len(starts)):
+            sx, sy = segs[j, 0], segs[j, 1]
+            sq = max(sx ** 2 + sy ** 2, 1e-12)
+            rx, ry = px - starts[j, 0], py - starts[j, 1]
+            t = min(max((rx * sx + ry * sy) / sq, 0.0), 1.0)
+            ddx, ddy = rx - t * sx, ry - t * sy
+            d = np.sqrt(ddx * ddx + ddy * ddy)
+            if d < best:
+                best, best_j, best_t = d, j, t
+        sx, sy = segs[best_j, 0], segs[best_j, 1]
+        sq = max(sx ** 2 + sy ** 2, 1e-12)
+        rx, ry = px - starts[best_j, 0], py - starts[best_j, 1]
+        cross = sx * ry - sy * rx
+        s_out[q] = arc[idx[best_j]] + best_t * np.sqrt(sq)
+        lat_out[q] = best if cross > 0 else (-best if cross < 0 else 0.0)
+        index_out[q] = idx[best_j]
+    return s_out, lat_out, index_out

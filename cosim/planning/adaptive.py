@@ -22,6 +22,10 @@ from cosim.planning.pdm import Occupancy, PDMClosedPlanner, PDMParams, WorldPlan
 from cosim.planning.world import EgoInputs, Reactive, Rollout, WorldMap, agent_poses, rollout, select_reactive
 from cosim.planning.worlds import WorldOptions, WorldSource
 
+#: The world also rolls out the vehicles up to this far from the ego (beyond PDM's 50 m), as leaders of the others.
+WORLD_RADIUS_M = 100.0
+MAX_FAR_VEHICLES = 50
+
 
 class AdaptiveDriver(PDMClosedPlanner):
     """PDM-Closed with a reactive world model (see the module docstring)."""
@@ -46,10 +50,23 @@ class AdaptiveDriver(PDMClosedPlanner):
         f = c.forecast
         real = np.array([k != "red_light" for k in f.kinds], dtype=bool)
         row_of = {a: i for i, a in enumerate(obs.agent_ids)}
-        states = np.zeros((len(f.ids), 4))
+        # the world holds the forecast's agents (the ones scored) and the vehicles beyond PDM's radius that may lead
+        # them (a queue's head, the traffic ahead), up to WORLD_RADIUS_M
+        ego_xy = obs.ego_history[-1, :2]
+        taken = set(f.ids) | self.collided
+        dist = np.hypot(obs.agent_states[:, 0] - ego_xy[0], obs.agent_states[:, 1] - ego_xy[1])
+        far = [int(i) for i in np.argsort(dist, kind="stable") if dist[i] <= WORLD_RADIUS_M
+               and obs.agent_kinds[i] == "vehicle" and obs.agent_ids[i] not in taken][:MAX_FAR_VEHICLES]
+        ids = (*f.ids, *(obs.agent_ids[i] for i in far))
+        kinds = (*f.kinds, *(obs.agent_kinds[i] for i in far))
+        states = np.zeros((len(ids), 4))
         for n, agent in enumerate(f.ids):
             if real[n]:
                 states[n] = obs.agent_states[row_of[agent]]
+        states[len(f.ids):] = obs.agent_states[far] if far else np.zeros((0, 4))
+        lengths = np.r_[f.length, obs.agent_sizes[far, 0] if far else []]
+        widths = np.r_[f.width, obs.agent_sizes[far, 1] if far else []]
+        in_world = np.r_[real, np.ones(len(far), dtype=bool)]
         red_lanes = {self._lane_index[lane] for lane, state in obs.traffic_lights.items()
                      if state == TL_RED and lane in self._lane_index}
         steps = p.output_steps
@@ -58,11 +75,11 @@ class AdaptiveDriver(PDMClosedPlanner):
         fixed = unroll_behind(base, s_start, c.v_start, c.v0, steps) if self.options.unroll == "fixed" else None
         plans, rolls = [], []
         for weight, world in worlds:
-            rows = world.rows(f.ids)
-            rows[~real] = np.nan
-            reactive = select_reactive(self.world_map, f.ids, f.kinds, states, f.length, f.width, rows)
+            rows = world.rows(ids)
+            rows[~in_world] = np.nan
+            reactive = select_reactive(self.world_map, ids, kinds, states, lengths, widths, rows)
             corridor = base.corridor.copy()
-            corridor[:, reactive.rows] = False  # the reactive agents lead the ego from the rollout instead
+            corridor[:, reactive.rows[reactive.rows < len(f.ids)]] = False  # led from the rollout instead
             lead = replace(base, corridor=corridor)
             ego = EgoInputs(c.paths, c.path_of, s_start, c.v_start, c.v0, lead, fixed)
             cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)
@@ -74,21 +91,38 @@ class AdaptiveDriver(PDMClosedPlanner):
         plans = [WorldPlan(plan.weight / total, plan.progress, plan.speed, plan.occupancy) for plan in plans]
         trajectory = self._decide(obs, c, plans, self.options.ensemble)
         self.last_rollout = rolls[self.last_world]
-        return trajectory
+        return self._with_world(trajectory, len(f.ids), ids)
+
+    def _with_world(self, trajectory: Trajectory, scored: int, ids: tuple[str, ...]) -> Trajectory:
+        """The trajectory with the chosen world's prediction of the scored agents for the chosen proposal, every
+        0.5 s over the proposal horizon (for renders)."""
+        reactive, roll = self.last_rollout
+        keep = np.flatnonzero(reactive.rows < scored)
+        if not len(keep) or self.last_best is None:
+            return trajectory
+        every = round(0.5 / self.params.dt)
+        x, y, yaw = agent_poses(reactive, roll)
+        steps = slice(0, self.params.proposal_steps + 1, every)
+        best = self.last_best
+        world = np.stack([x[best, keep, steps], y[best, keep, steps], yaw[best, keep, steps]], axis=-1)
+        return replace(trajectory, world=world.astype(np.float32),
+                       world_ids=tuple(ids[r] for r in reactive.rows[keep]))
 
 
 def _occupancy(forecast, reactive: Reactive, roll: Rollout) -> Occupancy:
-    """The forecast with each reactive agent moved to where its proposal's rollout put it: (J, N, F)."""
+    """The forecast with each of its reactive agents moved to where its proposal's rollout put it: (J, N, F)."""
     j_count = roll.agent_s.shape[0]
     x = np.repeat(forecast.x[None], j_count, axis=0)
     y = np.repeat(forecast.y[None], j_count, axis=0)
     yaw = np.repeat(forecast.yaw[None], j_count, axis=0)
     speed = np.repeat(np.repeat(forecast.speed[None, :, None], forecast.x.shape[1], axis=2), j_count, axis=0)
-    if len(reactive.rows):
+    scored = np.flatnonzero(reactive.rows < len(forecast.ids))  # the others only lead
+    if len(scored):
         ax, ay, ayaw = agent_poses(reactive, roll)
         f_count = min(forecast.x.shape[1], ax.shape[2])
-        x[:, reactive.rows, :f_count] = ax[:, :, :f_count]
-        y[:, reactive.rows, :f_count] = ay[:, :, :f_count]
-        yaw[:, reactive.rows, :f_count] = ayaw[:, :, :f_count]
-        speed[:, reactive.rows, :f_count] = roll.agent_v[:, :, :f_count]
+        rows = reactive.rows[scored]
+        x[:, rows, :f_count] = ax[:, scored, :f_count]
+        y[:, rows, :f_count] = ay[:, scored, :f_count]
+        yaw[:, rows, :f_count] = ayaw[:, scored, :f_count]
+        speed[:, rows, :f_count] = roll.agent_v[:, scored, :f_count]
     return Occupancy(x, y, yaw, speed)

@@ -64,12 +64,16 @@ class Trajectory:
 
     proposals: (J, L, 2) x, y of every candidate the planner weighed (PDM-Closed's simulated proposals), for
     renders; None for planners without candidates.
+    world: (A, W, 3) x, y, yaw of the agents world_ids as the planner's world model predicted them for the chosen
+    proposal, every 0.5 s from now (AdaptiveDriver's reactive rollout, for renders); None for the others.
     """
 
     time: float
     dt: float
     states: np.ndarray
     proposals: np.ndarray | None = None
+    world: np.ndarray | None = None
+    world_ids: tuple[str, ...] = ()
 
 
 class Planner(Protocol):

@@ -2,12 +2,14 @@
 centerline, 5 more (PDM's target speeds) along each neighbouring lane of the route, joined by a smooth lateral
 transition, so that the scorer, and with AdaptiveDriver the reactive world, decides when a gap is safe.
 
-Progress, the one scorer term a lane change is for, is measured along each proposal's own lane (the neighbour's
-centerline for a lane change) and is not credited within LANE_CHANGE_M metres per lane change still needed before
-the point where that lane leaves the route (an ending acceleration lane, the lane beside an exit): so the route's
-lane changes win as their lane's end nears, and the world model decides whether the gap is there. A lane change the
-route does not need (overtaking) must beat staying by OVERTAKE_MARGIN of the score, so that the planner does not
-weave between equal lanes.
+Progress is measured along each proposal's own lane (the neighbour's centerline for a lane change). Where a lane
+beside completes the route and the ego's does not (an ending acceleration lane, the lane beside an exit), the
+proposals staying in the ego's lane have their scores scaled down from 1 to MIN_STAY_FACTOR over the last URGENCY_M
+metres before LANE_CHANGE_M per lane change still needed ahead of the point where the lane leaves the route: the
+route's lane change wins as the lane's end nears whenever its own score (collisions, TTC, drivable area: the world
+model's verdict on the gap) is more than that factor of staying's, and staying keeps PDM's ordering of its
+proposals (no ties that would pick the slowest). A lane change the route does not need (overtaking) must beat
+staying by OVERTAKE_MARGIN of the score, so that the planner does not weave between equal lanes.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from cosim.geometry.paths import Path
 from cosim.planning.centerline import RoutePath, route_path
 
 LANE_CHANGE_M = 30.0
+URGENCY_M = 100.0
+MIN_STAY_FACTOR = 0.5
 #: The lateral transition takes max(MIN_TRANSITION_M, TRANSITION_S x the current speed): long enough for nuPlan's
 #: LQR tracker to follow without overshooting into the next lane (3 s overshot by 0.6 m at 12 m/s).
 TRANSITION_S = 4.0
@@ -37,10 +41,14 @@ class LaneOption:
     route: RoutePath
     hops: int
 
-    @property
-    def progress_cap(self) -> float:
-        """The arc beyond which progress along this lane is not credited."""
-        return self.route.route_end - LANE_CHANGE_M * self.hops
+    def factor(self, rear_axle: np.ndarray) -> float:
+        """The score factor of driving on in this lane from ``rear_axle`` (see the module docstring): 1 where no
+        lane change would help (hops 0: this lane completes the route, or no lane beside it does)."""
+        if not self.hops:
+            return 1.0
+        arc = float(self.route.path.project(rear_axle[:2])[0])
+        left = (self.route.route_end - LANE_CHANGE_M * self.hops - arc) / URGENCY_M
+        return MIN_STAY_FACTOR + (1.0 - MIN_STAY_FACTOR) * float(np.clip(left, 0.0, 1.0))
 
 
 class LaneOptions:

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from cosim.core.scenario import TL_RED
-from cosim.geometry.boxes import box_corners, boxes_intersect, obb_intersect, segment_as_box
+from cosim.geometry.boxes import box_corners, boxes_intersect, segment_as_box
 from cosim.geometry.comfort import COMFORT_BOUNDS, savgol_matrix
 from cosim.geometry.frames import VehicleGeometry
 from cosim.geometry.map import MetricMap
@@ -239,18 +239,56 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
     return progress, speed
 
 
-def _masked_obb(mask, geometry: VehicleGeometry, ex, ey, eyaw, ax, ay, ayaw, length, width) -> np.ndarray:
-    """Ego-box vs agent-box overlap where ``mask`` (broadcast with the arguments) allows it and the two centres are
-    within reach of each other (the sum of half diagonals); the exact box test runs on those pairs only."""
-    shape = np.broadcast_shapes(np.shape(mask), *(np.shape(v) for v in (ex, ey, eyaw, ax, ay, ayaw, length, width)))
+def _pair_hits(geometry: VehicleGeometry, pairs: np.ndarray, steps: np.ndarray, ex: np.ndarray, ey: np.ndarray,
+               eyaw: np.ndarray, ax: np.ndarray, ay: np.ndarray, ayaw: np.ndarray, length: np.ndarray,
+               width: np.ndarray) -> np.ndarray:
+    """(J, N, n, D) ego-box vs agent-box overlaps (touching included) of every proposal j, agent a, step k and
+    look-ahead d that pairs (J, N) and steps (J, n) allow: ego boxes ex, ey, eyaw (J, n, D), agent boxes ax, ay, ayaw
+    (W, N, n, D) with W = 1 (one world) or J, sizes (N,).
+
+    A numba loop over the pairs instead of dense masks: only centres within reach of each other (the sum of half
+    diagonals) get the exact separating-axis test, in the same arithmetic as ``geometry.boxes.obb_intersect``.
+    """
     reach = 0.5 * math.hypot(geometry.length, geometry.width) + 0.5 * np.hypot(length, width)
-    dx, dy = np.subtract(ex, ax), np.subtract(ey, ay)
-    near = np.broadcast_to(mask, shape) & (dx * dx + dy * dy <= reach * reach)
-    idx = np.nonzero(near)
-    out = np.zeros(shape, dtype=bool)
-    if len(idx[0]):
-        pick = [np.broadcast_to(v, shape)[idx] for v in (ex, ey, eyaw, ax, ay, ayaw, length, width)]
-        out[idx] = obb_intersect(*pick[:3], geometry.length, geometry.width, *pick[3:])
+    shape = ex.shape
+    eyaw = np.broadcast_to(eyaw, shape)
+    return _hits(np.ascontiguousarray(pairs), np.ascontiguousarray(steps), ex, ey, np.cos(eyaw), np.sin(eyaw), ax,
+                 ay, np.cos(ayaw), np.sin(ayaw), reach * reach, np.multiply(length, 0.5), np.multiply(width, 0.5),
+                 geometry.length * 0.5, geometry.width * 0.5)
+
+
+@njit(cache=True)
+def _hits(pairs, steps, ex, ey, ec, es, ax, ay, ac, asn, reach2, hb_l, hb_w, ha_l, ha_w):
+    j_count, n, depth = ex.shape
+    w_count, a_count = ax.shape[0], ax.shape[1]
+    out = np.zeros((j_count, a_count, n, depth), dtype=np.bool_)
+    for j in range(j_count):
+        w = j if w_count > 1 else 0
+        for a in range(a_count):
+            if not pairs[j, a]:
+                continue
+            for k in range(n):
+                if not steps[j, k]:
+                    continue
+                for d in range(depth):
+                    dx = ex[j, k, d] - ax[w, a, k, d]
+                    dy = ey[j, k, d] - ay[w, a, k, d]
+                    if not dx * dx + dy * dy <= reach2[a]:
+                        continue
+                    ca, sa, cb, sb = ec[j, k, d], es[j, k, d], ac[w, a, k, d], asn[w, a, k, d]
+                    tx = ax[w, a, k, d] - ex[j, k, d]
+                    ty = ay[w, a, k, d] - ey[j, k, d]
+                    d_ll = abs(ca * cb + sa * sb)
+                    d_lw = abs(-ca * sb + sa * cb)
+                    if abs(tx * ca + ty * sa) > ha_l + hb_l[a] * d_ll + hb_w[a] * d_lw:
+                        continue
+                    if abs(-tx * sa + ty * ca) > ha_w + hb_l[a] * d_lw + hb_w[a] * d_ll:
+                        continue
+                    if abs(tx * cb + ty * sb) > hb_l[a] + ha_l * d_ll + ha_w * d_lw:
+                        continue
+                    if abs(-tx * sb + ty * cb) > hb_w[a] + ha_l * d_lw + ha_w * d_ll:
+                        continue
+                    out[j, a, k, d] = True
     return out
 
 
@@ -259,7 +297,7 @@ class PlanContext:
     """One plan call's inputs to the unrolling: state (7,) rear-axle x, y, yaw, v, a, steering, rate; paths (P);
     the constant-velocity forecast; path_of, v0 (J,) each proposal's path and target speed; s_start (P,) the
     state's arc on each path; v_start. With lane changes, progress: each path's lane (progress is measured along
-    it), the arc on it beyond which progress is not credited (P,) and a factor on each path's scores (P,)."""
+    it) and a factor on each path's scores (P,)."""
 
     state: np.ndarray
     paths: list[Path]
@@ -268,7 +306,7 @@ class PlanContext:
     v0: np.ndarray
     s_start: np.ndarray
     v_start: float
-    progress: tuple[list[Path], np.ndarray, np.ndarray] | None = None
+    progress: tuple[list[Path], np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -302,8 +340,11 @@ class PDMClosedPlanner:
         self.last_scores: np.ndarray | None = None
         self.last_world = 0
         self.last_context: PlanContext | None = None
+        self.last_best: int | None = None
         self._lane_options = None
         self._offset_paths: dict[int, list[Path]] = {}
+        self._lane_of_path: list[int] = []
+        self._lane_change: tuple[int, Path] | None = None  # (target lane, transition path) while one is under way
 
     # ------------------------------------------------------------------------------------------- pieces
     def _rear_axle_state(self, obs: Observation) -> np.ndarray:
@@ -372,9 +413,9 @@ class PDMClosedPlanner:
         s_start = np.array([float(path.project(state[:2])[0]) for path in paths])
         return PlanContext(state, paths, forecast, path_of, v0, s_start, float(state[3]), progress)
 
-    def _lane_paths(self, state: np.ndarray) -> tuple[list[Path], tuple[list[Path], np.ndarray, np.ndarray]]:
+    def _lane_paths(self, state: np.ndarray) -> tuple[list[Path], tuple[list[Path], np.ndarray]]:
         """Lane changes on: PDM's three paths along the ego's current lane (rebuilt as the ego changes lanes) and
-        a transition path into each neighbouring route lane, with their progress lanes, caps and score factors."""
+        a transition path into each neighbouring route lane, with their progress lanes and score factors."""
         from cosim.planning.lanechange import OVERTAKE_MARGIN, LaneOptions, transition_path
 
         p = self.params
@@ -387,13 +428,17 @@ class PDMClosedPlanner:
             self._offset_paths[current] = [center if off == 0 else center.offset(off) for off in p.lateral_offsets]
         self.centerline_lanes = mine.route.lanes
         paths = list(self._offset_paths[current])
-        lanes, caps, factors = [mine.route.path] * len(paths), [mine.progress_cap] * len(paths), [1.0] * len(paths)
+        lanes, factors = [mine.route.path] * len(paths), [mine.factor(state)] * len(paths)
+        self._lane_of_path = [current] * len(paths)
         for option in neighbours:
-            paths.append(transition_path(option.route.path, state, float(state[3])))
+            # a lane change under way keeps its transition (re-planned from the ego's pose each step, a smooth
+            # transition would barely move it sideways); a new one starts from where the ego is
+            anchored = self._lane_change[1] if self._lane_change and self._lane_change[0] == option.lane else None
+            paths.append(anchored or transition_path(option.route.path, state, float(state[3])))
             lanes.append(option.route.path)
-            caps.append(option.progress_cap)
-            factors.append(1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0)
-        return paths, (lanes, np.array(caps), np.array(factors))
+            factors.append(option.factor(state) * (1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0))
+            self._lane_of_path.append(option.lane)
+        return paths, (lanes, np.array(factors))
 
     def _decide(self, obs: Observation, c: PlanContext, worlds: list[WorldPlan], mode: str = "weighted"
                 ) -> Trajectory:
@@ -417,24 +462,32 @@ class PDMClosedPlanner:
         best = int(np.argmax(combined))
         ref = int(np.argmin(table[:, best])) if mode == "worst" else int(np.argmax(weights))
         poses, sim, _, fault_step = scored[ref]
-        self.last_world = ref
+        self.last_world, self.last_best = ref, best
+        if p.lane_change:  # the lane change chosen (if any) keeps its transition path while it is chosen
+            i = int(c.path_of[best])
+            self._lane_change = (self._lane_of_path[i], c.paths[i]) if i >= len(p.lateral_offsets) else None
         if fault_step[best] * p.dt <= p.brake_time and c.state[3] <= p.brake_max_speed:
             return self._emergency_brake(obs)
         centers = g.rear_to_center(np.column_stack([poses[best], worlds[ref].speed[best]]))
-        return Trajectory(obs.time, p.dt, centers, sim[:, :, :2].astype(np.float32))
+        proposals = sim[:, :, :2].astype(np.float32)
+        if p.lane_change:  # a fixed count for the run's record: 15 + 5 per neighbouring lane, NaN where absent
+            width = len(p.lateral_offsets) * len(p.speed_fractions) + 2 * len(p.speed_fractions)
+            proposals = np.concatenate([proposals, np.full((width - len(proposals), *proposals.shape[1:]), np.nan,
+                                                           np.float32)])
+        return Trajectory(obs.time, p.dt, centers, proposals)
 
     def _simulate(self, state: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(J, 41, 7) states of the tracker + bicycle model following each proposal from the real ego state."""
         return simulate_batch(state, poses, self.geometry, self.tracker)
 
     def _score(self, sim: np.ndarray, forecast: Forecast, occ: Occupancy, center_path: Path,
-               lane_progress: tuple[list[Path], np.ndarray, np.ndarray, np.ndarray] | None = None
+               lane_progress: tuple[list[Path], np.ndarray, np.ndarray] | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
         """PDM's proposal scores (J,) and each proposal's earliest at-fault collision step (inf if none), against
         the agents as ``occ`` places them (the forecast's boxes, kinds and ids).
 
-        lane_progress (lane changes on): progress lanes, caps and score factors per path, and each proposal's path:
-        progress is measured along each proposal's own lane up to its cap (``planning.lanechange``)."""
+        lane_progress (lane changes on): progress lanes and score factors per path, and each proposal's path:
+        progress is measured along each proposal's own lane (``planning.lanechange``)."""
         g = self.geometry
         j_count, n = sim.shape[:2]
         centers = g.rear_to_center(sim[..., :3])
@@ -456,9 +509,9 @@ class PDMClosedPlanner:
         fault_step = np.full(j_count, np.inf)
         ignored = np.zeros((j_count, len(forecast.ids)), dtype=bool)
         if len(forecast.ids):
-            hit = _masked_obb(real[None, :, None], g, centers[:, None, :, 0], centers[:, None, :, 1],
-                              centers[:, None, :, 2], agent_x, agent_y, agent_yaw,
-                              forecast.length[None, :, None], forecast.width[None, :, None])
+            hit = _pair_hits(g, np.broadcast_to(real, (j_count, len(real))), np.ones((j_count, n), dtype=bool),
+                             centers[..., 0:1], centers[..., 1:2], centers[..., 2:3], agent_x[..., None],
+                             agent_y[..., None], agent_yaw[..., None], forecast.length, forecast.width)[..., 0]
             # every (proposal, agent) pair that touches, classified at its first contact with nuPlan's rules
             jj, aa = np.nonzero(hit.any(axis=2))
             kk = np.argmax(hit[jj, aa], axis=1)
@@ -490,19 +543,19 @@ class PDMClosedPlanner:
             s_start, _, _ = center_path.project(centers[:, 0, :2])
             s_end, _, _ = center_path.project(centers[:, -1, :2])
         else:
-            along, caps, _, path_of = lane_progress
+            along, _, path_of = lane_progress
             s_start, s_end = np.zeros(j_count), np.zeros(j_count)
             for i in np.unique(path_of):
                 rows = np.flatnonzero(path_of == i)
-                s_start[rows] = np.minimum(along[i].project(centers[rows, 0, :2])[0], caps[i])
-                s_end[rows] = np.minimum(along[i].project(centers[rows, -1, :2])[0], caps[i])
+                s_start[rows] = along[i].project(centers[rows, 0, :2])[0]
+                s_end[rows] = along[i].project(centers[rows, -1, :2])[0]
         raw = np.maximum(0.0, s_end - s_start) * multiplier
         progress = raw / raw.max() if raw.max() > 0.1 else np.where(multiplier > 0, 1.0, 0.0)
         ttc = self._ttc(sim, centers, forecast, occ, relaxed, ignored, real)
         comfort = self._comfort(sim)
         scores = multiplier * (5 * progress + 5 * ttc + 2 * comfort) / 12
         if lane_progress is not None:
-            scores = scores * lane_progress[2][lane_progress[3]]
+            scores = scores * lane_progress[1][lane_progress[2]]
         return scores, fault_step
 
     def _ttc(self, sim, centers, forecast: Forecast, occ: Occupancy, relaxed, ignored, real) -> np.ndarray:
@@ -518,9 +571,8 @@ class PDMClosedPlanner:
         shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
         ex = centers[..., 0:1] + shift * np.cos(centers[..., 2:3])
         ey = centers[..., 1:2] + shift * np.sin(centers[..., 2:3])
-        candidates = real[None, :, None, None] & ~ignored[:, :, None, None] & (sim[:, None, :, 3:4] >= 0.005)
-        hit = _masked_obb(candidates, g, ex[:, None], ey[:, None], centers[:, None, :, 2:3], ax, ay,
-                          ayaw, forecast.length[None, :, None, None], forecast.width[None, :, None, None])
+        hit = _pair_hits(g, real[None] & ~ignored, sim[..., 3] >= 0.005, ex, ey, centers[..., 2:3], ax, ay, ayaw,
+                         forecast.length, forecast.width)
         # per proposal and agent only the first hit (in time, then look-ahead) matters: a hit that does not count
         # puts the agent on the proposal's ignore list for the rest of the horizon
         jj, aa, kk, dd = np.nonzero(hit)

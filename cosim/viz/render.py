@@ -24,6 +24,7 @@ from cosim.viz import pyplot
 VIEW_M = 60.0
 FRAMES = ("follow", "fixed")
 LANE_FILL, LANE_LINE, EGO, AGENT, PLAN, PROPOSAL = "#cfe0f5", "#3b6fb6", "#f2c12e", "#8c8c8c", "#d9480f", "#f4a261"
+WORLD = "#2b8a3e"  # the world model's predicted agents
 
 
 def _inputs(run: Path):
@@ -86,7 +87,8 @@ def _decorate(ax, half_m: float, plans: bool, legend: bool = True) -> None:
                Patch(fc=LANE_FILL, ec=LANE_LINE, label="lanes")]
     if plans:
         handles += [Line2D([], [], color=PLAN, lw=1.2, label="plan"),
-                    Line2D([], [], color=PROPOSAL, lw=0.6, label="proposals")]
+                    Line2D([], [], color=PROPOSAL, lw=0.6, label="proposals"),
+                    Line2D([], [], color=WORLD, lw=0.8, ls=":", label="world model (boxes at +4 s)")]
     if legend:
         ax.legend(handles=handles, loc="lower left", fontsize=6, framealpha=0.85, handlelength=1.2)
     bar = next(length for length in (5, 10, 20, 50, 100, 200, 500, 1000, 1e9) if length >= 2 * half_m / 6)
@@ -117,6 +119,13 @@ def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bo
         plan = history.plans[step - 1]
         plan = plan[np.isfinite(plan[:, 0])]
         artists += ax.plot(plan[:, 0], plan[:, 1], color=PLAN, lw=1.2, zorder=6)
+        if history.world is not None:  # the world model's prediction for the chosen proposal: paths, boxes at the end
+            for row in np.flatnonzero(np.isfinite(history.world[step - 1, :, 0, 0])):
+                track = history.world[step - 1, row]
+                artists += ax.plot(track[:, 0], track[:, 1], color=WORLD, lw=0.8, ls=":", zorder=5)
+                length, width = sizes[row]
+                artists.append(ax.add_patch(Polygon(box_corners(*track[-1], length, width), closed=True, fill=False,
+                                                    ec=WORLD, lw=0.6, ls="--", zorder=5)))
     cx, cy, half = view if view is not None else (ex, ey, VIEW_M)
     ax.set_xlim(cx - half, cx + half)
     ax.set_ylim(cy - half, cy + half)

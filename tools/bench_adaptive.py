@@ -1,0 +1,99 @@
+"""AdaptiveDriver latency: median and p95 planning call of each world source beside PDM-Closed, in the same process,
+on the same observations, at 10 / 50 / 100 agents.
+
+    python tools/bench_adaptive.py [--calls 60]
+
+Runs on one core (BLAS, numba and torch threads pinned to 1). Observations are bench_planners.py's (a three-lane
+road, agents within 50 m at 6-12 m/s); each call is 0.1 s after the previous one, so the BehaviorNet worlds refresh
+their prediction on every tenth call (included in the figures: it is what the p95 shows). adaptive-driver runs with
+its default lane-change proposals (20 proposals on this road where PDM-Closed has 15) and, for the default world,
+also without. Target (issue 17): adaptive-driver's median at most 1.25x PDM-Closed's.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from bench_planners import observation  # noqa: E402
+from benchscenes import platoon_scenario, road  # noqa: E402
+
+from cosim.geometry import VehicleGeometry  # noqa: E402
+from cosim.planning.adaptive import AdaptiveDriver  # noqa: E402
+from cosim.planning.base import PlannerInit  # noqa: E402
+from cosim.planning.pdm import PDMClosedPlanner, PDMParams  # noqa: E402
+from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world  # noqa: E402
+
+DT = 0.1
+GEOMETRY = VehicleGeometry.scaled(5.176, 2.297)
+#: name -> (world options, lane changes)
+SETUPS = {
+    "adaptive-driver constant-velocity, no lane changes": (WorldOptions("constant-velocity"), False),
+    "adaptive-driver default, no lane changes": (WorldOptions("default"), False),
+    "adaptive-driver default": (WorldOptions("default"), True),
+    "adaptive-driver truth (per-agent parameters)": (WorldOptions("truth"), True),
+    "adaptive-driver city-net": (WorldOptions("city-net", model="shipped:city"), True),
+    "adaptive-driver log-net": (WorldOptions("log-net", model="shipped:log"), True),
+    "adaptive-driver agent-net": (WorldOptions("agent-net", model="shipped:agent"), True),
+    "adaptive-driver ensemble (top 3)": (WorldOptions("ensemble", model="shipped:log"), True),
+}
+
+
+def make(name: str | None, n_agents: int):
+    init = PlannerInit(road(speed=15.0), ("L0",), None, DT)
+    if name is None:
+        return PDMClosedPlanner(init, GEOMETRY)
+    options, lane_change = SETUPS[name]
+    if options.world == "truth":  # every agent its own parameters, as a synthetic log's truth gives them
+        rng = np.random.default_rng(7)
+        rows = {f"a{i}": np.array([rng.uniform(10, 15), rng.uniform(1, 3), rng.uniform(0.6, 1.8),
+                                   rng.uniform(0.7, 2.2), rng.uniform(1, 3)]) for i in range(n_agents)}
+        world = FixedWorld(WorldParams(np.full(5, np.nan), rows))
+    else:
+        scenario = platoon_scenario(1, 2, 10.0, 30.0, 0.0, 200.0, (5.176, 2.297), 15.0, "bench")
+        world = make_world(options, scenario)
+    return AdaptiveDriver(init, GEOMETRY, world, options, PDMParams(lane_change=lane_change))
+
+
+def latency(name: str | None, n_agents: int, calls: int) -> tuple[float, float]:
+    rng = np.random.default_rng(n_agents)
+    planner = make(name, n_agents)
+    planner.plan(observation(n_agents, 0, rng))  # paths, numba kernels, the first prediction
+    times = []
+    for step in range(1, calls + 1):
+        obs = observation(n_agents, step, rng)
+        t0 = time.perf_counter()
+        planner.plan(obs)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times), float(np.percentile(times, 95))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--calls", type=int, default=60, help="planning calls per figure")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print(f"machine: {os.cpu_count()} cores (benchmark pinned to one), python {sys.version.split()[0]}, "
+          f"torch {torch.__version__}\n")
+    print("| planner (world) | agents | median ms | p95 ms | median / PDM-Closed's |")
+    print("|---|---|---|---|---|")
+    for n in (10, 50, 100):
+        base, base95 = latency(None, n, args.calls)
+        print(f"| pdm-closed | {n} | {base:.2f} | {base95:.2f} | 1.00 |")
+        for name in SETUPS:
+            med, p95 = latency(name, n, args.calls)
+            print(f"| {name} | {n} | {med:.2f} | {p95:.2f} | {med / base:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
