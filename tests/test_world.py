@@ -156,6 +156,9 @@ def test_world_sources_read_the_scenarios_own_fit_truth_and_cluster(tmp_path):
     (RunConfig(planner="adaptive-driver", world="log-net"), "needs --model"),
     (RunConfig(planner="adaptive-driver", world="city-oracle", fits="/no/such.json"), "no such file"),
     (RunConfig(planner="pdm-closed", world="truth"), "adaptive-driver only"),
+    (RunConfig(planner="adaptive-driver", world="log-net", model="shipped:agent"), "needs a model of the log head"),
+    (RunConfig(planner="adaptive-driver", world="agent-net", model="/no/such/model"), "not a model directory"),
+    (RunConfig(planner="idm", lane_change="on"), "applies to pdm-closed and adaptive-driver"),
 ])
 def test_bad_world_options_are_refused_in_one_line(config, message):
     with pytest.raises(CosimError, match=message):
@@ -198,3 +201,86 @@ def test_a_merge_goes_ahead_of_a_yielding_driver_and_behind_one_that_will_not_yi
     cv = _driver({}, _merge_road(), ("A", "M", "M2"), lane_change=True)  # no parameters: constant velocity
     cv.plan(obs)
     assert int(np.argmax(cv.last_scores)) >= 15  # the car keeps 12 m/s: merging ahead looks safe either way
+
+
+def test_sweep_configs_choose_worlds_and_keep_the_keys_of_older_jobs(tmp_path):
+    import hashlib
+
+    from cosim.sweep.config import load_config
+
+    folder = STYLES / "PIT" / "PIT-merge-00"
+    (tmp_path / "fits.json").write_text(json.dumps({"level": "city", "params": {"PIT": {
+        "v0": 12.0, "s0": 2.5, "T": 0.7, "a": 1.4, "b": 2.2}}}))
+    config = tmp_path / "sweep.toml"
+    config.write_text(f'scenarios = ["{folder}"]\nplanners = ["pdm-closed", "adaptive-driver"]\n'
+                      'worlds = ["truth", "city-oracle"]\nfits = "fits.json"\nparams = ["truth"]\n')
+    jobs = load_config(config).jobs()
+    worlds = sorted((job.config.planner, job.config.world) for job in jobs)
+    assert worlds == [("adaptive-driver", "city-oracle"), ("adaptive-driver", "truth"), ("pdm-closed", "")]
+    oracle = next(job for job in jobs if job.config.world == "city-oracle")
+    assert oracle.config.fits == str(tmp_path / "fits.json") and str(tmp_path / "fits.json") in dict(oracle.inputs)
+    plain = next(job for job in jobs if job.config.planner == "pdm-closed")
+    before = {"planner": "pdm-closed", "agents": "idm", "params": "truth", "seed": 0, "corrected_metrics": False,
+              "overrides": [], "override_mode": "absolute"}  # a job's config as stores wrote it before worlds
+    doc = json.dumps({"scenario": plain.scenario, "config": before, "inputs": [list(i) for i in plain.inputs]},
+                     sort_keys=True)
+    assert plain.key == hashlib.sha256(doc.encode()).hexdigest()[:20]
+
+
+def test_the_run_keeps_the_worlds_prediction_where_the_agents_were(tmp_path):
+    """history.world holds, per step, the chosen world's prediction of the agents it rolled out: at +0 s it is
+    where the agent was at that step (snapped to its lane), and it survives save / load."""
+    from cosim.core.history import SimulationHistory
+
+    _, history = _closed_loop(STYLES / "BOS" / "BOS-cutin-00",
+                              RunConfig(planner="adaptive-driver", agents="idm", params="truth", world="truth"))
+    assert history.world is not None and history.world.shape[1:] == (len(history.agent_ids), 9, 3)
+    k = 60
+    rows = np.flatnonzero(np.isfinite(history.world[k, :, 0, 0]))
+    assert len(rows) > 0
+    # the plan of step k was made on the observation of step k (the runner's step k + 1 is its result)
+    gap = np.hypot(*(history.world[k, rows, 0, :2] - history.agent_states[rows, k, :2]).T)
+    assert gap.max() < 0.5
+    history.save(tmp_path / "h.npz")
+    assert np.array_equal(SimulationHistory.load(tmp_path / "h.npz").world, history.world, equal_nan=True)
+
+
+def _log_observation(scenario, step: int) -> Observation:
+    """The observation a planner gets at ``step`` of a log, built from the log itself."""
+    ego, agents = scenario.ego, scenario.agents
+    speed = np.hypot(agents.vx, agents.vy)
+    ego_speed = np.hypot(ego.vx[0], ego.vy[0])
+    history = np.column_stack([ego.x[0], ego.y[0], ego.yaw[0], ego_speed])[max(0, step - 20):step + 1]
+    present = np.flatnonzero(agents.valid[:, step])
+    window = slice(step - 19, step + 1)
+    past = np.stack([agents.x[present, window], agents.y[present, window], agents.yaw[present, window],
+                     speed[present, window]], axis=-1)
+    valid = agents.valid[present, window]
+    past[~valid] = np.nan
+    return Observation(step, step * scenario.dt, history, tuple(agents.ids[i] for i in present),
+                       tuple(agents.types[i] for i in present), past[:, -1], np.column_stack(
+                           [agents.length[present], agents.width[present]]), {}, past, valid)
+
+
+def test_behaviornet_worlds_refresh_every_second_and_the_ensemble_weighs_the_top_clusters(monkeypatch):
+    import cosim.learning.world as net_world
+
+    scenario = load(STYLES / "ROM" / "ROM-cutin-00")
+    calls = []
+    real = net_world.predict_samples
+    monkeypatch.setattr(net_world, "predict_samples", lambda model, samples: calls.append(1) or real(model, samples))
+    source = make_world(WorldOptions("ensemble", model="shipped:log", top_k=3), scenario)
+    for step in (20, 25, 29, 30, 35, 40):
+        worlds = source.worlds(_log_observation(scenario, step))
+    assert len(calls) == 3  # at 2.0 s, 3.0 s and 4.0 s
+    weights = [w for w, _ in worlds]
+    assert len(weights) == 3 and sum(weights) == pytest.approx(1.0) and weights == sorted(weights, reverse=True)
+    centroids = {tuple(np.round(c, 6)) for c in source.model.space.params}
+    assert all(tuple(np.round(world.default, 6)) in centroids for _, world in worlds)
+    agent_world = make_world(WorldOptions("agent-net", model="shipped:agent"), scenario)
+    [(_, params)] = agent_world.worlds(_log_observation(scenario, 20))
+    obs = _log_observation(scenario, 20)
+    assert set(params.per_agent) <= set(obs.agent_ids) and len(params.per_agent) > 0
+    lo, hi = agent_world.model.space.ranges[:, 0], agent_world.model.space.ranges[:, 1]
+    rows = np.stack(list(params.per_agent.values()))
+    assert (rows >= lo - 1e-3).all() and (rows <= hi + 1e-3).all()  # inside the fitting grid's ranges

@@ -18,23 +18,17 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from bench_planners import observation  # noqa: E402
-from benchscenes import platoon_scenario, road  # noqa: E402
+from bench_planners import latency  # noqa: E402
+from benchscenes import platoon_scenario  # noqa: E402
 
-from cosim.geometry import VehicleGeometry  # noqa: E402
 from cosim.planning.adaptive import AdaptiveDriver  # noqa: E402
-from cosim.planning.base import PlannerInit  # noqa: E402
 from cosim.planning.pdm import PDMClosedPlanner, PDMParams  # noqa: E402
 from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world  # noqa: E402
 
-DT = 0.1
-GEOMETRY = VehicleGeometry.scaled(5.176, 2.297)
 #: name -> (world options, lane changes)
 SETUPS = {
     "adaptive-driver constant-velocity, no lane changes": (WorldOptions("constant-velocity"), False),
@@ -48,10 +42,8 @@ SETUPS = {
 }
 
 
-def make(name: str | None, n_agents: int):
-    init = PlannerInit(road(speed=15.0), ("L0",), None, DT)
-    if name is None:
-        return PDMClosedPlanner(init, GEOMETRY)
+def factory(name: str, n_agents: int):
+    """A planner factory (init, geometry) for bench_planners.latency: adaptive-driver with the world ``name``."""
     options, lane_change = SETUPS[name]
     if options.world == "truth":  # every agent its own parameters, as a synthetic log's truth gives them
         rng = np.random.default_rng(7)
@@ -59,22 +51,8 @@ def make(name: str | None, n_agents: int):
                                    rng.uniform(0.7, 2.2), rng.uniform(1, 3)]) for i in range(n_agents)}
         world = FixedWorld(WorldParams(np.full(5, np.nan), rows))
     else:
-        scenario = platoon_scenario(1, 2, 10.0, 30.0, 0.0, 200.0, (5.176, 2.297), 15.0, "bench")
-        world = make_world(options, scenario)
-    return AdaptiveDriver(init, GEOMETRY, world, options, PDMParams(lane_change=lane_change))
-
-
-def latency(name: str | None, n_agents: int, calls: int) -> tuple[float, float]:
-    rng = np.random.default_rng(n_agents)
-    planner = make(name, n_agents)
-    planner.plan(observation(n_agents, 0, rng))  # paths, numba kernels, the first prediction
-    times = []
-    for step in range(1, calls + 1):
-        obs = observation(n_agents, step, rng)
-        t0 = time.perf_counter()
-        planner.plan(obs)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times), float(np.percentile(times, 95))
+        world = make_world(options, platoon_scenario(1, 2, 10.0, 30.0, 0.0, 200.0, (5.176, 2.297), 15.0, "bench"))
+    return lambda init, geometry: AdaptiveDriver(init, geometry, world, options, PDMParams(lane_change=lane_change))
 
 
 def main() -> int:
@@ -87,10 +65,10 @@ def main() -> int:
     print("| planner (world) | agents | median ms | p95 ms | median / PDM-Closed's |")
     print("|---|---|---|---|---|")
     for n in (10, 50, 100):
-        base, base95 = latency(None, n, args.calls)
+        base, base95 = latency(PDMClosedPlanner, n, args.calls)
         print(f"| pdm-closed | {n} | {base:.2f} | {base95:.2f} | 1.00 |")
         for name in SETUPS:
-            med, p95 = latency(name, n, args.calls)
+            med, p95 = latency(factory(name, n), n, args.calls)
             print(f"| {name} | {n} | {med:.2f} | {p95:.2f} | {med / base:.2f} |")
     return 0
 

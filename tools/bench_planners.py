@@ -47,9 +47,11 @@ def observation(n_agents: int, step: int, rng: np.random.Generator) -> Observati
                        np.ones((n_agents, 20), dtype=bool))
 
 
-def latency(planner_cls, n_agents: int, calls: int) -> tuple[float, float]:
+def latency(factory, n_agents: int, calls: int) -> tuple[float, float]:
+    """Median and p95 (ms) of ``calls`` planning calls of ``factory(init, geometry)`` (a planner class or any
+    callable like one) on fresh observations of ``n_agents`` agents, 0.1 s apart."""
     rng = np.random.default_rng(n_agents)
-    planner = planner_cls(PlannerInit(road(speed=15.0), ("L0",), None, DT), VehicleGeometry.scaled(5.176, 2.297))
+    planner = factory(PlannerInit(road(speed=15.0), ("L0",), None, DT), VehicleGeometry.scaled(5.176, 2.297))
     planner.plan(observation(n_agents, 0, rng))  # paths, numba kernels
     times = []
     for step in range(1, calls + 1):

@@ -40,11 +40,7 @@ class NetWorld:
     """A BehaviorNet prediction refreshed every second (see the module docstring)."""
 
     def __init__(self, options: WorldOptions, scenario: Scenario) -> None:
-        self.model = loaded_model(options.model)
-        need = HEADS[options.world]
-        if self.model.head != need:
-            raise CosimError(f"--world {options.world} needs a {need} head; {options.model} is a "
-                             f"{self.model.head} head")
+        self.model = check_model(options)
         self.name = options.world
         self.top_k = options.top_k
         self.nodes = scene_nodes(scenario.lane_graph, self.model.settings.node_spacing_m)
@@ -82,6 +78,17 @@ class NetWorld:
         weights = probs[top] / probs[top].sum()
         return [(float(w), WorldParams(self.model.space.params[k].astype(float))) for w, k in zip(weights, top,
                                                                                                   strict=True)]
+
+
+def check_model(options: WorldOptions):
+    """The model of ``options`` (loaded once per process), or a one-line error where it is not the head the world
+    needs."""
+    model = loaded_model(options.model)
+    need = HEADS[options.world]
+    if model.head != need:
+        raise CosimError(f"--world {options.world} needs a model of the {need} head; {options.model} has the "
+                         f"{model.head} head")
+    return model
 
 
 def make_world(options: WorldOptions, scenario: Scenario) -> NetWorld:

@@ -54,13 +54,15 @@ def centerline(graph: LaneGraph, metric_map: MetricMap, route: tuple[str, ...], 
 
 @dataclass(frozen=True)
 class RoutePath:
-    """A centerline from one lane: path, its lanes, whether it reaches the route's last roadblock (``completes``)
-    and the arc where it leaves the route (its last route lane's end; inf where it completes)."""
+    """A centerline from one lane: path, its lanes, whether it reaches the route's last roadblock (``completes``),
+    and how far along it a vehicle can drive on the route: ``reach`` is the arc where it leaves the route (its last
+    route lane's end) where it does not complete, the path's end where it completes but runs into a dead end
+    within EXTENSION_M (an acceleration lane at the end of a log's route), inf otherwise."""
 
     path: Path
     lanes: list[int]
     completes: bool
-    route_end: float
+    reach: float
 
 
 def route_path(metric_map: MetricMap, blocks: list[str], allowed: set[int], start: int) -> RoutePath:
@@ -100,7 +102,10 @@ def route_path(metric_map: MetricMap, blocks: list[str], allowed: set[int], star
         extra += lanes[nxt].baseline.length
     points = np.concatenate([np.asarray(lanes[i].baseline.coords) for i in path])
     completes = reached is not None and lanes[reached].roadblock == goal_block
-    return RoutePath(Path.from_points(points), path, completes, np.inf if completes else route_end)
+    line = Path.from_points(points)
+    dead_end = not lanes[path[-1]].outgoing and extra < EXTENSION_M
+    reach = (line.length if dead_end else np.inf) if completes else route_end
+    return RoutePath(line, path, completes, reach)
 
 
 def _straightest(metric_map: MetricMap, lane: int) -> int:

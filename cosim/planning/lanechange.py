@@ -3,13 +3,14 @@ centerline, 5 more (PDM's target speeds) along each neighbouring lane of the rou
 transition, so that the scorer, and with AdaptiveDriver the reactive world, decides when a gap is safe.
 
 Progress is measured along each proposal's own lane (the neighbour's centerline for a lane change). Where a lane
-beside completes the route and the ego's does not (an ending acceleration lane, the lane beside an exit), the
-proposals staying in the ego's lane have their scores scaled down from 1 to MIN_STAY_FACTOR over the last URGENCY_M
-metres before LANE_CHANGE_M per lane change still needed ahead of the point where the lane leaves the route: the
-route's lane change wins as the lane's end nears whenever its own score (collisions, TTC, drivable area: the world
-model's verdict on the gap) is more than that factor of staying's, and staying keeps PDM's ordering of its
-proposals (no ties that would pick the slowest). A lane change the route does not need (overtaking) must beat
-staying by OVERTAKE_MARGIN of the score, so that the planner does not weave between equal lanes.
+beside reaches farther along the route than the ego's (the route leaves the ego's lane at an exit, or the ego's
+lane is an acceleration lane that ends), the proposals staying in the ego's lane have their scores scaled down
+from 1 to MIN_STAY_FACTOR over the last URGENCY_M metres before LANE_CHANGE_M per lane change still needed ahead
+of the point where the lane's reach ends: the route's lane change wins as the lane's end nears whenever its own
+score (collisions, TTC, drivable area: the world model's verdict on the gap) is more than that factor of
+staying's, and staying keeps PDM's ordering of its proposals (no ties that would pick the slowest). A lane change
+the route does not need (overtaking) must beat staying by OVERTAKE_MARGIN of the score, so that the planner does
+not weave between equal lanes.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ OVERTAKE_MARGIN = 0.05
 
 @dataclass(frozen=True)
 class LaneOption:
-    """A lane the ego may drive in now: its route path and how many lane changes from it the route still needs."""
+    """A lane the ego may drive in now: its route path and how many lane changes from it the route still needs
+    (to the nearest lane beside it that reaches farthest along the route: ``RoutePath.reach``)."""
 
     lane: int
     route: RoutePath
@@ -43,11 +45,11 @@ class LaneOption:
 
     def factor(self, rear_axle: np.ndarray) -> float:
         """The score factor of driving on in this lane from ``rear_axle`` (see the module docstring): 1 where no
-        lane change would help (hops 0: this lane completes the route, or no lane beside it does)."""
+        lane change would help (hops 0: this lane reaches as far along the route as any beside it)."""
         if not self.hops:
             return 1.0
         arc = float(self.route.path.project(rear_axle[:2])[0])
-        left = (self.route.route_end - LANE_CHANGE_M * self.hops - arc) / URGENCY_M
+        left = (self.route.reach - LANE_CHANGE_M * self.hops - arc) / URGENCY_M
         return MIN_STAY_FACTOR + (1.0 - MIN_STAY_FACTOR) * float(np.clip(left, 0.0, 1.0))
 
 
@@ -75,7 +77,9 @@ class LaneOptions:
                     break
                 lane = self._index[nxt]
                 chain.insert(0, lane) if side == "left" else chain.append(lane)
-        completing = [k for k, lane in enumerate(chain) if self.route(lane).completes]
+        reach = [self.route(lane).reach for lane in chain]
+        best = max(reach)
+        completing = [k for k, r in enumerate(reach) if r >= best - 1.0] if best > 0 else []
         me = chain.index(current)
 
         def option(k: int) -> LaneOption:

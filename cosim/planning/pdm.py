@@ -209,7 +209,7 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
     means the end of the path with half the ego's length as rear length.
     """
     s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon = idm
-    j_count, n_agents = arc.shape[0], arc.shape[1]
+    j_count = arc.shape[0]
     progress = np.zeros((j_count, steps + 1))
     speed = np.zeros((j_count, steps + 1))
     root = 2.0 * np.sqrt(a_max * b_max)
@@ -221,22 +221,36 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
             prev = progress[j, k - 1]
             if k % int(leader_every) == 0:
                 fi = min(k, int(horizon)) // 2  # the occupancy map of step k (maps every 0.2 s)
-                lead_progress, lead_v, lead_rear = lengths[j], 0.0, half_length
-                best = np.inf
-                for n in range(n_agents):
-                    if corridor[j, n, fi] and arc[j, n, fi] > prev:
-                        d = max(arc[j, n, fi] - along[j, n, fi] - (prev + front), 0.0)
-                        if d < best:
-                            best = d
-                            lead_progress, lead_v, lead_rear = prev + d, v_along[j, n, fi], 0.0
-            v = speed[j, k - 1]
-            gap = max(lead_progress - prev - lead_rear, s0)
-            s_star = s0 + v * headway + v * (v - lead_v) / root
-            a = a_max * (1.0 - (v / v0[j]) ** exponent - (s_star / gap) ** 2)
-            a = min(max(a, -b_max), a_max)
-            progress[j, k] = prev + dt * v
-            speed[j, k] = v + dt * a
+                _, lead_progress, lead_v, lead_rear = corridor_leader(j, fi, prev, front, lengths[j], half_length,
+                                                                      arc, along, corridor, v_along)
+            progress[j, k], speed[j, k] = idm_step(prev, speed[j, k - 1], v0[j], lead_progress, lead_v, lead_rear,
+                                                   s0, headway, a_max, b_max, exponent, root, dt)
     return progress, speed
+
+
+@njit(cache=True)
+def corridor_leader(j, fi, prev, front, path_length, half_length, arc, along, corridor, v_along):
+    """PDM's lead agent of proposal j at occupancy map fi: (gap to it, its progress, speed along the path, rear
+    length); the nearest corridor agent ahead of the front bumper, else the path's end (gap inf)."""
+    best = np.inf
+    lead_progress, lead_v, lead_rear = path_length, 0.0, half_length
+    for n in range(arc.shape[1]):
+        if corridor[j, n, fi] and arc[j, n, fi] > prev:
+            d = max(arc[j, n, fi] - along[j, n, fi] - (prev + front), 0.0)
+            if d < best:
+                best = d
+                lead_progress, lead_v, lead_rear = prev + d, v_along[j, n, fi], 0.0
+    return best, lead_progress, lead_v, lead_rear
+
+
+@njit(cache=True)
+def idm_step(prev, v, v0, lead_progress, lead_v, lead_rear, s0, headway, a_max, b_max, exponent, root, dt):
+    """One step of PDM's IDM (exponent 10, acceleration clipped to [-b, a], explicit Euler): progress, speed."""
+    gap = max(lead_progress - prev - lead_rear, s0)
+    s_star = s0 + v * headway + v * (v - lead_v) / root
+    a = a_max * (1.0 - (v / v0) ** exponent - (s_star / gap) ** 2)
+    a = min(max(a, -b_max), a_max)
+    return prev + dt * v, v + dt * a
 
 
 def _pair_hits(geometry: VehicleGeometry, pairs: np.ndarray, steps: np.ndarray, ex: np.ndarray, ey: np.ndarray,

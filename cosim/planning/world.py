@@ -11,7 +11,8 @@ rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved on
 beside or overlapping a vehicle is not braked for, so the scorer sees the collision); an agent kept at constant
 velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its path
 (a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of
-the line). Vehicles do not change lanes in the rollout.
+the line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have
+to change lanes). Vehicles do not change lanes in the rollout.
 
 The ego's IDM unrolling of each proposal (PDM's own, behind the nearest agent in the proposal's corridor) and the
 agents' rollouts advance together, step by step, each seeing the other's previous state (``coupled``); or the ego's
@@ -36,6 +37,7 @@ from cosim.core.scenario import LaneGraph
 from cosim.geometry.frames import VehicleGeometry
 from cosim.geometry.lanes import HEADING_WEIGHT_M_PER_RAD, LaneIndex
 from cosim.geometry.paths import Path
+from cosim.planning.pdm import corridor_leader, idm_step
 
 #: Spacing of the geometry tables (m).
 TABLE_STEP_M = 1.0
@@ -52,12 +54,15 @@ STOP_DECEL = 3.0
 class LanePath:
     """The way an agent on a lane most likely drives: the lane, then the straightest successor at every fork, and
     a straight continuation past the map's end. path: the polyline (arc 0 = the lane's start); lanes (L,) lane
-    indices in order (the continuation as -1 - last lane); lane_start (L,) their start arcs; lane_limit (L,)."""
+    indices in order (the continuation as -1 - last lane); lane_start (L,) their start arcs; lane_limit (L,).
+    A lane that ends beside one that goes on (an acceleration lane, a lane drop) is a dead end: its vehicles must
+    change lanes there, which the rollout does not model, so they stop at its end instead of driving on."""
 
     path: Path
     lanes: tuple[int, ...]
     lane_start: np.ndarray
     lane_limit: np.ndarray
+    dead_end: float = np.inf  # arc where the lane ends beside a road that goes on (an acceleration lane): a stop
 
 
 class WorldMap:
@@ -116,14 +121,30 @@ class WorldMap:
                 break
             current = min(nxt, key=lambda n: (_turn(lanes[current].centerline, lanes[n].centerline), n))
         points = np.concatenate(pieces)
-        if total < PATH_AHEAD_M:  # the map ends: straight on
+        dead_end = np.inf
+        if total < PATH_AHEAD_M and self._ends_beside_a_road(lanes[current]):
+            dead_end = total
+        if total < PATH_AHEAD_M:  # the map ends (or the lane does): straight on
             end, before = points[-1], points[-2]
             direction = (end - before) / max(np.linalg.norm(end - before), 1e-9)
             points = np.vstack([points, end + direction * (PATH_AHEAD_M - total + 10.0)])
             order.append(-1 - current)
             starts.append(total)
             limits.append(limits[-1])
-        return LanePath(Path.from_points(points), tuple(order), np.array(starts), np.array(limits))
+        return LanePath(Path.from_points(points), tuple(order), np.array(starts), np.array(limits), dead_end)
+
+    def _ends_beside_a_road(self, lane) -> bool:
+        """Whether a lane without successors has a lateral neighbour (either side, however far) that goes on."""
+        for side in ("left", "right"):
+            other = getattr(lane, side)
+            seen = set()
+            while other is not None and other in self.graph.by_id and other not in seen:
+                seen.add(other)
+                neighbour = self.graph.by_id[other]
+                if neighbour.successors:
+                    return True
+                other = getattr(neighbour, side)
+        return False
 
 
 def _turn(a: np.ndarray, b: np.ndarray) -> float:
@@ -252,7 +273,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     nb_ptr, nb_j, nb_off, nb_lo, nb_hi = _pairs(reactive, path_id, ordered)
     acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, ordered, cv_x, cv_y, cv_yaw, cv_speed,
                                                      cv_length, cv_width)
-    stop_arc = np.full(r_count, np.inf)
+    stop_arc = np.array([lp.dead_end for lp in reactive.paths], dtype=float)
     lane_n = np.array([len(lp.lanes) for lp in reactive.paths], dtype=np.int64)
     width = int(lane_n.max()) if r_count else 1
     lane_start = np.full((r_count, width), np.inf)
@@ -262,7 +283,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
         lane_limit[i, :len(lp.lanes)] = lp.lane_limit
         for lane, start in zip(lp.lanes, lp.lane_start, strict=True):
             if lane in red_lanes and start > reactive.s[i] + reactive.length[i] / 2 - 0.5:
-                stop_arc[i] = start
+                stop_arc[i] = min(stop_arc[i], start)
                 break
     fixed_p, fixed_v = ego.fixed if ego.fixed is not None else (np.zeros((0, 0)), np.zeros((0, 0)))
     ego_consts = np.array([*idm[:8], idm[8], horizon, geometry.length, geometry.width,
@@ -453,7 +474,6 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
     max_brake, stop_decel, step = agent_c[0], agent_c[1], agent_c[2]
     j_count = len(path_of)
     r_count = len(s_init)
-    c_count = cv_arc.shape[1]
     o_count = acv_arc.shape[1]
     f2 = acv_arc.shape[2]
     progress = np.zeros((j_count, steps + 1))
@@ -473,14 +493,9 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
             if coupled:
                 if k % int(leader_every) == 0:  # PDM's leader search, with the reactive agents as they were at k - 1
                     fi = min(k, int(horizon)) // 2
-                    lead_progress, lead_v, lead_rear = lengths_e[j], 0.0, half_length
-                    best = np.inf
-                    for n in range(c_count):
-                        if cv_corr[j, n, fi] and cv_arc[j, n, fi] > prev:
-                            d = max(cv_arc[j, n, fi] - cv_along[j, n, fi] - (prev + front), 0.0)
-                            if d < best:
-                                best = d
-                                lead_progress, lead_v, lead_rear = prev + d, cv_v[j, n, fi], 0.0
+                    best, lead_progress, lead_v, lead_rear = corridor_leader(j, fi, prev, front, lengths_e[j],
+                                                                             half_length, cv_arc, cv_along, cv_corr,
+                                                                             cv_v)
                     for i in range(r_count):
                         arc, lat, rel = _lookup(a2e_arc, a2e_lat, a2e_rel, p, i, agent_s[j, i, k - 1], a_start[i],
                                                 step)
@@ -496,13 +511,8 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                                 lead_progress = prev + d
                                 lead_v = agent_v[j, i, k - 1] * math.cos(rel)
                                 lead_rear = 0.0
-                v = speed[j, k - 1]
-                gap = max(lead_progress - prev - lead_rear, s0)
-                s_star = s0 + v * headway + v * (v - lead_v) / root
-                a = a_max * (1.0 - (v / v0_e[j]) ** exponent - (s_star / gap) ** 2)
-                a = min(max(a, -b_max), a_max)
-                progress[j, k] = prev + dt * v
-                speed[j, k] = v + dt * a
+                progress[j, k], speed[j, k] = idm_step(prev, speed[j, k - 1], v0_e[j], lead_progress, lead_v,
+                                                       lead_rear, s0, headway, a_max, b_max, exponent, root, dt)
             else:
                 progress[j, k] = fixed_p[j, k]
                 speed[j, k] = fixed_v[j, k]

@@ -121,6 +121,9 @@ def check_world(options: WorldOptions) -> None:
     for path in (options.fits, options.clusters):
         if path and not Path(path).is_file():
             raise CosimError("no such file", path)
+    if options.world in NET_WORLDS:  # the model loads and has the head the world needs (before any run starts)
+        module, _, _ = NET_WORLDS[options.world].partition(":")
+        importlib.import_module(module).check_model(options)
 
 
 def make_world(options: WorldOptions, scenario: Scenario) -> WorldSource:

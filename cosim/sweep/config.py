@@ -41,7 +41,11 @@ name = "s0-T-sensitivity"
 # scenario folders, or folders searched for them; globs allowed; relative to this file (or give absolute paths)
 scenarios = ["{shipped}/*/*-straight3-00", "{shipped}/*/*-intersection-00"]
 
-planners = ["log-replay", "pdm-closed"]   # log-replay | idm | pdm-closed
+planners = ["log-replay", "pdm-closed"]   # log-replay | idm | idm-pdm | pdm-closed | adaptive-driver
+# worlds = ["default", "truth"]           # adaptive-driver's world models (one job each; see cosim run --help),
+# fits = "city.json"                      # with the files they read: fits (city-/log-oracle), clusters (log-oracle),
+# model = "shipped:log"                   # model (the *-net worlds and ensemble); ensemble = "weighted" | "worst";
+# unroll = "coupled"                      # unroll = "coupled" | "fixed"; lane_change = "on" | "off" (planner default)
 agents = ["idm"]                          # log (non-reactive replay) | idm (SUMO's IDM); the grid applies to idm
 params = ["truth"]                        # default | truth | file:PARAMS.json | v0=..,s0=..,T=..,a=..,b=..
 seeds = [0]                               # SUMO seeds
@@ -54,6 +58,10 @@ T = [0.5, 1.0]
 """
 
 
+#: The run-configuration fields every job key has held since the first sweep store.
+BASE_FIELDS = ("planner", "agents", "params", "seed", "corrected_metrics", "overrides", "override_mode")
+
+
 @dataclass(frozen=True)
 class Job:
     scenario: str  # absolute path of the scenario folder
@@ -62,9 +70,12 @@ class Job:
 
     @property
     def key(self) -> str:
-        """Stable identity: a hash of the scenario path, the run configuration and the inputs' content."""
-        doc = json.dumps({"scenario": self.scenario, "config": asdict(self.config), "inputs": self.inputs},
-                         sort_keys=True)
+        """Stable identity: a hash of the scenario path, the run configuration and the inputs' content (the
+        configuration's fields at their defaults left out, so that a field added later keeps the keys of the jobs
+        that do not use it)."""
+        defaults = asdict(RunConfig())
+        config = {k: v for k, v in asdict(self.config).items() if k in BASE_FIELDS or v != defaults[k]}
+        doc = json.dumps({"scenario": self.scenario, "config": config, "inputs": self.inputs}, sort_keys=True)
         return hashlib.sha256(doc.encode()).hexdigest()[:20]
 
 
@@ -80,6 +91,13 @@ class SweepConfig:
     grid_mode: str
     timeout_s: float
     corrected_metrics: bool = False
+    worlds: tuple[str, ...] = ("default",)  # adaptive-driver's world models; the other planners have none
+    fits: str = ""
+    clusters: str = ""
+    model: str = ""
+    ensemble: str = "weighted"
+    unroll: str = "coupled"
+    lane_change: str = ""
 
     def jobs(self) -> list[Job]:
         """Every job, in a stable order; runs with log agents ignore the grid (nothing to sweep there)."""
@@ -99,15 +117,29 @@ class SweepConfig:
 
         source_files = {params: tuple(hashed(p) for p in parse_source(params).input_files())
                         for params in self.params}
+        world_files = {world: tuple(hashed(p) for p in self._world_files(world)) for world in self.worlds}
         out = []
         for scenario, planner, agents, params, seed in itertools.product(self.scenarios, self.planners, self.agents,
                                                                        self.params, self.seeds):
-            inputs = (hashed(scenario), *(source_files[params] if agents == "idm" else ()))
-            for point in (points if agents == "idm" else [()]):
-                config = RunConfig(planner, agents, params, seed, self.corrected_metrics, point,
-                                   self.grid_mode if point else "absolute")
-                out.append(Job(scenario, config, inputs))
+            for world in (self.worlds if planner == "adaptive-driver" else ("",)):
+                inputs = (hashed(scenario), *(source_files[params] if agents == "idm" else ()),
+                          *world_files.get(world, ()))
+                adaptive = {"world": world, "fits": self.fits, "clusters": self.clusters, "model": self.model,
+                            "ensemble": self.ensemble, "unroll": self.unroll} if world else {}
+                lane_change = self.lane_change if planner in ("pdm-closed", "adaptive-driver") else ""
+                for point in (points if agents == "idm" else [()]):
+                    config = RunConfig(planner, agents, params, seed, self.corrected_metrics, point,
+                                       self.grid_mode if point else "absolute", lane_change=lane_change, **adaptive)
+                    out.append(Job(scenario, config, inputs))
         return out
+
+    def _world_files(self, world: str) -> list[str]:
+        """The files a world reads (their content keys its jobs)."""
+        if world in ("city-oracle", "log-oracle"):
+            return [f for f in (self.fits, self.clusters if world == "log-oracle" else "") if f]
+        if world.endswith("-net") or world == "ensemble":
+            return [str(p) for p in parse_source(f"model:{self.model}").input_files()] if self.model else []
+        return []
 
 
 def example_text() -> str:
@@ -135,7 +167,8 @@ def load_config(path: str | Path) -> SweepConfig:
         raise CosimError("no such sweep config", path) from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
         raise CosimError(f"corrupt sweep config: {err}", path) from None
-    known = {"name", "scenarios", "planners", "agents", "params", "seeds", "timeout_s", "grid", "corrected_metrics"}
+    known = {"name", "scenarios", "planners", "agents", "params", "seeds", "timeout_s", "grid", "corrected_metrics",
+             "worlds", "fits", "clusters", "model", "ensemble", "unroll", "lane_change"}
     unknown = sorted(set(doc) - known)
     if unknown:
         raise CosimError(f"unknown keys {', '.join(unknown)}", path)
@@ -168,10 +201,22 @@ def load_config(path: str | Path) -> SweepConfig:
                 isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values):
             raise CosimError(f"grid {name!r} must be a non-empty list of numbers", path)
         grid.append((name, tuple(float(v) for v in values)))
+    options = {}
+    for key in ("fits", "clusters", "model", "ensemble", "unroll", "lane_change"):
+        if key in doc:
+            if not isinstance(doc[key], str):
+                raise CosimError(f"{key!r} must be a string", path)
+            value = doc[key]
+            if key in ("fits", "clusters") and value and not Path(value).is_absolute():
+                value = str((path.parent / value).resolve())
+            if key == "model" and value and not value.startswith("shipped:") and not Path(value).is_absolute():
+                value = str((path.parent / value).resolve())
+            options[key] = value
     config = SweepConfig(str(doc.get("name", path.stem)), tuple(dict.fromkeys(folders)),
                          _strings(doc, "planners", path, ["log-replay"]), _strings(doc, "agents", path, ["idm"]),
                          _strings(doc, "params", path, ["default"]), tuple(seeds), tuple(grid), mode, float(timeout),
-                         bool(doc.get("corrected_metrics", False)))
+                         bool(doc.get("corrected_metrics", False)), _strings(doc, "worlds", path, ["default"]),
+                         **options)
     try:
         for run_config in {job.config for job in config.jobs()}:
             check_config(run_config)
