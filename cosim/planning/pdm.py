@@ -464,7 +464,10 @@ class PDMClosedPlanner:
         self.last_context = c
         scored = []
         for world in worlds:
-            poses = np.stack([c.paths[i].interpolate(world.progress[j]) for j, i in enumerate(c.path_of)])
+            poses = np.empty((*world.progress.shape, 3))
+            for i in np.unique(c.path_of):  # every proposal of a path at once
+                rows = np.flatnonzero(c.path_of == i)
+                poses[rows] = c.paths[i].interpolate(world.progress[rows])
             sim = self._simulate(c.state, poses[:, : p.proposal_steps + 1])  # (J, 41, 7); poses: (J, 81, 3)
             scores, fault_step = self._score(sim, c.forecast, world.occupancy, c.paths[0],
                                              None if c.progress is None else (*c.progress, c.path_of))
