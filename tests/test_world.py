@@ -15,6 +15,7 @@ from cosim.geometry import VehicleGeometry
 from cosim.planning.adaptive import AdaptiveDriver
 from cosim.planning.base import Observation, PlannerInit
 from cosim.planning.pdm import PDMParams
+from cosim.planning.world import agent_poses
 from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world
 from cosim.scenario import load
 
@@ -284,3 +285,18 @@ def test_behaviornet_worlds_refresh_every_second_and_the_ensemble_weighs_the_top
     lo, hi = agent_world.model.space.ranges[:, 0], agent_world.model.space.ranges[:, 1]
     rows = np.stack(list(params.per_agent.values()))
     assert (rows >= lo - 1e-3).all() and (rows <= hi + 1e-3).all()  # inside the fitting grid's ranges
+
+
+def test_an_agent_near_its_lanes_end_drives_on_into_the_next_lane():
+    """A path reaches well past the end of the agent's first lane wherever on it the agent is (a car 10 m before
+    the end of a 500-m lane drives on at its speed, it does not stop at the lane's end)."""
+    from cosim.core import Lane, LaneGraph
+
+    graph = LaneGraph((Lane("A", np.array([[0.0, 0.0], [500.0, 0.0]]), 3.5, 15.0, successors=("B",)),
+                       Lane("B", np.array([[500.0, 0.0], [1000.0, 0.0]]), 3.5, 15.0, predecessors=("A",)),
+                       Lane("E", np.array([[0.0, 20.0], [1000.0, 20.0]]), 3.5, 15.0)))
+    driver = _driver({"car": (12.0, 2.0, 1.2, 1.5, 2.0)}, graph, ("E",))
+    driver.plan(_obs([480.0, 20.0, 0.0, 5.0], [("car", 490.0, 0.0, 0.0, 12.0, 4.5, 1.8)]))
+    reactive, roll = driver.last_rollout
+    x, _, _ = agent_poses(reactive, roll)
+    assert x[0, 0, 40] == pytest.approx(490.0 + 12.0 * 4.0, abs=0.5)  # free road at its desired speed

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from numba import njit
@@ -41,7 +40,7 @@ from cosim.planning.pdm import corridor_leader, idm_step
 
 #: Spacing of the geometry tables (m).
 TABLE_STEP_M = 1.0
-#: How far ahead of its lane's start an agent path reaches (m): 8 s at 30 m/s, with room.
+#: How far past the end of its first lane an agent path reaches (m): 8 s at 30 m/s, with room.
 PATH_AHEAD_M = 300.0
 #: Matching an agent to a lane: the farthest its centre may lie from the centerline, the largest heading error.
 MATCH_DISTANCE_M = 2.5
@@ -75,10 +74,6 @@ class WorldMap:
         self._pos = {lane.id: i for i, lane in enumerate(graph.lanes)}
         self._paths: dict[int, LanePath] = {}
 
-    @cached_property
-    def connector_lanes(self) -> dict[str, int]:
-        return {lane.id: i for i, lane in enumerate(self.graph.lanes)}
-
     def match(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lane (N,) index or -1, arc (N,) of the centre on it) for (N, 4) x, y, yaw, speed: the lane of least
         distance + heading cost within MATCH_DISTANCE_M and MATCH_HEADING_RAD."""
@@ -109,6 +104,7 @@ class WorldMap:
         order, starts, limits, pieces = [], [], [], []
         total = 0.0
         current = first
+        needed = lanes[first].length + PATH_AHEAD_M  # an agent may be anywhere on its first lane
         while True:
             lane = lanes[current]
             order.append(current)
@@ -117,17 +113,17 @@ class WorldMap:
             pieces.append(lane.centerline if not pieces else lane.centerline[1:])
             total += lane.length
             nxt = [self._pos[s] for s in lane.successors if s in self._pos]
-            if total >= PATH_AHEAD_M or not nxt or len(order) >= 200:
+            if total >= needed or not nxt or len(order) >= 200:
                 break
             current = min(nxt, key=lambda n: (_turn(lanes[current].centerline, lanes[n].centerline), n))
         points = np.concatenate(pieces)
         dead_end = np.inf
-        if total < PATH_AHEAD_M and self._ends_beside_a_road(lanes[current]):
+        if total < needed and self._ends_beside_a_road(lanes[current]):
             dead_end = total
-        if total < PATH_AHEAD_M:  # the map ends (or the lane does): straight on
+        if total < needed:  # the map ends (or the lane does): straight on
             end, before = points[-1], points[-2]
             direction = (end - before) / max(np.linalg.norm(end - before), 1e-9)
-            points = np.vstack([points, end + direction * (PATH_AHEAD_M - total + 10.0)])
+            points = np.vstack([points, end + direction * (needed - total + 10.0)])
             order.append(-1 - current)
             starts.append(total)
             limits.append(limits[-1])
@@ -236,25 +232,27 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     e_start = np.array([float(ego.s_start[np.flatnonzero(ego.path_of == p)[0]]) - 5.0 if (ego.path_of == p).any()
                         else 0.0 for p in range(len(ego.paths))])
     samples = e_start[:, None] + np.arange(m_e)[None] * TABLE_STEP_M  # (P, M)
-    centres = []  # the front bumpers, in fact (what puts SUMO's ego on a lane)
+    fronts, front_h = [], []  # the front bumper is what puts SUMO's ego on a lane
     to_front = geometry.rear_axle_to_center + geometry.length / 2
     for p, path in enumerate(ego.paths):
         pose = path.interpolate(samples[p])
-        centres.append(pose[:, :2] + to_front * np.column_stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])]))
-    centre_xy = np.concatenate(centres)  # (P * M, 2)
-    centre_h = np.concatenate([path.interpolate(samples[p])[:, 2] for p, path in enumerate(ego.paths)])
+        fronts.append(pose[:, :2] + to_front * np.column_stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])]))
+        front_h.append(pose[:, 2])
+    front_xy = np.concatenate(fronts)  # (P * M, 2)
+    front_heading = np.concatenate(front_h)
     unique: dict[int, int] = {}
     path_id = np.array([unique.setdefault(id(path), len(unique)) for path in reactive.paths], dtype=np.int64)
     ordered = list({id(path): path for path in reactive.paths}.values())
     vx, vy, varc, first = _stack([lp.path for lp in ordered])
-    arc, lat, head = _project(centre_xy[:, 0], centre_xy[:, 1], vx, vy, varc, first, 15.0)  # (U, P * M)
+    arc, lat, head = _project(front_xy[:, 0], front_xy[:, 1], vx, vy, varc, first, 15.0)  # (U, P * M)
     n_paths = len(ego.paths)
     e2a_arc = arc.reshape(len(ordered), n_paths, m_e)[path_id].transpose(1, 0, 2).copy()  # (P, R, M)
     e2a_lat = lat.reshape(len(ordered), n_paths, m_e)[path_id].transpose(1, 0, 2).copy()
-    e2a_rel = (centre_h.reshape(n_paths, m_e)[None] - head.reshape(len(ordered), n_paths, m_e))[path_id]
+    e2a_rel = (front_heading.reshape(n_paths, m_e)[None] - head.reshape(len(ordered), n_paths, m_e))[path_id]
     e2a_rel = e2a_rel.transpose(1, 0, 2).copy()
     # every agent's centre along its path, projected on every proposal path
-    v_max = np.maximum(reactive.v, np.minimum(reactive.params[:, 0], 40.0)) if r_count else np.zeros(0)
+    limits = np.array([lp.lane_limit.max() for lp in reactive.paths])
+    v_max = np.maximum(reactive.v, np.minimum(reactive.params[:, 0], limits)) if r_count else np.zeros(0)
     reach_a = float(v_max.max()) * (steps + 5) * dt + 10.0 if r_count else 0.0
     m_a = math.ceil(reach_a / TABLE_STEP_M) + 2
     a_start = reactive.s - 2.0
