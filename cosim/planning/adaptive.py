@@ -85,23 +85,26 @@ class AdaptiveDriver(PDMClosedPlanner):
             cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)
             roll = rollout(self.world_map, reactive, ego, g, f.x[cv], f.y[cv], f.yaw[cv], f.speed[cv], f.length[cv],
                            f.width[cv], red_lanes, steps)
-            plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed, _occupancy(f, reactive, roll)))
-            rolls.append((reactive, roll))
+            poses = agent_poses(reactive, roll)
+            plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed,
+                                   _occupancy(f, reactive, roll, poses)))
+            rolls.append((reactive, roll, poses))
         total = sum(plan.weight for plan in plans)
         plans = [WorldPlan(plan.weight / total, plan.progress, plan.speed, plan.occupancy) for plan in plans]
         trajectory = self._decide(obs, c, plans, self.options.ensemble)
-        self.last_rollout = rolls[self.last_world]
-        return self._with_world(trajectory, len(f.ids), ids)
+        reactive, roll, poses = rolls[self.last_world]
+        self.last_rollout = (reactive, roll)
+        return self._with_world(trajectory, len(f.ids), ids, poses)
 
-    def _with_world(self, trajectory: Trajectory, scored: int, ids: tuple[str, ...]) -> Trajectory:
+    def _with_world(self, trajectory: Trajectory, scored: int, ids: tuple[str, ...], poses) -> Trajectory:
         """The trajectory with the chosen world's prediction of the scored agents for the chosen proposal, every
         0.5 s over the proposal horizon (for renders)."""
-        reactive, roll = self.last_rollout
+        reactive, _ = self.last_rollout
         keep = np.flatnonzero(reactive.rows < scored)
         if not len(keep) or self.last_best is None:
             return trajectory
         every = round(0.5 / self.params.dt)
-        x, y, yaw = agent_poses(reactive, roll)
+        x, y, yaw = poses
         steps = slice(0, self.params.proposal_steps + 1, every)
         best = self.last_best
         world = np.stack([x[best, keep, steps], y[best, keep, steps], yaw[best, keep, steps]], axis=-1)
@@ -109,7 +112,7 @@ class AdaptiveDriver(PDMClosedPlanner):
                        world_ids=tuple(ids[r] for r in reactive.rows[keep]))
 
 
-def _occupancy(forecast, reactive: Reactive, roll: Rollout) -> Occupancy:
+def _occupancy(forecast, reactive: Reactive, roll: Rollout, poses) -> Occupancy:
     """The forecast with each of its reactive agents moved to where its proposal's rollout put it: (J, N, F)."""
     j_count = roll.agent_s.shape[0]
     x = np.repeat(forecast.x[None], j_count, axis=0)
@@ -118,7 +121,7 @@ def _occupancy(forecast, reactive: Reactive, roll: Rollout) -> Occupancy:
     speed = np.repeat(np.repeat(forecast.speed[None, :, None], forecast.x.shape[1], axis=2), j_count, axis=0)
     scored = np.flatnonzero(reactive.rows < len(forecast.ids))  # the others only lead
     if len(scored):
-        ax, ay, ayaw = agent_poses(reactive, roll)
+        ax, ay, ayaw = poses
         f_count = min(forecast.x.shape[1], ax.shape[2])
         rows = reactive.rows[scored]
         x[:, rows, :f_count] = ax[:, scored, :f_count]

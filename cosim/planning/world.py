@@ -294,17 +294,42 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    reactive.lane_width / 2, lane_start, lane_limit, lane_n, stop_arc, nb_ptr, nb_j, nb_off, nb_lo,
                    nb_hi,
                    acv_arc, acv_along, acv_corr, acv_v, e2a_arc, e2a_lat, e2a_rel, e_start,
-                   a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts)
+                   a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts,
+                   ~_influenced(e2a_arc, e2a_lat, reactive, nb_ptr, nb_j, np.unique(ego.path_of)))
     return Rollout(*out)
 
 
+def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, nb_ptr: np.ndarray, nb_j: np.ndarray,
+                used_paths: np.ndarray) -> np.ndarray:
+    """(R,) the agents some proposal may influence: those the ego's front may get into the lane of and ahead of
+    (a bound over the table: its entries, and the segments between them, that may come within half a lane with an
+    arc ahead of the agent's front now; agents never drive backwards), and every agent one of those may lead."""
+    arc, lat = e2a_arc[used_paths], e2a_lat[used_paths]  # (P', R, M)
+    half = reactive.lane_width[None, :, None] / 2
+    near = (np.minimum(np.abs(lat[..., 1:]), np.abs(lat[..., :-1])) <= half) | (lat[..., 1:] * lat[..., :-1] <= 0)
+    ahead = np.maximum(arc[..., 1:], arc[..., :-1]) > (reactive.s + reactive.length / 2)[None, :, None]
+    direct = (near & ahead & np.isfinite(lat[..., 1:]) & np.isfinite(lat[..., :-1])).any(axis=(0, 2))
+    influenced = direct.copy()
+    changed = True
+    while changed:  # a follower of an influenced agent is influenced
+        changed = False
+        for i in np.flatnonzero(~influenced):
+            if influenced[nb_j[nb_ptr[i]:nb_ptr[i + 1]]].any():
+                influenced[i] = changed = True
+    return influenced
+
+
 def agent_poses(reactive: Reactive, roll: Rollout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, yaw (J, R, K + 1) of the reactive agents' box centres along their paths."""
+    """x, y, yaw (J, R, K + 1) of the reactive agents' box centres along their paths (the agents of a path at
+    once)."""
     j_count, r_count, k_count = roll.agent_s.shape
     x, y, yaw = (np.zeros((j_count, r_count, k_count)) for _ in range(3))
+    groups: dict[int, list[int]] = {}
     for i, lp in enumerate(reactive.paths):
-        pose = lp.path.interpolate(roll.agent_s[:, i])
-        x[:, i], y[:, i], yaw[:, i] = pose[..., 0], pose[..., 1], pose[..., 2]
+        groups.setdefault(id(lp), []).append(i)
+    for rows in groups.values():
+        pose = reactive.paths[rows[0]].path.interpolate(roll.agent_s[:, rows])
+        x[:, rows], y[:, rows], yaw[:, rows] = pose[..., 0], pose[..., 1], pose[..., 2]
     return x, y, yaw
 
 
@@ -463,9 +488,9 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
              cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
              lane_n,
              stop_arc, nb_ptr, nb_j, nb_off, nb_lo, nb_hi, acv_arc, acv_along, acv_corr, acv_v,
-             e2a_arc, e2a_lat, e2a_rel, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c):
+             e2a_arc, e2a_lat, e2a_rel, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c, shared):
     """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
-    agent arcs and speeds (J, R, K + 1)."""
+    agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once."""
     s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon, ego_len, ego_wid, reach = \
         ego_c[0], ego_c[1], ego_c[2], ego_c[3], ego_c[4], ego_c[5], ego_c[6], ego_c[7], ego_c[8], ego_c[9], \
         ego_c[10], ego_c[11], ego_c[12]
@@ -519,6 +544,10 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
             ego_v_prev = speed[j, k - 1]
             fo = min(min(k - 1, int(horizon)) // 2, f2 - 1)
             for i in range(r_count):
+                if j > 0 and shared[i]:  # the ego cannot reach it: the same in every proposal's world
+                    agent_s[j, i, k] = agent_s[0, i, k]
+                    agent_v[j, i, k] = agent_v[0, i, k]
+                    continue
                 s = agent_s[j, i, k - 1]
                 v = agent_v[j, i, k - 1]
                 front_i = s + a_len[i] / 2
