@@ -149,6 +149,11 @@ def test_world_sources_read_the_scenarios_own_fit_truth_and_cluster(tmp_path):
         make_world(WorldOptions("log-oracle", fits=str(log)), load(STYLES / "BOS" / "BOS-merge-00"))
     with pytest.raises(CosimError, match="not a --level city fit file"):
         make_world(WorldOptions("city-oracle", fits=str(log)), scenario)
+    unfitted = tmp_path / "unfitted.json"  # a log the fit found nothing to fit in has no cluster: the defaults
+    unfitted.write_text(json.dumps({"level": "log", "params": {scenario.id: {"fitted": False}}}))
+    [(_, world)] = make_world(WorldOptions("log-oracle", fits=str(unfitted), clusters=str(clusters)),
+                              load(STYLES / "PIT" / "PIT-merge-00")).worlds(obs)
+    assert world.default[1:].tolist() == [1.0, 1.5, 1.0, 2.0]
 
 
 @pytest.mark.parametrize("config, message", [

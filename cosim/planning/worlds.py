@@ -9,7 +9,7 @@ agent at constant velocity".
 * ``default``: nuPlan's reactive-agent parameters for everyone;
 * ``city-oracle``: the scenario's city entry of a ``cosim fit --level city`` file (``--fits``);
 * ``log-oracle``: the scenario's own entry of a ``--level log`` fit file, or, with ``--clusters``, the centroid of
-  the cluster ``cosim cluster`` put the log in;
+  the cluster ``cosim cluster`` put the log in (nuPlan's defaults for a log the fit found nothing to fit in);
 * ``truth``: every agent's true parameters (synthetic logs' ``metadata["truth"]["agents"]``): the upper bound;
 * ``city-net``, ``log-net``, ``agent-net``, ``ensemble``: BehaviorNet (``--model``), predicted from the observation
   at the first step and every second after; ``ensemble`` weighs the log head's top-k clusters
@@ -143,6 +143,9 @@ def make_world(options: WorldOptions, scenario: Scenario) -> WorldSource:
         return FixedWorld(WorldParams(row(_fit_entry(options.fits, "city", scenario.city, scenario.id))))
     if name == "log-oracle":
         if options.clusters:
+            fit = _fit_entry(options.fits, "log", scenario.id, scenario.id) if options.fits else None
+            if fit is NUPLAN_DEFAULT:  # the log has no fit, so no cluster either
+                return FixedWorld(WorldParams(row(NUPLAN_DEFAULT)))
             return FixedWorld(WorldParams(row(_cluster_centroid(options.clusters, scenario.id))))
         return FixedWorld(WorldParams(row(_fit_entry(options.fits, "log", scenario.id, scenario.id))))
     module, _, attribute = NET_WORLDS[name].partition(":")
