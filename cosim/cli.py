@@ -104,9 +104,10 @@ def _add_run(sub) -> None:
                    help="IDM parameter source: default | truth | file:PARAMS.json (from cosim fit) | "
                         "v0=..,s0=..,T=..,a=..,b=.. (default: default)")
     p.add_argument("--world", default="", metavar="SOURCE",
-                   help="adaptive-driver's world model: constant-velocity (PDM-Closed exactly) | default (nuPlan's "
-                        "reactive-agent parameters; the default) | city-oracle | log-oracle (need --fits) | truth "
-                        "(synthetic logs) | city-net | log-net | agent-net | ensemble (need --model)")
+                   help="adaptive-driver's world model: constant-velocity (PDM-Closed exactly, with --lane-change "
+                        "off) | default (nuPlan's reactive-agent parameters; the default) | city-oracle | log-oracle "
+                        "(need --fits) | truth (synthetic logs) | city-net | log-net | agent-net | ensemble (need "
+                        "--model)")
     p.add_argument("--fits", default="", metavar="FITS.json",
                    help="city-oracle: a cosim fit --level city file; log-oracle: a --level log file")
     p.add_argument("--clusters", default="", metavar="CLUSTERS.json",
