@@ -35,6 +35,10 @@ SHIPPED = ROOT / "scenarios" / "synthetic-cities"
 MATRIX = tuple((planner, agents, params) for planner in ("log-replay", "idm", "idm-pdm", "pdm-closed")
                for agents, params in (("log", "default"), ("idm", "default"), ("idm", "truth")))
 VOLATILE = ("timing", "files")
+#: Run-configuration fields added after the golden digests were recorded, with their defaults: a result.json
+#: whose config holds them at these values is digested as if it did not have them (its results are what count).
+ADDED_CONFIG_DEFAULTS = {"world": "", "fits": "", "clusters": "", "model": "", "ensemble": "weighted",
+                         "unroll": "coupled", "lane_change": ""}
 
 
 def digest_run(folder: Path) -> dict[str, str]:
@@ -42,6 +46,10 @@ def digest_run(folder: Path) -> dict[str, str]:
     result = json.loads((folder / "result.json").read_text())
     for key in VOLATILE:
         result.pop(key, None)
+    config = result.get("config", {})
+    for key, default in ADDED_CONFIG_DEFAULTS.items():
+        if key in config and config[key] == default:
+            del config[key]
     out = {"result": hashlib.sha256(json.dumps(result, sort_keys=False).encode()).hexdigest()}
     with np.load(folder / "history.npz", allow_pickle=False) as npz:
         for name in sorted(npz.files):
