@@ -92,12 +92,11 @@ class SweepConfig:
     timeout_s: float
     corrected_metrics: bool = False
     worlds: tuple[str, ...] = ("default",)  # adaptive-driver's world models; the other planners have none
-    fits: str = ""
-    clusters: str = ""
-    model: str = ""
-    ensemble: str = "weighted"
-    unroll: str = "coupled"
-    lane_change: str = ""
+    #: (RunConfig field, value) of the planner options: fits, clusters, model, ensemble, unroll, lane_change
+    planner_options: tuple[tuple[str, str], ...] = ()
+
+    def option(self, name: str) -> str:
+        return dict(self.planner_options).get(name, getattr(RunConfig(), name))
 
     def jobs(self) -> list[Job]:
         """Every job, in a stable order; runs with log agents ignore the grid (nothing to sweep there)."""
@@ -124,9 +123,9 @@ class SweepConfig:
             for world in (self.worlds if planner == "adaptive-driver" else ("",)):
                 inputs = (hashed(scenario), *(source_files[params] if agents == "idm" else ()),
                           *world_files.get(world, ()))
-                adaptive = {"world": world, "fits": self.fits, "clusters": self.clusters, "model": self.model,
-                            "ensemble": self.ensemble, "unroll": self.unroll} if world else {}
-                lane_change = self.lane_change if planner in ("pdm-closed", "adaptive-driver") else ""
+                adaptive = {"world": world, **{k: v for k, v in self.planner_options if k != "lane_change"}} \
+                    if world else {}
+                lane_change = self.option("lane_change") if planner in ("pdm-closed", "adaptive-driver") else ""
                 for point in (points if agents == "idm" else [()]):
                     config = RunConfig(planner, agents, params, seed, self.corrected_metrics, point,
                                        self.grid_mode if point else "absolute", lane_change=lane_change, **adaptive)
@@ -136,9 +135,10 @@ class SweepConfig:
     def _world_files(self, world: str) -> list[str]:
         """The files a world reads (their content keys its jobs)."""
         if world in ("city-oracle", "log-oracle"):
-            return [f for f in (self.fits, self.clusters if world == "log-oracle" else "") if f]
+            return [f for f in (self.option("fits"), self.option("clusters") if world == "log-oracle" else "") if f]
         if world.endswith("-net") or world == "ensemble":
-            return [str(p) for p in parse_source(f"model:{self.model}").input_files()] if self.model else []
+            model = self.option("model")
+            return [str(p) for p in parse_source(f"model:{model}").input_files()] if model else []
         return []
 
 
@@ -216,7 +216,7 @@ def load_config(path: str | Path) -> SweepConfig:
                          _strings(doc, "planners", path, ["log-replay"]), _strings(doc, "agents", path, ["idm"]),
                          _strings(doc, "params", path, ["default"]), tuple(seeds), tuple(grid), mode, float(timeout),
                          bool(doc.get("corrected_metrics", False)), _strings(doc, "worlds", path, ["default"]),
-                         **options)
+                         tuple(options.items()))
     try:
         for run_config in {job.config for job in config.jobs()}:
             check_config(run_config)
