@@ -29,7 +29,7 @@ from cosim.errors import CosimError
 from cosim.fileio import atomic_folder, atomic_write_text, content_hash
 from cosim.geometry.frames import wrap_angle
 from cosim.metrics import MetricOptions, compute_metrics, realism
-from cosim.planning import check_planner, make_planner
+from cosim.planning import check_lane_change, check_planner, make_planner
 from cosim.planning.base import Trajectory
 from cosim.planning.worlds import WorldOptions, check_world
 from cosim.scenario import load
@@ -47,10 +47,7 @@ def check_config(config: RunConfig) -> None:
         check_world(options)
     elif config.world:
         raise CosimError(f"--world applies to --planner adaptive-driver only, not {config.planner}")
-    if config.lane_change not in ("", "on", "off"):
-        raise CosimError(f"--lane-change must be on or off, got {config.lane_change!r}")
-    if config.lane_change and config.planner not in ("pdm-closed", "adaptive-driver"):
-        raise CosimError(f"--lane-change applies to pdm-closed and adaptive-driver, not {config.planner}")
+    check_lane_change(config.planner, config.lane_change)
     apply_overrides({"probe": IDMParams(v0=10.0)}, config.overrides, config.override_mode)
 
 

@@ -27,6 +27,15 @@ def check_planner(name: str) -> None:
         raise CosimError(f"unknown planner {name!r} (available: {', '.join(PLANNERS)})")
 
 
+def check_lane_change(planner: str, lane_change: str) -> None:
+    """A one-line error unless ``lane_change`` is "" (the planner's default), "on" or "off" for a planner that has
+    lane-change proposals."""
+    if lane_change not in ("", "on", "off"):
+        raise CosimError(f"--lane-change must be on or off, got {lane_change!r}")
+    if lane_change and planner not in ("pdm-closed", "adaptive-driver"):
+        raise CosimError(f"--lane-change applies to pdm-closed and adaptive-driver, not {planner}")
+
+
 def make_planner(name: str, scenario: Scenario, world: WorldOptions | None = None, lane_change: str = "") -> Planner:
     """The planner called ``name`` for one scenario. Only log replay (the expert) reads the scenario's log; the
     others get the map, route, goal, step and the scenario's names (a PlannerInit) and then observations;
@@ -34,10 +43,7 @@ def make_planner(name: str, scenario: Scenario, world: WorldOptions | None = Non
     lane_change: "on" / "off" lane-change proposals for pdm-closed and adaptive-driver ("": on for adaptive-driver
     only)."""
     check_planner(name)
-    if lane_change not in ("", "on", "off"):
-        raise CosimError(f"--lane-change must be on or off, got {lane_change!r}")
-    if lane_change and name not in ("pdm-closed", "adaptive-driver"):
-        raise CosimError(f"--lane-change applies to pdm-closed and adaptive-driver, not {name}")
+    check_lane_change(name, lane_change)
     if name == "log-replay":
         from cosim.planning.log_replay import LogReplayPlanner
 
@@ -70,4 +76,4 @@ def make_planner(name: str, scenario: Scenario, world: WorldOptions | None = Non
     return PDMClosedPlanner(init, geometry, PDMParams(lane_change=lane_change == "on"))
 
 
-__all__ = ["PLANNERS", "check_planner", "make_planner"]
+__all__ = ["PLANNERS", "check_lane_change", "check_planner", "make_planner"]

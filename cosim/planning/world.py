@@ -269,8 +269,8 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     a2e_rel = a_h[None] - head2.reshape(n_paths, r_count, m_a)
     # pairs of agents sharing lanes, constant-velocity obstacles on each agent path, red stop lines
     nb_ptr, nb_j, nb_off, nb_lo, nb_hi = _pairs(reactive, path_id, ordered)
-    acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, ordered, cv_x, cv_y, cv_yaw, cv_speed,
-                                                     cv_length, cv_width)
+    acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, len(ordered), (vx, vy, varc, first), cv_x,
+                                                     cv_y, cv_yaw, cv_speed, cv_length, cv_width)
     stop_arc = np.array([lp.dead_end for lp in reactive.paths], dtype=float)
     lane_n = np.array([len(lp.lanes) for lp in reactive.paths], dtype=np.int64)
     width = int(lane_n.max()) if r_count else 1
@@ -434,21 +434,21 @@ def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
             np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64))
 
 
-def _obstacles(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath], cv_x, cv_y, cv_yaw, cv_speed,
+def _obstacles(reactive: Reactive, path_id: np.ndarray, n_paths: int, stacked, cv_x, cv_y, cv_yaw, cv_speed,
                cv_length, cv_width):
     """The constant-velocity agents on each reactive agent's path at the occupancy times (every 0.2 s): arc,
-    half extent along the path, whether they cover the path, speed along it; (R, C, F2) each."""
+    half extent along the path, whether they cover the path, speed along it; (R, C, F2) each. stacked: the
+    agents' n_paths distinct paths as ``_stack`` gives them."""
     r_count, c_count = len(reactive.rows), len(cv_speed)
     f2 = (cv_x.shape[1] + 1) // 2 if c_count else 1
     shape = (r_count, c_count, f2)
     if not c_count or not r_count:
         return np.zeros(shape), np.zeros(shape), np.zeros(shape, dtype=np.bool_), np.zeros(shape)
     px, py, pyaw = cv_x[:, ::2], cv_y[:, ::2], cv_yaw[:, ::2]
-    vx, vy, varc, first = _stack([lp.path for lp in ordered])
-    arc, lat, head = _project(px.ravel(), py.ravel(), vx, vy, varc, first, 10.0)
-    arc = arc.reshape(len(ordered), c_count, f2)[path_id]
-    lat = lat.reshape(len(ordered), c_count, f2)[path_id]
-    rel = pyaw[None] - head.reshape(len(ordered), c_count, f2)[path_id]
+    arc, lat, head = _project(px.ravel(), py.ravel(), *stacked, 10.0)
+    arc = arc.reshape(n_paths, c_count, f2)[path_id]
+    lat = lat.reshape(n_paths, c_count, f2)[path_id]
+    rel = pyaw[None] - head.reshape(n_paths, c_count, f2)[path_id]
     along = 0.5 * (np.abs(np.cos(rel)) * cv_length[None, :, None] + np.abs(np.sin(rel)) * cv_width[None, :, None])
     across = 0.5 * (np.abs(np.sin(rel)) * cv_length[None, :, None] + np.abs(np.cos(rel)) * cv_width[None, :, None])
     corridor = np.isfinite(arc) & (np.abs(np.nan_to_num(lat, nan=np.inf)) <= reactive.width[:, None, None] / 2 + across)
