@@ -330,11 +330,13 @@ def main(argv: list[str] | None = None) -> int:
     _add_fit(sub)
     _add_cluster(sub)
     _add_demo(sub)
+    from cosim.experiment import commands as experiment_commands
     from cosim.learning import commands as learning_commands
     from cosim.sweep import commands as sweep_commands
     from cosim.viz import commands as viz_commands
 
-    extra = {**learning_commands.add_parsers(sub), **sweep_commands.add_parsers(sub), **viz_commands.add_parsers(sub)}
+    extra = {**learning_commands.add_parsers(sub), **sweep_commands.add_parsers(sub), **viz_commands.add_parsers(sub),
+             **experiment_commands.add_parsers(sub)}
     args = parser.parse_args(argv)
     _print_warnings()
     try:

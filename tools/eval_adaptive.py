@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     folders = find_scenarios([args.scenarios])
     if args.interactive_only:
-        folders = [f for f in folders if load(f).metadata.get("truth", {}).get("interactive", False)]
+        folders = [f for f in folders if load(f).metadata.get("interactive", False)]
     configs = setups(args)
     for config in configs.values():
         check_config(config)

@@ -105,7 +105,15 @@ def _run_ray(jobs, job_fn, workers: int, timeout: float, on_done, address: str |
 
 def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = "local", address: str | None = None,
               retry_failed: bool = False, progress: bool = True, job_fn: Callable[[Job], RunResult] = run_job) -> dict:
-    """Run every job of ``config`` not yet in the store (and the failed ones with ``retry_failed``), claiming them
+    """Run every job of ``config`` not yet in the store (see :func:`run_jobs`)."""
+    return run_jobs(config.jobs(), store_path, config.name, config.timeout_s, workers, backend, address,
+                    retry_failed, progress, job_fn)
+
+
+def run_jobs(jobs: list[Job], store_path, name: str, timeout_s: float, workers: int = 1, backend: str = "local",
+             address: str | None = None, retry_failed: bool = False, progress: bool = True,
+             job_fn: Callable[[Job], RunResult] = run_job) -> dict:
+    """Run every one of ``jobs`` not yet in the store (and the failed ones with ``retry_failed``), claiming them
     first so that a sweep beside this one on the same store runs none of them; counts (``elsewhere``: jobs another
     live sweep holds)."""
     from tqdm import tqdm
@@ -114,7 +122,7 @@ def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = 
         raise CosimError(f"unknown backend {backend!r} (expected local or ray)")
     if workers < 1:
         raise CosimError(f"--workers must be at least 1, got {workers}")
-    jobs = list({job.key: job for job in config.jobs()}.values())
+    jobs = list({job.key: job for job in jobs}.values())
     store = ResultStore(store_path)
     try:
         todo = store.claim(jobs, retry_failed)
@@ -122,7 +130,7 @@ def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = 
         elsewhere = sum(status.get(j.key) == "running" for j in jobs) - len(todo)
         counts = {"jobs": len(jobs), "skipped": len(jobs) - len(todo) - elsewhere, "elsewhere": elsewhere, "done": 0,
                   "failed": 0}
-        bar = tqdm(total=len(todo), desc=f"sweep {config.name}", unit="job", disable=not progress, smoothing=0.1)
+        bar = tqdm(total=len(todo), desc=f"sweep {name}", unit="job", disable=not progress, smoothing=0.1)
 
         def on_done(job: Job, result: RunResult | None, error: str | None, wall: float) -> None:
             store.record(job, result, error, wall)
@@ -132,9 +140,9 @@ def run_sweep(config: SweepConfig, store_path, workers: int = 1, backend: str = 
 
         if todo:
             if backend == "local":
-                _run_local(todo, job_fn, workers, config.timeout_s, on_done)
+                _run_local(todo, job_fn, workers, timeout_s, on_done)
             else:
-                _run_ray(todo, job_fn, workers, config.timeout_s, on_done, address)
+                _run_ray(todo, job_fn, workers, timeout_s, on_done, address)
         bar.close()
     finally:
         try:

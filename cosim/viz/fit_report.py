@@ -30,7 +30,7 @@ from cosim.viz import pyplot
 SIGNIFICANCE = 0.05
 
 
-def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path, name: str, what: str) -> Path:
+def min_gap_plot(gaps: dict[str, np.ndarray], out: Path, name: str, what: str) -> Path:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     top = max((float(np.percentile(g, 98)) for g in gaps.values() if len(g)), default=10.0)
@@ -50,7 +50,7 @@ def _min_gap_plot(gaps: dict[str, np.ndarray], out: Path, name: str, what: str) 
     return path
 
 
-def _gap_table(gaps: dict[str, np.ndarray], counted: str, stats, group: str = "city") -> list[str]:
+def gap_table(gaps: dict[str, np.ndarray], counted: str, stats, group: str = "city") -> list[str]:
     """Per group (city or style) the count, median and 10/90 % of min gaps, then pairwise two-sample
     Kolmogorov-Smirnov tests."""
     lines = [f"| {group} | {counted} | median m | 10 % | 90 % |", "|---|---|---|---|---|"]
@@ -69,7 +69,8 @@ def _gap_table(gaps: dict[str, np.ndarray], counted: str, stats, group: str = "c
     return lines
 
 
-def _tsne_plot(x: np.ndarray, cities: list[str], labels: np.ndarray | None, k: int, seed: int, out: Path) -> Path:
+def tsne_plot(x: np.ndarray, cities: list[str], labels: np.ndarray | None, k: int, seed: int, out: Path,
+              name: str = "tsne.png") -> Path:
     """t-SNE of the standardised rows, coloured by city and (where ``labels`` is given) by cluster."""
     from sklearn.manifold import TSNE
 
@@ -93,7 +94,7 @@ def _tsne_plot(x: np.ndarray, cities: list[str], labels: np.ndarray | None, k: i
         ax.set_xlabel("t-SNE 1 (no unit)")
         ax.set_ylabel("t-SNE 2 (no unit)")
     fig.tight_layout()
-    path = out / "tsne.png"
+    path = out / name
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -123,11 +124,11 @@ def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[Following
              f"a fit (no identifiable agent), {unreliable} of the {len(params)} fitted ones unreliable "
              f"({doc.get('reliable_rule', 'no rule recorded')}).", "",
              "## Minimum gap of the ego to its lead vehicle (the paper's Fig. 1)", "",
-             f"![ego min gap]({_min_gap_plot(ego, out, 'min_gap.png', 'the ego').name})", "",
-             *_gap_table(ego, "logs with a lead vehicle", stats), "",
+             f"![ego min gap]({min_gap_plot(ego, out, 'min_gap.png', 'the ego').name})", "",
+             *gap_table(ego, "logs with a lead vehicle", stats), "",
              "## Minimum gap of every following vehicle to its lead vehicle", "",
-             f"![vehicle min gaps]({_min_gap_plot(every, out, 'min_gap_all_vehicles.png', 'each vehicle').name})",
-             "", *_gap_table(every, "following vehicles", stats)]
+             f"![vehicle min gaps]({min_gap_plot(every, out, 'min_gap_all_vehicles.png', 'each vehicle').name})",
+             "", *gap_table(every, "following vehicles", stats)]
     lines += ["", "## Parameters per city (Table I's form)", ""]
     if level == "city":
         lines += ["| city | v0 | s0 | T | a | b | RMSE m | agents |", "|---|---|---|---|---|---|---|---|"]
@@ -167,7 +168,7 @@ def write_fit_report(doc: dict, scenarios: list[Scenario], datas: list[Following
             except CosimError as err:
                 clusters, why = None, str(err)
             labels = None if clusters is None else np.array([clusters["labels"][key] for key in keys])
-            path = _tsne_plot(x, [key_city[key] for key in keys], labels, k, seed, out)
+            path = tsne_plot(x, [key_city[key] for key in keys], labels, k, seed, out)
             lines += ["", f"## t-SNE of the per-{unit} parameters", "", f"![t-SNE]({path.name})", "",
                       f"Standardised (v0, s0, T, a, b) of {len(keys)} {unit}s, coloured by city"]
             if clusters is None:
@@ -200,8 +201,8 @@ def _style_sections(doc: dict, scenarios: list[Scenario], datas: list[FollowingD
     every = {n: np.concatenate([vehicle_min_gaps(d) for sc, d in zip(scenarios, datas, strict=True)
                                 if styles[sc.id] == n] or [np.zeros(0)]) for n in names}
     lines = ["", "## Minimum gap of every following vehicle per true driver style", "",
-             f"![min gaps per style]({_min_gap_plot(every, out, 'min_gap_per_style.png', 'each vehicle').name})", "",
-             *_gap_table(every, "following vehicles", stats, group="style")]
+             f"![min gaps per style]({min_gap_plot(every, out, 'min_gap_per_style.png', 'each vehicle').name})", "",
+             *gap_table(every, "following vehicles", stats, group="style")]
     if doc["level"] != "log":
         return lines
     layout = {sc.id: sc.metadata.get("layout", "") for sc in scenarios}

@@ -1,0 +1,173 @@
+"""cosim experiment: a --quick run end to end (CI's smoke test), its tables checked against the runs' own rows and
+a hand computation, the cache on a rerun, and bad configs."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STYLES = ROOT / "scenarios" / "synthetic-styles"
+CLI = [sys.executable, "-m", "cosim.cli"]
+
+# the full tables would train on generated splits; [quick] is what runs: two cities, four layouts, R mode only
+CONFIG = f"""
+name = "smoke"
+[data]
+generate = {{ train = [12, 5], test = [6, 6] }}
+[quick.data]
+scenarios = {json.dumps([str(STYLES / c / f"{c}-{lay}-00") for c in ("BOS", "LAS")
+                         for lay in ("merge", "cutin", "street", "stopgo")])}
+split = [0.5, 0.0, 0.5]
+[quick.clusters]
+k = 2
+k_sweep = [2]
+[quick.behaviornet]
+train = true
+epochs = 1
+hold_out = ["LAS"]
+[quick.closed_loop]
+setups = ["pdm-closed", "pdm-closed-lc", "city-oracle", "log-oracle-cluster", "log-net"]
+modes = ["R"]
+timeout_s = 300
+"""
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    work = tmp_path_factory.mktemp("experiment")
+    config = work / "smoke.toml"
+    config.write_text(CONFIG)
+    out = work / "out"
+    t0 = time.perf_counter()
+    proc = subprocess.run([*CLI, "experiment", str(config), "--out", str(out), "--quick", "--quiet"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return config, out, time.perf_counter() - t0, proc.stdout
+
+
+def _rows(out: Path) -> list[dict]:
+    with open(out / "rows.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_quick_run_writes_every_table_and_a_verdict_per_claim(experiment):
+    _, out, _, stdout = experiment
+    doc = json.loads((out / "results.json").read_text())
+    assert set(doc["tables"]) == {"I", "II", "III", "IV", "V", "VI"}
+    assert set(doc["claims"]) == {"cities_differ", "log_clusters_beat_cities", "reactive_world_beats_constant_velocity",
+                                  "net_close_to_oracle", "generalises_to_unseen_city"}
+    assert set(doc["claims"].values()) <= {"holds", "does not hold", "cannot tell"}
+    for name, rows in doc["tables"].items():
+        assert rows, f"table {name} is empty"
+        for row in rows:
+            for value in row.values():
+                assert not (isinstance(value, float) and math.isnan(value)), (name, row)
+    assert "## Verdicts" in stdout and "## Table VI" in (out / "results.md").read_text()
+    for figure in ("fig1_min_gap.png", "fig3_tsne.png", "fig3_cluster_min_gap.png"):
+        assert (out / "figures" / figure).stat().st_size > 1000
+
+
+def test_splits_are_disjoint_by_log_and_every_city_is_tested(experiment):
+    _, out, _, _ = experiment
+    logs = json.loads((out / "logs.json").read_text())["logs"]
+    assert len(logs) == 8
+    by_split = {s: {r["id"] for r in logs if r["split"] == s} for s in ("train", "val", "test")}
+    assert not by_split["train"] & by_split["test"]
+    assert {r["city"] for r in logs if r["split"] == "test"} == {"BOS", "LAS"}
+    assert len(by_split["train"]) == 4 and len(by_split["test"]) == 4  # half of each city's four logs
+
+
+def test_table_rows_are_the_runs_scores(experiment):
+    """Table II's R-CLS per set-up is the mean of its test logs' scores in rows.csv (x100), n the logs scored;
+    Table IV's difference is the mean of the paired per-log differences, computed here by hand."""
+    _, out, _, _ = experiment
+    doc = json.loads((out / "results.json").read_text())
+    rows = [r for r in _rows(out) if r["part"] == "main" and r["mode"] == "R"]
+    test_ids = {r["id"] for r in json.loads((out / "logs.json").read_text())["logs"] if r["split"] == "test"}
+    for row in doc["tables"]["II"]:
+        mine = {r["scenario_id"]: float(r["score"]) for r in rows if r["setup"] == row["setup"]}
+        assert set(mine) == test_ids
+        assert row["n"] == len(test_ids)
+        assert row["R-CLS"] == pytest.approx(100 * np.mean(list(mine.values())), abs=0.006)
+    net = {r["scenario_id"]: float(r["score"]) for r in rows if r["setup"] == "log-net"}
+    oracle = {r["scenario_id"]: float(r["score"]) for r in rows if r["setup"] == "log-oracle-cluster"}
+    by_hand = 100 * np.mean([net[k] - oracle[k] for k in test_ids])
+    comparison = next(c for c in doc["comparisons"] if c["a"] == "log-net" and c["b"] == "log-oracle-cluster")
+    assert comparison["mean"] == pytest.approx(by_hand, abs=0.006)
+    assert comparison["lo"] <= comparison["mean"] <= comparison["hi"]
+
+
+def test_held_out_head_never_saw_its_city(experiment):
+    """The leave-one-city-out head's clusters are made without LAS's logs (LAS logs only assigned to them) and it is
+    scored on LAS's test logs only."""
+    _, out, _, _ = experiment
+    clusters = json.loads((out / "clusters" / "k2-without-LAS.json").read_text())
+    made_from = set(clusters["labels"]) - set(clusters["assigned"])
+    assert made_from and not any(k.startswith("LAS-") for k in made_from)
+    held = [r for r in _rows(out) if r["part"] == "hold-out:LAS"]
+    assert held and {r["city"] for r in held} == {"LAS"}
+    model = json.loads((out / "models" / "log-without-LAS" / "model.json").read_text())
+    assert not any(v.startswith("LAS-") for v in model["training"]["val_logs"])
+
+
+def test_rerun_reuses_every_step_and_gives_the_same_report(experiment):
+    config, out, first, _ = experiment
+    before = (out / "results.md").read_text()
+    t0 = time.perf_counter()
+    proc = subprocess.run([*CLI, "experiment", str(config), "--out", str(out), "--quick", "--quiet"],
+                          capture_output=True, text=True, cwd=ROOT)
+    again = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "0 run," in proc.stdout and "0 failed" in proc.stdout
+    assert "fits:" not in proc.stdout and "behaviornet:" not in proc.stdout  # nothing refitted or retrained
+    assert (out / "results.md").read_text() == before
+    assert again < first / 2
+
+
+def test_example_config_parses_in_both_sizes(tmp_path):
+    from cosim.experiment.plan import load_plan
+
+    proc = subprocess.run([*CLI, "experiment", "--example", "paper"], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0
+    path = tmp_path / "paper.toml"
+    path.write_text(proc.stdout)
+    full, quick = load_plan(path), load_plan(path, quick=True)
+    assert full.k == 16 and full.data.generate and full.models.train
+    assert quick.data.scenarios == (str(STYLES),) and not quick.models.train
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[data]\nscenarios = ["nowhere-at-all"]', "nothing there"),
+    ('[data]\ngenerate = { test = [5, 1] }\nscenarios = ["x"]', "exactly one of generate or scenarios"),
+    ('[data]\ngenerate = { train = [5, 1], test = [5, 1] }', "its own seed"),
+    (f'[data]\nscenarios = ["{STYLES}"]\n[closed_loop]\nsetups = ["pdm-closed", "telepathy"]', "unknown setups"),
+    (f'[data]\nscenarios = ["{STYLES}"]\n[clusters]\nk = 1', "[clusters] k"),
+    (f'[data]\nscenarios = ["{STYLES}"]\n[verdicts]\nmargin = nan', "[verdicts] margin"),
+    (f'bogus = 1\n[data]\nscenarios = ["{STYLES}"]', "unknown keys bogus"),
+    (f'[data]\nscenarios = ["{STYLES}"]\nbogus = 1', "unknown keys in [data]: bogus"),
+    ('[data\n', "corrupt experiment config"),
+])
+def test_bad_configs_get_a_one_line_error_naming_the_file(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    proc = subprocess.run([*CLI, "experiment", str(path), "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2
+    assert message in proc.stderr and str(path) in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_quick_without_quick_tables_is_refused(tmp_path):
+    path = tmp_path / "plain.toml"
+    path.write_text(f'[data]\nscenarios = ["{STYLES}"]\n')
+    proc = subprocess.run([*CLI, "experiment", str(path), "--out", str(tmp_path / "o"), "--quick"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "no [quick] tables" in proc.stderr
