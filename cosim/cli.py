@@ -232,13 +232,16 @@ def _cmd_cluster(args) -> int:
 
 
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the main job: the shipped synthetic cities in four stages, about 75 s",
-                       description="Run the shipped synthetic cities in four stages, printing each table as its stage "
+    p = sub.add_parser("demo", help="the main job: the shipped synthetic cities and a slice of the paper's "
+                                    "experiments in five stages, about 2 min",
+                       description="Run the shipped synthetic cities in five stages, printing each table as its stage "
                                    "ends: (1) the log-replay ego under log agents and IDM agents with true and default "
                                    "parameters; (2) log replay, nuPlan's IDM planner and PDM-Closed in NR-CLS and "
                                    "R-CLS; (3) the city-level IDM fit beside the true parameters; (4) the example "
-                                   "sweep and its report. Everything stays in --out, and a rerun reuses what is "
-                                   "finished. By default a representative subset; --full runs every log.")
+                                   "sweep and its report; (5) a slice of cosim experiment on the driver-style world "
+                                   "(PDM-Closed vs AdaptiveDriver, paired comparisons and verdicts). Everything stays "
+                                   "in --out, and a rerun reuses what is finished. By default a representative "
+                                   "subset; --full runs every log in stages 1-4.")
     p.add_argument("--out", type=Path, default=Path("cosim-demo"), help="where everything goes (default ./cosim-demo)")
     p.add_argument("--full", action="store_true", help="every shipped log in every stage (about twice as long)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes (default 2)")

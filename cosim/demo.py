@@ -1,4 +1,4 @@
-"""``cosim demo``: the main job on the shipped synthetic cities, in four stages, each table printed as it finishes.
+"""``cosim demo``: the main job on the shipped synthetic cities, in five stages, each table printed as it finishes.
 
 1. background traffic: the log-replay ego under log agents, IDM agents with the true parameters and with nuPlan's
    defaults (validity, realism, CLS per city);
@@ -6,6 +6,9 @@
 3. the city-level IDM fit (Eq. 1) beside the true city parameters, and the shipped City-BehaviorNet's prediction of
    every log's city from 2 s of its traffic (``cosim predict shipped:city``) beside the truth;
 4. the example sweep (s0 and T of the true parameters scaled) and its report;
+5. a slice of ``cosim experiment`` on the driver-style world: PDM-Closed, PDM-Closed with lane changes and
+   AdaptiveDriver with the shipped Log-BehaviorNet and with the true parameters on one interactive log per city,
+   with the paired comparisons and the verdicts the full experiment computes (``experiment.toml``, rerunnable);
 then the results board over all of it (``cosim board``: open ``board/index.html`` in a browser).
 
 Everything lands in the output folder and stays there; a rerun reuses every finished run, fit and sweep job. The
@@ -33,7 +36,7 @@ def _say(text: str = "") -> None:
 
 
 def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -> list[Path]:
-    """Run the four stages on ``folders`` into ``out``; the paths written, for the closing list."""
+    """Run the five stages on ``folders`` into ``out``; the paths written, for the closing list."""
     from cosim.core.run import RunConfig
     from cosim.experiment.runner import run_batches
     from cosim.experiment.tables import demo_table, planner_table
@@ -41,30 +44,33 @@ def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -
     logs = folders if full else [f for f in folders if f.name.endswith(SUBSET_SUFFIX)]
     planner_logs = logs if full else [f for f in logs if f.name.split("-")[-2] in SUBSET_LAYOUTS]
     scope = "every shipped log" if full else "the first log of every city and layout (--full: every log)"
-    _say(f"stage 1/4: background traffic, {len(logs)} logs ({scope}) x {len(AGENT_SETUPS)} agent set-ups")
+    _say(f"stage 1/5: background traffic, {len(logs)} logs ({scope}) x {len(AGENT_SETUPS)} agent set-ups")
     batches = [(logs, RunConfig(agents=a, params=p), out / f"{a}-{p}") for a, p in AGENT_SETUPS]
-    done = run_batches(batches, workers=workers, desc="stage 1/4", reuse=True)
+    done = run_batches(batches, workers=workers, desc="stage 1/5", reuse=True)
     _say(demo_table({setup: summary for setup, (_, summary) in zip(AGENT_SETUPS, done, strict=True)}))
 
-    _say(f"\nstage 2/4: planners on {len(planner_logs)} logs (NR-CLS: log agents; R-CLS: IDM agents with the true "
+    _say(f"\nstage 2/5: planners on {len(planner_logs)} logs (NR-CLS: log agents; R-CLS: IDM agents with the true "
          "parameters)")
     keys = [(pl, a, p) for pl in PLANNERS[::-1] for a, p in (("log", "default"), ("idm", "truth"))]
     batches = [(planner_logs, RunConfig(planner=pl, agents=a, params=p), out / f"{pl}-{a}-{p}") for pl, a, p in keys]
-    done = run_batches(batches, workers=workers, desc="stage 2/4", reuse=True)
+    done = run_batches(batches, workers=workers, desc="stage 2/5", reuse=True)
     summaries = {(pl, a): summary for (pl, a, _), (_, summary) in zip(keys, done, strict=True)}
     _say(planner_table({(pl, a): summaries[(pl, a)] for pl in PLANNERS for a in ("log", "idm")}))
 
-    _say(f"\nstage 3/4: city-level IDM fit of {len(folders)} logs")
+    _say(f"\nstage 3/5: city-level IDM fit of {len(folders)} logs")
     fit_path = _fit(folders, out / "city_fit.json", workers)
     predictions = _predict_cities(folders, out / "city_predictions.json")
 
-    _say("\nstage 4/4: the example sweep")
+    _say("\nstage 4/5: the example sweep")
     report = _sweep(out, workers, full)
+
+    _say("\nstage 5/5: a slice of the paper's experiments (cosim experiment) on the driver-style world")
+    results = _experiment_slice(out, workers)
 
     from cosim.viz.board import write_board
 
     board = write_board([out, out / "sweep.sqlite"], out / "board", progress=sys.stdout.isatty())
-    return [out, fit_path, predictions, out / "sweep.sqlite", report, board]
+    return [out, fit_path, predictions, out / "sweep.sqlite", report, results, board]
 
 
 def _fit(folders: list[Path], path: Path, workers: int) -> Path:
@@ -153,6 +159,36 @@ def _sweep(out: Path, workers: int, full: bool) -> Path:
     return report
 
 
+#: The slice's set-ups: the paper's baseline, the same proposals with lane changes, the learned and the true world.
+SLICE_SETUPS = ("pdm-closed", "pdm-closed-lc", "log-net", "truth")
+
+
+def _experiment_slice(out: Path, workers: int) -> Path:
+    """One interactive driver-style log per city (city i takes the i-th interactive layout, so the slice covers six
+    layouts), R-CLS of SLICE_SETUPS, through ``cosim experiment`` with a config written beside the results."""
+    from cosim.experiment.pipeline import run_experiment
+    from cosim.experiment.plan import load_plan
+    from cosim.scenario import find_scenarios, load
+
+    styles = Path(_shipped()).parent / "synthetic-styles"
+    folders = find_scenarios([styles])
+    cities = sorted({f.parent.name for f in folders})
+    layouts = sorted({load(f).metadata["layout"] for f in folders if load(f).metadata.get("interactive")})
+    chosen = [styles / city / f"{city}-{layouts[i % len(layouts)]}-00" for i, city in enumerate(cities)]
+    config = out / "experiment.toml"
+    atomic_write_text(config, "\n".join([
+        "# the demo's slice of the paper's experiments: cosim experiment --example paper has the whole of them",
+        'name = "demo slice"', "[data]", f"scenarios = {json.dumps([str(c) for c in chosen])}",
+        "split = [0.0, 0.0, 1.0]", "[clusters]", "k = 2", "k_sweep = []", "[behaviornet]", "train = false",
+        "[closed_loop]", f"setups = {json.dumps(list(SLICE_SETUPS))}", 'modes = ["R"]', ""]))
+    path = run_experiment(load_plan(config), out / "experiment", workers, progress=sys.stdout.isatty())
+    text = path.read_text()
+    _say(text[text.index("## Verdicts"):text.index("## Table I:")].rstrip())
+    table = text[text.index("## Table II"):text.index("## Table III")]
+    _say("\n" + table.rstrip())
+    return path
+
+
 def _shipped() -> str:
     return str(Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-cities")
 
@@ -169,6 +205,8 @@ def main(folders: list[Path], out: Path, workers: int, full: bool) -> int:
                     "City-BehaviorNet's predictions (PRED.json: every anchor's city probabilities)",
                     "the sweep's results (cosim export, cosim report)",
                     "the sweep's report (Markdown + PNGs)",
+                    "the experiment slice's results (tables, paired comparisons, verdicts, figures; "
+                    "cosim experiment DIR/experiment.toml --out DIR/experiment reruns it)",
                     "the results board: every table sortable, a replay per scenario (open it in a browser)")
     for path, what in zip(paths, descriptions, strict=True):
         _say(f"  {path}  {what}")

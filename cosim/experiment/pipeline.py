@@ -143,9 +143,14 @@ def evaluated(plan: ExperimentPlan, logs: list[Log], split: str = "test") -> lis
     """The logs a split is scored on: interactive only where asked, at most test_logs_per_city per city."""
     chosen = [log for log in logs if log.split == split and (log.interactive or not plan.data.interactive_only)]
     cap = plan.data.test_logs_per_city
-    if cap:
-        chosen = [log for log in chosen if sum(o.city == log.city for o in chosen[:chosen.index(log)]) < cap]
-    return chosen
+    if not cap:
+        return chosen
+    rng = np.random.default_rng(plan.seed)  # per city a seeded draw of ``cap`` logs, not the first by name
+    kept = set()
+    for city in sorted({log.city for log in chosen}):
+        members = [log.id for log in chosen if log.city == city]
+        kept.update(members[i] for i in sorted(rng.permutation(len(members))[:cap]))
+    return [log for log in chosen if log.id in kept]
 
 
 _DIGESTS: dict[str, str] = {}  # folder -> content hash, once per process

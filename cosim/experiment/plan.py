@@ -49,7 +49,7 @@ seed = 0                       # splits, clusters and training
 
 [data]
 # generated driver-style-world splits (tools/make_synthetic_styles.py's logs; seeds keep the splits disjoint) ...
-generate = { train = [600, 11], val = [120, 12], test = [120, 13] }   # split = [logs, seed]
+generate = { train = [240, 11], val = [60, 12], test = [60, 13] }   # split = [logs, seed]: 4 / 1 / 1 per city x layout
 # ... or scenario folders split by log, per city:  scenarios = ["DIR", ...]; split = [0.6, 0.2, 0.2]
 #     (recorded logs: cosim convert them first, then name the converted folders here)
 interactive_only = false       # score only the test logs ground truth marks interactive
@@ -63,7 +63,7 @@ k_sweep = [4, 8, 16, 32]       # R-CLS of the log-oracle-cluster world on val fo
 train = true                   # false: use the models below (and no leave-one-city-out heads: Table V not run)
 city = "shipped:city"
 log = "shipped:log"
-epochs = 25
+epochs = 10                    # the paper's 10 (lr: LaneGCN's 1e-3, see cosim train --help for why not 5e-5)
 lr = 1e-3
 batch = 32
 train_every_s = 4.0
@@ -74,7 +74,7 @@ hold_out = ["all"]             # one log head per held-out city (Table V): city 
 # log-net ensemble (pdm-closed-lc: AdaptiveDriver's constant-velocity world, PDM-Closed + lane changes)
 setups = ["log-replay", "idm", "pdm-closed", "pdm-closed-lc", "default", "city-oracle", "log-oracle",
           "log-oracle-cluster", "truth", "city-net", "log-net", "ensemble"]
-modes = ["NR", "R", "R-default"]   # NR: log agents; R: IDM agents with the logs' own parameters; R-default: nuPlan's
+modes = ["NR", "R"]            # NR: log agents; R: IDM agents with the logs' own parameters; "R-default": nuPlan's
 seeds = [0]
 timeout_s = 600
 
