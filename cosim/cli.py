@@ -333,8 +333,8 @@ def main(argv: list[str] | None = None) -> int:
     _add_fit(sub)
     _add_cluster(sub)
     _add_demo(sub)
-    from cosim.experiment import commands as experiment_commands
     from cosim.learning import commands as learning_commands
+    from cosim.paper import commands as experiment_commands
     from cosim.sweep import commands as sweep_commands
     from cosim.viz import commands as viz_commands
 

@@ -166,8 +166,8 @@ SLICE_SETUPS = ("pdm-closed", "pdm-closed-lc", "log-net", "truth")
 def _experiment_slice(out: Path, workers: int) -> Path:
     """One interactive driver-style log per city (city i takes the i-th interactive layout, so the slice covers six
     layouts), R-CLS of SLICE_SETUPS, through ``cosim experiment`` with a config written beside the results."""
-    from cosim.experiment.pipeline import run_experiment
-    from cosim.experiment.plan import load_plan
+    from cosim.paper.pipeline import run_experiment
+    from cosim.paper.plan import load_plan
     from cosim.scenario import find_scenarios, load
 
     styles = Path(_shipped()).parent / "synthetic-styles"

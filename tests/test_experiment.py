@@ -132,7 +132,7 @@ def test_rerun_reuses_every_step_and_gives_the_same_report(experiment):
 
 
 def test_example_config_parses_in_both_sizes(tmp_path):
-    from cosim.experiment.plan import load_plan
+    from cosim.paper.plan import load_plan
 
     proc = subprocess.run([*CLI, "experiment", "--example", "paper"], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0

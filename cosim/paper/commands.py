@@ -34,7 +34,7 @@ def add_parsers(sub) -> dict:
 
 
 def cmd_experiment(args) -> int:
-    from cosim.experiment.plan import example_text, load_plan
+    from cosim.paper.plan import example_text, load_plan
 
     if args.example:
         sys.stdout.write(example_text())
@@ -44,7 +44,7 @@ def cmd_experiment(args) -> int:
     if args.workers < 1:
         raise CosimError(f"--workers must be at least 1, got {args.workers}")
     plan = load_plan(args.config, args.quick)
-    from cosim.experiment.pipeline import run_experiment
+    from cosim.paper.pipeline import run_experiment
 
     path = run_experiment(plan, args.out, args.workers, args.backend, args.address, progress=not args.quiet)
     print(Path(path).read_text().split("## Table I")[0].rstrip())

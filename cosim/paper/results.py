@@ -330,7 +330,7 @@ def _figures(plan, logs, fits, clusters, out: Path) -> list[Path]:
     logs' clusters with every other log in its nearest; min gaps of the most and least aggressive cluster)."""
     from cosim.behavior.cluster import fitted_rows
     from cosim.behavior.fit import following_datas, vehicle_min_gaps
-    from cosim.experiment.pipeline import cached_step, log_digests
+    from cosim.paper.pipeline import cached_step, log_digests
     from cosim.scenario import load
     from cosim.viz.fit_report import min_gap_plot, tsne_plot
 

@@ -10,7 +10,7 @@
    that city (clusters also made without it), or the configured models;
 5. **closed loop**: every set-up x mode on the test logs, the leave-one-city-out heads on their city's test logs and
    the K sweep on the val logs, as jobs of one results store (``runs.sqlite``, the sweep store: a job is done once);
-6. **report** (:mod:`cosim.experiment.results`): results.md, results.json, rows.csv and the figures.
+6. **report** (:mod:`cosim.paper.results`): results.md, results.json, rows.csv and the figures.
 
 A step is redone only when what it was made from changed: its key (the inputs' content hashes and the settings) is
 stored beside its output. Outputs are written to a temporary name and renamed, so a killed run leaves nothing a
@@ -29,8 +29,8 @@ import numpy as np
 
 from cosim.core.params import PARAM_NAMES
 from cosim.errors import CosimError
-from cosim.experiment.plan import SETUPS, ExperimentPlan
 from cosim.fileio import atomic_write_text, content_hash
+from cosim.paper.plan import SETUPS, ExperimentPlan
 from cosim.sweep.config import Job, SweepConfig
 
 STEP_VERSION = 1  # bump when a step's output changes meaning, so old outputs are remade
@@ -353,7 +353,7 @@ def run_experiment(plan: ExperimentPlan, out: Path, workers: int = 2, backend: s
     """Every step into ``out``; the path of results.md."""
     import time
 
-    from cosim.experiment.results import write_results
+    from cosim.paper.results import write_results
     from cosim.sweep.execute import run_jobs
     from cosim.sweep.store import read_rows
 
