@@ -13,7 +13,7 @@ then the results board over all of it (``cosim board``: open ``board/index.html`
 
 Everything lands in the output folder and stays there; a rerun reuses every finished run, fit and sweep job. The
 default is a representative subset (the first log of every city and layout; the planners on two layouts per city,
-the sweep on the intersection); ``full`` runs every log in every stage and the whole example sweep.
+the sweep on the intersection); ``full`` runs every log in stages 1-3.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def run_demo(folders: list[Path], out: Path, workers: int, full: bool = False) -
     predictions = _predict_cities(folders, out / "city_predictions.json")
 
     _say("\nstage 4/5: the example sweep")
-    report = _sweep(out, workers, full)
+    report = _sweep(out, workers)
 
     _say("\nstage 5/5: a slice of the paper's experiments (cosim experiment) on the driver-style world")
     results = _experiment_slice(out, workers)
@@ -134,19 +134,14 @@ def _predict_cities(folders: list[Path], path: Path) -> Path:
     return path
 
 
-def _sweep(out: Path, workers: int, full: bool) -> Path:
-    """``cosim sweep --example`` (s0 and T of the true IDM parameters scaled; by default on its intersection logs
-    only), reported into ``out/report``."""
+def _sweep(out: Path, workers: int) -> Path:
+    """``cosim sweep --example`` (s0 and T of the true IDM parameters scaled, on the intersection logs), reported
+    into ``out/report``."""
     from cosim.sweep.config import example_text, load_config
     from cosim.sweep.execute import run_sweep
     from cosim.viz.sweep_report import write_report
 
     text = example_text()
-    if not full:
-        both = f'"{_shipped()}/*/*-straight3-00", "{_shipped()}/*/*-intersection-00"'
-        if both not in text:
-            raise AssertionError("the example sweep's scenarios changed: update the demo's subset")
-        text = text.replace(both, f'"{_shipped()}/*/*-intersection-00"')
     config_path = out / "sweep.toml"
     atomic_write_text(config_path, text)
     counts = run_sweep(load_config(config_path), out / "sweep.sqlite", workers=workers)

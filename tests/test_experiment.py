@@ -171,3 +171,27 @@ def test_quick_without_quick_tables_is_refused(tmp_path):
     proc = subprocess.run([*CLI, "experiment", str(path), "--out", str(tmp_path / "o"), "--quick"],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2 and "no [quick] tables" in proc.stderr
+
+
+def test_splits_keep_a_group_together_and_every_city_tested(tmp_path):
+    """NGSIM-like ids: the windows of one recording (same prefix) never straddle two splits; each city keeps a test
+    log; the fractions are met over groups."""
+    from cosim.paper.pipeline import Log, assign_splits
+    from cosim.paper.plan import DataPlan, ExperimentPlan
+
+    rows = [Log(f"USA_US101-{rec}_{win}_T-1", "f", "US101", "", "", False, False)
+            for rec in range(1, 11) for win in range(1, 4)]
+    rows += [Log("solo-1", "f", "TINY", "", "", False, False)]
+    plan = ExperimentPlan("t", tmp_path / "x.toml", data=DataPlan(scenarios=("x",), split=(0.6, 0.2, 0.2),
+                                                                 split_group=r"^(USA_[A-Za-z0-9]+-[0-9]+)_"))
+    out = assign_splits(plan, rows)
+    split_of = {}
+    for log in out:
+        recording = log.id.split("_")[1] if log.city == "US101" else log.id
+        split_of.setdefault(recording, set()).add(log.split)
+    assert all(len(s) == 1 for s in split_of.values())
+    counts = {s: sum(1 for v in split_of.values() if v == {s}) for s in ("train", "val", "test")}
+    assert counts == {"train": 6, "val": 2, "test": 3}  # 10 recordings 6/2/2 plus the lone TINY log as test
+    assert next(log for log in out if log.city == "TINY").split == "test"
+    again = assign_splits(plan, list(reversed(rows)))
+    assert sorted((log.id, log.split) for log in again) == sorted((log.id, log.split) for log in out)

@@ -24,6 +24,7 @@ SKIPPED = {
     "python \"$(python -c": "opens sumo-gui",
     "python tools/": "a benchmark or audit tool (minutes; run by hand)",
     ". .venv/bin/activate": "shell set-up",
+    "cosim experiment paper.toml": "minutes to hours; tests/test_experiment.py runs a smaller --quick of its own",
     "python3 -m venv .venv && .venv/bin/pip install torch==2.13.0 -e \".[test]\" && .venv/bin/python -m pytest":
         "the test command: CI runs it",
 }

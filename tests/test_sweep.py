@@ -45,7 +45,7 @@ def test_jobs_expand_as_the_product_and_log_agents_skip_the_grid(tmp_path):
     assert [j.key for j in jobs] == [j.key for j in load_config(path).jobs()]  # stable identities
     example = tmp_path / "example.toml"
     example.write_text(example_text())
-    assert len(load_config(example).jobs()) == 10 * 2 * 4
+    assert len(load_config(example).jobs()) == 5 * 2 * 4  # 5 cities' intersection logs x 2 planners x 4 points
 
 
 @pytest.mark.parametrize("keys, grid, fragment", [

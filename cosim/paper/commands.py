@@ -8,7 +8,7 @@ from pathlib import Path
 
 from cosim.errors import CosimError
 
-EXAMPLES = ("paper",)
+EXAMPLES = ("paper", "real")
 
 
 def add_parsers(sub) -> dict:
@@ -21,7 +21,8 @@ def add_parsers(sub) -> dict:
                                    "rows.csv. A rerun redoes nothing finished. 'cosim experiment --example paper' "
                                    "prints a commented config.")
     p.add_argument("config", nargs="?", type=Path, metavar="CONFIG.toml", help="the experiment config")
-    p.add_argument("--example", choices=EXAMPLES, help="print an example config")
+    p.add_argument("--example", choices=EXAMPLES,
+                   help="print an example config: paper (the driver-style world) or real (recorded logs)")
     p.add_argument("--out", type=Path, help="the output folder (every step's results stay there)")
     p.add_argument("--quick", action="store_true", help="use the config's [quick] tables (the smoke-test size)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
@@ -37,7 +38,7 @@ def cmd_experiment(args) -> int:
     from cosim.paper.plan import example_text, load_plan
 
     if args.example:
-        sys.stdout.write(example_text())
+        sys.stdout.write(example_text(args.example))
         return 0
     if args.config is None or args.out is None:
         raise CosimError("give CONFIG.toml and --out DIR (or --example paper for a config to start from)")

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import platform
+import re
 import shlex
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -102,7 +103,8 @@ def _logs(plan: ExperimentPlan, out: Path, workers: int, progress: bool) -> list
     def make(path: Path) -> None:
         _write_json(path, {"logs": [asdict(log) for log in _split_logs(plan, folders)]})
 
-    cached_step(path, {"inputs": inputs, "split": plan.data.split, "seed": plan.seed}, make)
+    cached_step(path, {"inputs": inputs, "split": plan.data.split, "group": plan.data.split_group, "seed": plan.seed},
+                make)
     logs = [Log(**row) for row in json.loads(path.read_text())["logs"]]
     ids = [log.id for log in logs]
     if len(set(ids)) != len(ids):
@@ -122,20 +124,29 @@ def _split_logs(plan: ExperimentPlan, folders: dict[str, list[Path]]) -> list[Lo
             interactive = scenario.metadata.get("interactive", truth.get("interactive", False))
             rows.append(Log(scenario.id, str(folder), scenario.city, split, str(scenario.metadata.get("layout", "")),
                             bool(interactive), bool(truth.get("agents")), truth.get("log"), truth.get("city")))
-    if "" not in folders:
-        return rows
-    rng = np.random.default_rng(plan.seed)  # per city, seeded: train / val / test by log
+    return assign_splits(plan, rows) if "" in folders else rows
+
+
+def assign_splits(plan: ExperimentPlan, rows: list[Log]) -> list[Log]:
+    """Train / val / test per city by the config's fractions, over logs or over the groups ``split_group`` makes
+    (a seeded permutation; every city keeps a test log)."""
+    rng = np.random.default_rng(plan.seed)  # per city, seeded: train / val / test by log (or by group of logs)
     train_f, val_f, _ = plan.data.split
+    pattern = re.compile(plan.data.split_group) if plan.data.split_group else None
     out = []
     for city in sorted({r.city for r in rows}):
-        members = sorted((r for r in rows if r.city == city), key=lambda r: r.id)
-        order = [members[i] for i in rng.permutation(len(members))]
+        groups: dict[str, list[Log]] = {}
+        for r in sorted((r for r in rows if r.city == city), key=lambda r: r.id):
+            match = pattern.match(r.id) if pattern else None
+            groups.setdefault(match.group(1) if match and match.groups() else r.id, []).append(r)
+        keys = sorted(groups)
+        order = [keys[i] for i in rng.permutation(len(keys))]
         n_train, n_val = round(train_f * len(order)), round(val_f * len(order))
-        n_val = max(0, min(n_val, len(order) - 1 - n_train))  # every city keeps a test log
+        n_val = max(0, min(n_val, len(order) - 1 - n_train))  # every city keeps a test group
         n_train = min(n_train, len(order) - 1 - n_val)
-        for i, r in enumerate(order):
+        for i, key in enumerate(order):
             split = "train" if i < n_train else "val" if i < n_train + n_val else "test"
-            out.append(replace(r, split=split))
+            out += [replace(r, split=split) for r in groups[key]]
     return sorted(out, key=lambda r: (r.split, r.city, r.id))
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import glob
 import math
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +52,7 @@ seed = 0                       # splits, clusters and training
 # generated driver-style-world splits (tools/make_synthetic_styles.py's logs; seeds keep the splits disjoint) ...
 generate = { train = [240, 11], val = [60, 12], test = [60, 13] }   # split = [logs, seed]: 4 / 1 / 1 per city x layout
 # ... or scenario folders split by log, per city:  scenarios = ["DIR", ...]; split = [0.6, 0.2, 0.2]
+#     (split_group = "REGEX": logs whose ids share the regex's first group share a split, e.g. one recording)
 #     (recorded logs: cosim convert them first, then name the converted folders here)
 interactive_only = false       # score only the test logs ground truth marks interactive
 test_logs_per_city = 0         # at most this many test logs per city (0: all)
@@ -108,11 +110,47 @@ timeout_s = 300
 """
 
 
+REAL_EXAMPLE = """\
+# cosim experiment on recorded logs (no ground truth: R-CLS agents drive each log's own Eq. 1 fit, no truth world).
+# Convert them first, beside this file (the README's "Converting recorded logs"):
+#   cosim convert ../shared/data/commonroad_ngsim --format commonroad --out scen/ngsim
+#   cosim convert ../shared/data/argoverse2 --out scen/av2
+#   cosim convert ../shared/data/nuscenes_mini_scenarionet --format scenarionet --out scen/nusc
+#   cosim experiment --example real > real.toml && cosim experiment real.toml --out exp-real
+name = "paper-real"
+seed = 0
+
+[data]
+scenarios = ["scen/ngsim", "scen/av2", "scen/nusc"]
+split = [0.4, 0.2, 0.4]
+# NGSIM's files are overlapping windows of a few recordings (they share vehicles): one recording, one split
+split_group = '^(USA_[A-Za-z0-9]+-[0-9]+)_'
+
+[clusters]
+k = 4                          # a few dozen training logs: the paper's 16 would leave clusters of one or two
+k_sweep = [2, 4, 8]
+
+[behaviornet]
+train = true
+epochs = 10
+train_every_s = 1.0            # short logs: every anchor
+hold_out = ["all"]
+
+[closed_loop]
+setups = ["log-replay", "idm", "pdm-closed", "pdm-closed-lc", "default", "city-oracle", "log-oracle",
+          "log-oracle-cluster", "city-net", "log-net", "ensemble"]
+modes = ["NR", "R", "R-default"]
+seeds = [0]
+timeout_s = 600
+"""
+
+
 @dataclass(frozen=True)
 class DataPlan:
     generate: tuple[tuple[str, int, int], ...] = ()  # (split, logs, seed) of the driver-style world
     scenarios: tuple[str, ...] = ()  # scenario folders (or folders of them), resolved
     split: tuple[float, float, float] = (0.6, 0.2, 0.2)  # train, val, test fractions by log (per city)
+    split_group: str = ""  # a regex whose first group names logs that must share a split (one recording's windows)
     interactive_only: bool = False
     test_logs_per_city: int = 0
 
@@ -146,7 +184,10 @@ class ExperimentPlan:
     resamples: int = 10000
 
 
-def example_text() -> str:
+def example_text(name: str = "paper") -> str:
+    """The commented example config ``name``: ``paper`` (the driver-style world) or ``real`` (recorded logs)."""
+    if name == "real":
+        return REAL_EXAMPLE
     shipped = Path(__file__).resolve().parents[2] / "scenarios" / "synthetic-styles"
     return EXAMPLE.replace("{shipped}", str(shipped))
 
@@ -221,10 +262,17 @@ def _data(table: dict, path: Path) -> DataPlan:
             and abs(sum(split) - 1.0) < 1e-9 and split[2] > 0):
         raise CosimError(f"[data] split must be [train, val, test] fractions summing to 1 with test > 0, got "
                          f"{split!r}", path)
+    group = table.get("split_group", "")
+    if not isinstance(group, str):
+        raise CosimError("[data] split_group must be a string (a regular expression)", path)
+    try:
+        re.compile(group)
+    except re.error as err:
+        raise CosimError(f"[data] split_group is no regular expression: {err}", path) from None
     interactive = table.get("interactive_only", False)
     if not isinstance(interactive, bool):
         raise CosimError("[data] interactive_only must be true or false", path)
-    return DataPlan(generate, scenarios, tuple(float(v) for v in split), interactive,
+    return DataPlan(generate, scenarios, tuple(float(v) for v in split), group, interactive,
                     _number(table, "test_logs_per_city", 0, path, int, what="[data] test_logs_per_city"))
 
 
@@ -249,7 +297,7 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
         if not quick_doc:
             raise CosimError("--quick: the config has no [quick] tables", path)
         doc = {**doc, **quick_doc}
-    data = _data(_table(doc, "data", path, {"generate", "scenarios", "split", "interactive_only",
+    data = _data(_table(doc, "data", path, {"generate", "scenarios", "split", "split_group", "interactive_only",
                                             "test_logs_per_city"}), path)
     clusters = _table(doc, "clusters", path, {"k", "k_sweep"})
     nets = _table(doc, "behaviornet", path, {"train", "city", "log", "epochs", "lr", "batch", "train_every_s",

@@ -32,14 +32,14 @@ else:  # pragma: no cover
 
 EXAMPLE = """\
 # cosim sweep example: PDM-Closed and log replay against reactive IDM traffic whose gaps (s0) and headways (T) are
-# scaled, on the first straight-road and intersection log of every synthetic city (80 jobs, ~1 min on 2 cores).
+# scaled, on the first intersection log of every synthetic city (40 jobs, ~40 s on 2 cores).
 #   cosim sweep --example > sweep.toml && cosim sweep sweep.toml --out results.sqlite
 #   cosim report results.sqlite --out report
 
 name = "s0-T-sensitivity"
 
 # scenario folders, or folders searched for them; globs allowed; relative to this file (or give absolute paths)
-scenarios = ["{shipped}/*/*-straight3-00", "{shipped}/*/*-intersection-00"]
+scenarios = ["{shipped}/*/*-intersection-00"]
 
 planners = ["log-replay", "pdm-closed"]   # log-replay | idm | idm-pdm | pdm-closed | adaptive-driver
 # worlds = ["default", "truth"]           # adaptive-driver's world models (one job each; see cosim run --help),
