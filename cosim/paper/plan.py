@@ -69,7 +69,7 @@ epochs = 10                    # the paper's 10 (lr: LaneGCN's 1e-3, see cosim t
 lr = 1e-3
 batch = 32
 train_every_s = 4.0
-hold_out = ["all"]             # one log head per held-out city (Table V): city names, or "all" cities
+hold_out = ["BOS", "LAS", "PIT", "SIN"]   # one log head per held-out city (Table V): the paper's four; or "all"
 
 [closed_loop]
 # log-replay idm pdm-closed pdm-closed-lc default city-oracle log-oracle log-oracle-cluster truth city-net

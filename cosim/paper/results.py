@@ -187,15 +187,13 @@ def _table_one(logs, fits) -> list[dict]:
     """The city-level fit beside the truth: synthetic cities' profile, or the median of the city's logs' true
     parameters (the driver-style world, where a city is a mixture of styles)."""
     doc = json.loads(Path(fits["city"]).read_text())
-    fitted_on = {log.city: [] for log in logs}
-    for log in logs:
-        fitted_on[log.city].append(log)
+    fitted = [log for log in logs if log.split == "train"] or logs  # the logs the city fit was made from
     rows = []
     for city, p in sorted(doc["params"].items()):
-        members = fitted_on.get(city, [])
+        members = [log for log in fitted if log.city == city]
         profile = next((log.truth_city for log in members if log.truth_city), None)
         truths = [log.truth_log for log in members if log.truth_log]
-        row = {"city": city, "agents": p.get("n_agents"),
+        row = {"city": city, "logs": len(members), "agents": p.get("n_agents"),
                **{k: round(p[k], 2) if p.get("fitted", True) else None for k in PARAM_NAMES},
                "RMSE m": round(p["error"], 2) if p.get("error") is not None else None}
         if profile:
