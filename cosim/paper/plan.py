@@ -139,7 +139,7 @@ hold_out = ["all"]
 [closed_loop]
 setups = ["log-replay", "idm", "pdm-closed", "pdm-closed-lc", "default", "city-oracle", "log-oracle",
           "log-oracle-cluster", "city-net", "log-net", "ensemble"]
-modes = ["NR", "R", "R-default"]
+modes = ["NR", "R"]            # add "R-default" for nuPlan-default agents (nuPlan's own R-CLS)
 seeds = [0]
 timeout_s = 600
 """
