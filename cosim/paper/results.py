@@ -397,7 +397,7 @@ def _markdown(plan, doc: dict, r_note: str, figures: list[Path]) -> str:
     lines += ["", "Rules, from the 95 % bootstrap interval of the mean paired per-scenario difference: 'beats' "
               f"holds when it is above 0 and does not hold when its upper end is below the margin ({plan.margin:g} "
               f"R-CLS points); 'close' holds when its lower end is above -{plan.margin:g} and does not hold when its "
-              f"upper end is below -{plan.margin:g}; otherwise cannot tell (cosim/experiment/results.py).", ""]
+              f"upper end is below -{plan.margin:g}; otherwise cannot tell (cosim/paper/results.py).", ""]
     sections = [
         ("Table I: city-level IDM fit (Eq. 1, training logs) beside the truth", "I", ""),
         ("Table II: closed-loop scores per planner", "II", r_note),
