@@ -10,7 +10,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 
 #: The test files that take longest (minutes each on 2 cores), started first so that the two workers finish together.
-LONGEST_FIRST = ("test_readme_examples.py", "test_experiment.py", "test_sweep.py", "test_board.py")
+LONGEST_FIRST = ("test_readme_examples.py", "test_readme_demo.py", "test_experiment.py", "test_readme_real.py",
+                 "test_sweep.py", "test_board.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from builders import SHARED_DATA
 from conftest import ROOT
 
@@ -52,7 +53,20 @@ def _runnable(line: str) -> str | None:
     return line
 
 
-def test_every_readme_example_runs(tmp_path):
+#: The README's commands in three groups that share no files, each run by its own test file so that the test
+#: workers share them: the main job (tests/test_readme_demo.py), the recorded-data block (tests/test_readme_real.py)
+#: and every other command, in order (here).
+GROUPS = ("demo", "real", "rest")
+
+
+def group_of(command: str) -> str:
+    if command == "cosim demo":
+        return "demo"
+    return "real" if "../shared" in command or " scen/" in command else "rest"
+
+
+def run_readme_group(group: str, tmp_path: Path, at_least: int) -> None:
+    """Run the README's commands of ``group`` in order in a scratch folder; every one must succeed."""
     work = tmp_path / "work"
     work.mkdir()
     (work / "scenarios").symlink_to(ROOT / "scenarios")
@@ -63,7 +77,9 @@ def test_every_readme_example_runs(tmp_path):
     ran, left_out, failures = [], [], []
     for line in readme_commands():
         command = _runnable(line)
-        if command is None or (not has_data and ("../shared" in command or " scen/" in command)):
+        if command is not None and group_of(command) != group:
+            continue
+        if command is None or (not has_data and group == "real"):
             left_out.append(line)
             continue
         t0 = time.perf_counter()
@@ -72,6 +88,13 @@ def test_every_readme_example_runs(tmp_path):
         if proc.returncode != 0:
             failures.append(f"{command}\n    exit {proc.returncode}: {proc.stderr.strip()[-400:]}")
     assert not failures, "README commands that fail:\n" + "\n".join(failures)
-    assert len(ran) >= (20 if has_data else 15), ran  # the README's examples did run (not everything skipped)
+    if group == "real" and not has_data:
+        pytest.skip(f"real data not found at {SHARED_DATA} (set COSIM_SHARED_DATA): the README's recorded-data "
+                    "commands did not run")
+    assert len(ran) >= at_least, ran  # the README's examples did run (not everything skipped)
     for line in left_out:  # every line left out is left out for a stated reason (or for missing data)
-        assert any(line.startswith(p) for p in SKIPPED) or not has_data, line
+        assert any(line.startswith(p) for p in SKIPPED) or group == "real", line
+
+
+def test_every_readme_example_runs(tmp_path):
+    run_readme_group("rest", tmp_path, at_least=15)
