@@ -53,9 +53,9 @@ def _runnable(line: str) -> str | None:
     return line
 
 
-#: The README's commands in three groups that share no files, each run by its own test file so that the test
-#: workers share them: the main job (tests/test_readme_demo.py), the recorded-data block (tests/test_readme_real.py)
-#: and every other command, in order (here).
+#: The README's commands in three groups that share no files, each run by its own test file: the main job
+#: (tests/test_readme_demo.py), the recorded-data block (tests/test_readme_real.py) and every other command, in
+#: order (here).
 GROUPS = ("demo", "real", "rest")
 
 
@@ -83,7 +83,8 @@ def run_readme_group(group: str, tmp_path: Path, at_least: int) -> None:
             left_out.append(line)
             continue
         t0 = time.perf_counter()
-        proc = subprocess.run(["bash", "-c", command], cwd=work, env=env, capture_output=True, text=True)
+        proc = subprocess.run(["bash", "-c", command], cwd=work, env=env, capture_output=True, text=True,
+                              stdin=subprocess.DEVNULL)
         ran.append((command, round(time.perf_counter() - t0, 1)))
         if proc.returncode != 0:
             failures.append(f"{command}\n    exit {proc.returncode}: {proc.stderr.strip()[-400:]}")

@@ -244,6 +244,9 @@ def _claims(plan, scores: Scores, logs, fits, held_out, margin: float, resamples
     for mode in modes:
         compare("reactive world vs constant velocity (same proposals)", "log-net", "pdm-closed-lc", "beats", mode)
         compare("reactive world vs constant velocity (same proposals)", "city-net", "pdm-closed-lc", "beats", mode)
+        compare("reactive world vs constant velocity (same proposals): the upper bound", "truth", "pdm-closed-lc",
+                "beats", mode)
+        compare("lane-change proposals alone", "pdm-closed-lc", "pdm-closed", "beats", mode)
         compare("AdaptiveDriver vs PDM-Closed (the paper's Tables II, III)", "log-net", "pdm-closed", "beats", mode)
         compare("AdaptiveDriver vs PDM-Closed (the paper's Tables II, III)", "city-net", "pdm-closed", "beats", mode)
         compare("log clusters vs city models", "log-oracle-cluster", "city-oracle", "beats", mode)
