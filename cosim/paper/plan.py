@@ -11,16 +11,10 @@ from __future__ import annotations
 import glob
 import math
 import re
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from cosim.errors import CosimError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 #: Closed-loop set-ups by name: (planner, adaptive-driver world or "", extra planner options). ``pdm-closed-lc`` is
 #: AdaptiveDriver with the constant-velocity world: PDM-Closed plus the same lane-change proposals, the baseline that
@@ -279,13 +273,10 @@ def _data(table: dict, path: Path) -> DataPlan:
 def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
     """Read and check an experiment config (with ``quick``, its [quick] tables replace the others); every problem
     is a one-line error naming the file."""
+    from cosim.sweep.config import read_toml
+
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise CosimError("no such experiment config", path) from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise CosimError(f"corrupt experiment config: {err}", path) from None
+    doc = read_toml(path, "experiment config")
     tables = ("data", "clusters", "behaviornet", "closed_loop", "verdicts")
     unknown = sorted(set(doc) - {"name", "seed", "quick", *tables})
     if unknown:

@@ -158,15 +158,20 @@ def _strings(doc: dict, key: str, path: Path, default=None) -> tuple[str, ...]:
     return tuple(value)
 
 
+def read_toml(path: Path, what: str) -> dict:
+    """A TOML file's document; a missing or corrupt file is a one-line error naming it (``what``: "sweep config")."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise CosimError(f"no such {what}", path) from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise CosimError(f"corrupt {what}: {err}", path) from None
+
+
 def load_config(path: str | Path) -> SweepConfig:
     """Read and check a sweep config; every problem is a one-line error naming the file."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise CosimError("no such sweep config", path) from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise CosimError(f"corrupt sweep config: {err}", path) from None
+    doc = read_toml(path, "sweep config")
     known = {"name", "scenarios", "planners", "agents", "params", "seeds", "timeout_s", "grid", "corrected_metrics",
              "worlds", "fits", "clusters", "model", "ensemble", "unroll", "lane_change"}
     unknown = sorted(set(doc) - known)
