@@ -335,8 +335,9 @@ def grid(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], clusters:
         for mode in [m for m in plan.modes if m != "R-default"]:
             setups.append(Setup("log-net", mode, f"hold-out:{city}", _sweep_config(
                 plan, "log-net", mode, members, {"model": models[f"log-without-{city}"]}, own)))
-    val = evaluated(plan, logs, "val") or test
-    if not evaluated(plan, logs, "val"):
+    val = evaluated(plan, logs, "val")
+    if not val:
+        val = test
         notes.append("K sweep: no val split, so it is scored on the test logs")
     val_own = "truth" if all(log.has_truth for log in val) else f"file:{fits['log']}"
     for k in plan.k_sweep:
