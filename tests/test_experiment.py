@@ -195,3 +195,30 @@ def test_splits_keep_a_group_together_and_every_city_tested(tmp_path):
     assert next(log for log in out if log.city == "TINY").split == "test"
     again = assign_splits(plan, list(reversed(rows)))
     assert sorted((log.id, log.split) for log in again) == sorted((log.id, log.split) for log in out)
+
+
+def _first_steps(tracks, steps: int):
+    """The tracks' first ``steps`` steps."""
+    import dataclasses
+
+    return dataclasses.replace(tracks, **{name: getattr(tracks, name)[:, :steps]
+                                          for name in ("x", "y", "yaw", "vx", "vy", "valid")})
+
+
+def test_training_leaves_out_logs_shorter_than_the_history(tmp_path):
+    """A 1.5 s log with no logged History (like NGSIM's shortest windows) has no BehaviorNet anchor: training
+    leaves it out with a note naming it, the full-length log stays."""
+    import dataclasses
+
+    from cosim.paper.pipeline import Log, _with_history
+    from cosim.scenario import load, save
+
+    full = load(STYLES / "BOS" / "BOS-merge-00")
+    short = dataclasses.replace(full, id="BOS-short", history=None, traffic_lights=None,
+                                ego=_first_steps(full.ego, 15), agents=_first_steps(full.agents, 15))
+    save(short, tmp_path / "short")
+    logs = [Log(full.id, str(STYLES / "BOS" / "BOS-merge-00"), "BOS", "train", "merge", True, True),
+            Log("BOS-short", str(tmp_path / "short"), "BOS", "train", "merge", True, True)]
+    kept, notes = _with_history(logs)
+    assert [log.id for log in kept] == [full.id]
+    assert len(notes) == 1 and "1 of 2 training logs" in notes[0] and "BOS-short" in notes[0]

@@ -252,18 +252,38 @@ def model_clusters(model: str, log_fit: Path, out: Path) -> Path:
                                                           "fit": content_hash(log_fit)}, make)
 
 
+def _with_history(logs: list[Log]) -> tuple[list[Log], list[str]]:
+    """(the logs with at least one BehaviorNet anchor, notes on those without): a log shorter than the 2 s of
+    history and without a logged History (e.g. a short NGSIM window) has no training sample at all; it still
+    counts for the fits and the closed loop, only training leaves it out."""
+    from cosim.learning.samples import SampleSettings, anchor_steps
+    from cosim.scenario import load
+
+    settings = SampleSettings()
+    kept = [log for log in logs if anchor_steps(load(log.folder), settings)[1]]
+    if len(kept) == len(logs):
+        return kept, []
+    kept_ids = {log.id for log in kept}
+    short = [log.id for log in logs if log.id not in kept_ids]
+    return kept, [f"behaviornet: {len(short)} of {len(logs)} training logs have no anchor with "
+                  f"{settings.history_steps} steps of history and train no head ({', '.join(short[:3])}"
+                  f"{', ...' if len(short) > 3 else ''})"]
+
+
 def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], clusters: dict[str, Path],
-           held_out: list[str], out: Path, progress: bool) -> dict[str, str]:
-    """Step 4: model directories by name: city, log and log-without-<CITY>."""
+           held_out: list[str], out: Path, progress: bool) -> tuple[dict[str, str], list[str]]:
+    """Step 4: (model directories by name: city, log and log-without-<CITY>; notes on training logs left out)."""
     from cosim.learning.labels import read_labels
     from cosim.learning.train import TrainOptions, train
 
     if not plan.models.train:
-        return {"city": plan.models.city, "log": plan.models.log}
-    train_logs = [log for log in logs if log.split == "train"]
+        return {"city": plan.models.city, "log": plan.models.log}, []
+    train_logs, notes = _with_history([log for log in logs if log.split == "train"])
+    for note in notes:
+        _say(note)
     if len(train_logs) < 2:
-        raise CosimError("[behaviornet] train = true needs training logs (a train split with 2 or more logs)",
-                         plan.path)
+        raise CosimError("[behaviornet] train = true needs training logs (a train split with 2 or more logs "
+                         "that have 2 s of history)", plan.path)
     options = TrainOptions(epochs=plan.models.epochs, lr=plan.models.lr, batch=plan.models.batch, seed=plan.seed,
                            train_every_s=plan.models.train_every_s)
     jobs = [("city", "city", fits["city"], None, None), ("log", "log", fits["log"], clusters[f"k{plan.k}"], None)]
@@ -287,7 +307,7 @@ def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], cluster
 
         key = {"logs": log_digests(members), "files": [content_hash(f) for f in files], "options": asdict(options)}
         models[name] = str(cached_step(out / "models" / name, key, make))
-    return models
+    return models, notes
 
 
 @dataclass(frozen=True)
@@ -378,9 +398,10 @@ def run_experiment(plan: ExperimentPlan, out: Path, workers: int = 2, backend: s
     fits = _fits(logs, out, workers, progress)
     held_out = held_out_cities(plan, logs)
     clusters = _clusters(plan, logs, fits["log"], held_out)
-    models = _train(plan, logs, fits, clusters, held_out, out, progress)
+    models, train_notes = _train(plan, logs, fits, clusters, held_out, out, progress)
     log_clusters = clusters[f"k{plan.k}"] if plan.models.train else model_clusters(models["log"], fits["log"], out)
     setups, notes = grid(plan, logs, fits, clusters, models, log_clusters, held_out)
+    notes = train_notes + notes
     jobs: dict[str, Job] = {}
     setup_keys = []
     for setup in setups:
