@@ -21,8 +21,8 @@ def _add_convert(sub) -> None:
                        description="Convert recorded logs (files, or folders searched recursively) into scenario "
                                    "folders DIR/<scenario_id>/: nuPlan log databases (with their GeoPackage map), "
                                    "Argoverse 2 forecasting scenarios and sensor logs, CommonRoad XML (2018b, "
-                                   "2020a, plain or gzipped) and ScenarioNet pickles. Nothing is written unless "
-                                   "every source converts.")
+                                   "2020a, plain or gzipped), ScenarioNet pickles and Waymo Open Motion "
+                                   "tfrecords. Nothing is written unless every source converts.")
     p.add_argument("sources", nargs="+", metavar="SRC", type=Path, help="files or folders")
     p.add_argument("--format", choices=("auto", *FORMATS), default="auto", help="input format (default: detect)")
     p.add_argument("--ego", default="longest",

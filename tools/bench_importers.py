@@ -1,11 +1,12 @@
 """Acceptance and conversion benchmark of the importers on the real data in ../shared/data (issue 3).
 
-    python tools/bench_importers.py [--data ../shared/data] [--workers 2] [--out DIR]
+    python tools/bench_importers.py [--data ../shared/data] [--workers 2] [--out DIR] [--datasets NAME ...]
 
 For every dataset: convert every source (timing the importer), build each scenario's SUMO network in a cold cache
 (timing netconvert and the lane map), then run every scenario with ``--planner log-replay --agents log`` and with
 ``--agents idm --params default`` and count what ran, teleports, placement errors and realism; every failure is
-listed with its reason. nuPlan's logs come without maps (not public); they are converted here against a corridor
+listed with its reason; per dataset also the scenarios with an expert route, connectors and the connectors
+with logged signal states. nuPlan's logs come without maps (not public); they are converted here against a corridor
 map built from each log's own ego path (tests/nuplan_fixture.py), which exercises the database side end to end
 but says nothing about real nuPlan maps. The conversion target is <= 1 s per 20-s scenario including netconvert;
 the baseline beside it is the importer alone (reading and building the Scenario), measured in the same process.
@@ -29,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 DATASETS = (("argoverse2", "av2"), ("commonroad_ngsim", "commonroad"),
-            ("nuscenes_mini_scenarionet", "scenarionet"), ("nuplan_db", "nuplan"))
+            ("nuscenes_mini_scenarionet", "scenarionet"), ("nuplan_db", "nuplan"), ("waymo_open_motion", "waymo"))
 
 
 def _nuplan_fixture_maps(db_folder: Path, root: Path) -> dict[str, Path]:
@@ -64,7 +65,7 @@ def _run_one(job):
 
 
 def _dataset(name: str, fmt: str, data: Path, work: Path, workers: int) -> dict:
-    from cosim.experiment.runner import prepare_network
+    from cosim.env.env import prepare_network
     from cosim.io.sources import ConvertOptions, convert_source, find_sources
     from cosim.scenario import save
 
@@ -86,8 +87,12 @@ def _dataset(name: str, fmt: str, data: Path, work: Path, workers: int) -> dict:
             prepare_network(scenario)
             network_s = time.perf_counter() - t1
             save(scenario, out / scenario.id)
+            lights = scenario.traffic_lights
             rows.append({"id": scenario.id, "steps": scenario.num_steps, "agents": scenario.agents.num,
-                         "importer_s": importer_s, "network_s": network_s, "seconds": scenario.num_steps * 0.1})
+                         "importer_s": importer_s, "network_s": network_s, "seconds": scenario.num_steps * 0.1,
+                         "route": bool(scenario.route),
+                         "connectors": sum(lane.is_connector for lane in scenario.lane_graph.lanes),
+                         "signalised": 0 if lights is None else len(lights.lane_ids)})
     runs = {}
     seen = sorted({r["id"] for r in rows})
     for agents in ("log", "idm"):
@@ -123,16 +128,19 @@ def main() -> None:
                                                                           ROOT.parent / "shared" / "data")))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=None, help="also write the report as Markdown here")
+    parser.add_argument("--datasets", nargs="+", choices=[name for name, _ in DATASETS], default=None,
+                        help="only these folders of --data (default: every one present)")
     args = parser.parse_args()
     if not args.data.is_dir():
         raise SystemExit(f"no data at {args.data} (set COSIM_SHARED_DATA or pass --data)")
     with tempfile.TemporaryDirectory(prefix="cosim-bench-importers-") as tmp:
         os.environ["COSIM_CACHE"] = str(Path(tmp) / "cache")  # cold network cache: netconvert is timed
         reports = [_dataset(name, fmt, args.data, Path(tmp), args.workers) for name, fmt in DATASETS
-                   if (args.data / name).is_dir()]
+                   if (args.data / name).is_dir() and (args.datasets is None or name in args.datasets)]
     lines = ["| dataset | sources | scenarios | agents | importer ms/scen. | +network ms/scen. | total ms, median / "
              "max (20-s scen.) | log runs clean | idm runs clean | teleports | median / max placement m | IDM ADE m "
-             "| unmatched agents |", "|" + "---|" * 13]
+             "| unmatched agents | with route | connectors / scen. | signalised connectors (scen.) |",
+             "|" + "---|" * 16]
     for r in reports:
         rows = r["rows"]
         long = [x["importer_s"] + x["network_s"] for x in rows if x["seconds"] >= 19.0]
@@ -144,7 +152,10 @@ def main() -> None:
         lines.append(f"| {r['name']} | {r['sources']} | {len(rows)} | {sum(x['agents'] for x in rows)} | "
                      f"{_ms([x['importer_s'] for x in rows])} | {_ms([x['network_s'] for x in rows])} | {total} | "
                      f"{log['clean']}/{log['total']} | {idm['clean']}/{idm['total']} | "
-                     f"{log['teleports']} + {idm['teleports']} | {place} | {ade} | {log['unmatched']} |")
+                     f"{log['teleports']} + {idm['teleports']} | {place} | {ade} | {log['unmatched']} | "
+                     f"{sum(x['route'] for x in rows)}/{len(rows)} | "
+                     f"{statistics.mean(x['connectors'] for x in rows) if rows else 0:.1f} | "
+                     f"{sum(x['signalised'] for x in rows)} ({sum(x['signalised'] > 0 for x in rows)}) |")
     all_runs = sum(r["runs"][a]["total"] for r in reports for a in ("log", "idm"))
     clean = sum(r["runs"][a]["clean"] for r in reports for a in ("log", "idm"))
     lines.append("")

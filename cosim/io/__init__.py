@@ -1,4 +1,5 @@
-"""Importers of recorded logs (nuPlan, Argoverse 2, CommonRoad, ScenarioNet) and the synthetic log generator."""
+"""Importers of recorded logs (nuPlan, Argoverse 2, CommonRoad, ScenarioNet, Waymo Open Motion) and the synthetic
+log generator."""
 
 #: The formats ``cosim convert --format`` takes (besides ``auto``); see cosim.io.sources.
-FORMATS = ("nuplan", "av2", "commonroad", "scenarionet")
+FORMATS = ("nuplan", "av2", "commonroad", "scenarionet", "waymo")

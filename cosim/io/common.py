@@ -88,6 +88,28 @@ def crop_lanes(lanes: list[Lane], tracks: list[Tracks], margin: float = CROP_MAR
     return consistent_lanes(kept)
 
 
+#: A lane with a branching end that is shorter than this is taken as an intersection connector.
+CONNECTOR_MAX_LENGTH_M = 40.0
+
+
+def branch_connectors(centerlines: dict[str, np.ndarray], predecessors: dict[str, list[str]],
+                      successors: dict[str, list[str]], neighbours: dict[str, tuple[str | None, str | None]]
+                      ) -> set[str]:
+    """Lanes taken as intersection connectors where the map does not mark them: shorter than
+    CONNECTOR_MAX_LENGTH_M, with predecessors and successors, no lateral neighbour, and entered from or leading
+    into a branching point (a lane with several successors or predecessors)."""
+    branching = {i for i in centerlines if len(successors[i]) > 1 or len(predecessors[i]) > 1}
+    out = set()
+    for lane_id, line in centerlines.items():
+        short = np.linalg.norm(np.diff(line, axis=0), axis=1).sum() < CONNECTOR_MAX_LENGTH_M
+        fed = any(p in branching for p in predecessors[lane_id]) or len(predecessors[lane_id]) > 1
+        feeds = any(s in branching for s in successors[lane_id]) or len(successors[lane_id]) > 1
+        if short and (fed or feeds) and predecessors[lane_id] and successors[lane_id] \
+                and neighbours[lane_id] == (None, None):
+            out.add(lane_id)
+    return out
+
+
 def predecessors_of(successors: dict[str, list[str]]) -> dict[str, list[str]]:
     """The predecessor lists implied by successor lists (every lane id a key, order of first mention)."""
     out: dict[str, list[str]] = {lane_id: [] for lane_id in successors}

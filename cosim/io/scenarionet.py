@@ -22,15 +22,21 @@ import numpy as np
 
 from cosim.core.scenario import Lane, LaneGraph, Scenario, Tracks
 from cosim.errors import CosimError
-from cosim.io.common import CROP_MARGIN_M, consistent_lanes, dedupe, infer_neighbours, infer_successors, predecessors_of
+from cosim.io.common import (
+    CROP_MARGIN_M,
+    branch_connectors,
+    consistent_lanes,
+    dedupe,
+    infer_neighbours,
+    infer_successors,
+    predecessors_of,
+)
 from cosim.io.safepickle import load_plain
 
 #: nuScenes maps have no speed limits; 50 km/h, the urban default of both Boston's and Singapore's road networks
 #: for unposted streets in practice (Boston's 25 mph is lower), stands in for them.
 DEFAULT_SPEED_LIMIT = 13.89
 DEFAULT_WIDTH_M = 3.5
-#: A lane with a branching end that is shorter than this is taken as an intersection connector.
-CONNECTOR_MAX_LENGTH_M = 40.0
 _KINDS = {"VEHICLE": "vehicle", "PEDESTRIAN": "pedestrian", "CYCLIST": "bicycle"}
 _LEFTHAND_LOCATIONS = ("singapore",)
 
@@ -76,15 +82,7 @@ def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray) -> L
     successors = infer_successors(centerlines)
     predecessors = predecessors_of(successors)
     neighbours = infer_neighbours(centerlines, widths)
-    branching = {i for i in centerlines if len(successors[i]) > 1 or len(predecessors[i]) > 1}
-    connector = set()
-    for lane_id in centerlines:  # a short lane entered from or leading into a branching point joins two roads
-        short = np.linalg.norm(np.diff(centerlines[lane_id], axis=0), axis=1).sum() < CONNECTOR_MAX_LENGTH_M
-        fed = any(p in branching for p in predecessors[lane_id]) or len(predecessors[lane_id]) > 1
-        feeds = any(s in branching for s in successors[lane_id]) or len(successors[lane_id]) > 1
-        if short and (fed or feeds) and predecessors[lane_id] and successors[lane_id] \
-                and neighbours[lane_id] == (None, None):
-            connector.add(lane_id)
+    connector = branch_connectors(centerlines, predecessors, successors, neighbours)
     lanes = [Lane(i, centerlines[i], widths[i], DEFAULT_SPEED_LIMIT, tuple(predecessors[i]), tuple(successors[i]),
                   *neighbours[i], is_connector=i in connector) for i in centerlines]
     return LaneGraph(consistent_lanes(lanes), crosswalks=tuple(crosswalks), drivable_areas=tuple(polygons))

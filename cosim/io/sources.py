@@ -1,9 +1,9 @@
 """Which importer reads which file: format detection and one entry point for ``cosim convert`` and the benchmarks.
 
 A source is a file or a folder that one importer turns into scenarios: a nuPlan ``.db`` (several scenarios), a
-CommonRoad XML (plain or gzipped), a ScenarioNet ``.pkl``, an Argoverse 2 forecasting scenario folder
-(``scenario_*.parquet`` + map) or sensor-log folder (``annotations.feather`` + poses + ``map/``). Folders that are
-none of these are searched recursively.
+CommonRoad XML (plain or gzipped), a ScenarioNet ``.pkl``, a Waymo Open Motion ``.tfrecord`` (several scenarios), an
+Argoverse 2 forecasting scenario folder (``scenario_*.parquet`` + map) or sensor-log folder (``annotations.feather``
++ poses + ``map/``). Folders that are none of these are searched recursively.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from cosim.io.argoverse2 import is_forecasting, is_sensor_log
 from cosim.io.commonroad import is_commonroad
 from cosim.io.nuplan import is_nuplan_db
 from cosim.io.scenarionet import is_scenarionet
+from cosim.io.waymo import is_womd
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,8 @@ def _detect(path: Path) -> str | None:
         return "commonroad"
     if is_scenarionet(path):
         return "scenarionet"
+    if is_womd(path):
+        return "waymo"
     return None
 
 
@@ -115,6 +118,10 @@ def _convert(source: Source, options: ConvertOptions) -> list[Scenario]:
         from cosim.io.scenarionet import convert_scenarionet
 
         return [convert_scenarionet(source.path)]
+    if source.format == "waymo":
+        from cosim.io.waymo import convert_womd
+
+        return convert_womd(source.path)
     if source.format == "av2":
         from cosim.io.argoverse2 import convert_forecasting, convert_sensor_log
 
