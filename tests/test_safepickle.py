@@ -115,3 +115,30 @@ def test_foreign_classes_are_refused(tmp_path):
     with pytest.raises(CosimError, match="corrupt pickle"):
         (tmp_path / "bad.pkl").write_bytes(b"\x80\x04garbage")
         load_plain(tmp_path / "bad.pkl")
+
+
+@pytest.mark.parametrize("protocol", range(pickle.HIGHEST_PROTOCOL + 1))
+def test_defaultdicts_of_builtin_types_load_as_plain_dicts(tmp_path, protocol):
+    """ScenarioNet's Waymo exports hold defaultdicts in their metadata: read as dicts with the same items."""
+    from collections import defaultdict
+
+    payload = {"counts": defaultdict(int, {"VEHICLE": 3}), "lists": defaultdict(list, {"a": [1.5]}),
+               "none": defaultdict(None, {1: "x"})}
+    path = tmp_path / "dd.pkl"
+    path.write_bytes(pickle.dumps(payload, protocol=protocol))
+    loaded = load_plain(path)
+    assert loaded == {"counts": {"VEHICLE": 3}, "lists": {"a": [1.5]}, "none": {1: "x"}}
+    assert all(type(v) is dict for v in loaded.values())
+
+
+def test_defaultdict_factories_stay_harmless(tmp_path):
+    """A factory other than a builtin type is refused; the admitted builtin names cannot be called."""
+    import os
+    from collections import defaultdict
+
+    with pytest.raises(CosimError, match=r"posix\.getcwd|os\.getcwd"):
+        load_plain(_write(tmp_path, defaultdict(os.getcwd)))
+    with pytest.raises(CosimError, match="corrupt pickle"):
+        load_plain(_write(tmp_path, Pickled(int, ("5",))))  # builtins.int called through REDUCE
+    with pytest.raises(CosimError, match="default factory"):
+        load_plain(_write(tmp_path, Pickled(defaultdict, (7,))))

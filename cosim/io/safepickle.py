@@ -1,5 +1,8 @@
 """Pickles read as plain data only: builtin containers, numbers, strings and plain numpy arrays, within limits.
 
+``collections.defaultdict`` is read as a plain dict where its default factory is a builtin type (the factory is
+a stand-in that cannot be called).
+
 A pickle names the callables that rebuild its objects, so loading one can run arbitrary code; numpy's own
 reconstructors are unsafe too (a dtype rebuilt from a crafted state can claim no object fields over raw bytes, and
 reading an element then dereferences an attacker-chosen pointer). Here, ``find_class`` admits only stand-ins for
@@ -92,8 +95,29 @@ def _scalar(dtype, data):
     return np.frombuffer(data, dtype=dtype.real())[0]
 
 
-#: numpy's reconstructors under their numpy 1.x and 2.x module names.
-_ADMITTED = {("numpy", "dtype"): _DType, ("numpy", "ndarray"): np.ndarray}
+class _Factory:
+    """Stand-in for a builtin type named as a ``defaultdict``'s default factory; not callable, so a pickle cannot
+    use it for anything else."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+
+def _defaultdict(factory=None, *rest):
+    """Stand-in for ``collections.defaultdict(factory)``: a plain dict (pickle then sets its items), since the
+    loaded data is read, never extended by lookups. Real exports hold them (ScenarioNet's Waymo metadata)."""
+    if rest or not (factory is None or isinstance(factory, _Factory)):
+        raise _Refused(f"defaultdict with the default factory {factory!r}")
+    return {}
+
+
+#: numpy's reconstructors under their numpy 1.x and 2.x module names; collections.defaultdict of builtin types.
+_ADMITTED = {("numpy", "dtype"): _DType, ("numpy", "ndarray"): np.ndarray,
+             ("collections", "defaultdict"): _defaultdict}
+for _name in ("int", "float", "str", "bool", "list", "dict", "set", "tuple"):
+    _ADMITTED[("builtins", _name)] = _ADMITTED[("__builtin__", _name)] = _Factory(_name)
+# protocols 0-2 name the builtins as Python 2 did
+_ADMITTED[("__builtin__", "long")], _ADMITTED[("__builtin__", "unicode")] = _Factory("int"), _Factory("str")
 for _core in ("numpy.core.multiarray", "numpy._core.multiarray"):
     _ADMITTED[(_core, "_reconstruct")] = _Array
     _ADMITTED[(_core, "scalar")] = _scalar
