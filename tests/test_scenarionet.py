@@ -54,6 +54,67 @@ def test_topology_neighbours_and_widths_are_inferred_from_geometry(tmp_path):
     assert convert_scenarionet(path).lefthand
 
 
+def _waymo_export():
+    """A Waymo export as ScenarioNet writes it: lane 1 (x 0..100, 30 mph, per-point widths 1.6 + 1.6 m, lane 3 on
+    its left) -> lane 2 (x 100..120, no limit, signalised: stop, stop, go, go, ...) -> lane 4 (x 120..220, 25 mph);
+    a bike lane; no map name; a defaultdict in the metadata (as real exports have)."""
+    from collections import defaultdict
+
+    line = lambda x0, x1, y: np.column_stack([np.linspace(x0, x1, 11), np.full(11, y), np.zeros(11)])  # noqa: E731
+    neighbour = lambda fid: [{"feature_id": fid, "self_start_index": "0", "self_end_index": "10",  # noqa: E731
+                              "neighbor_start_index": "0", "neighbor_end_index": "10", "boundaries": []}]
+
+    def lane(x0, x1, y, mph, entry=(), exit_=(), left=(), right=(), kind="LANE_SURFACE_STREET"):
+        return {"type": kind, "polyline": line(x0, x1, y), "speed_limit_mph": mph,
+                "speed_limit_kmh": mph * 1.609344, "interpolating": False, "entry_lanes": list(entry),
+                "exit_lanes": list(exit_), "left_boundaries": [], "right_boundaries": [],
+                "left_neighbor": left, "right_neighbor": right, "width": np.full((11, 2), 1.6, dtype=np.float32)}
+
+    features = {"1": lane(0, 100, 0, 30, exit_=(2,), left=neighbour(3)), "2": lane(100, 120, 0, 0, (1,), (4,)),
+                "3": lane(0, 100, 3.2, 30, right=neighbour(1)), "4": lane(120, 220, 0, 25, entry=(2,)),
+                "5": lane(0, 100, -3.0, 15, kind="LANE_BIKE_LANE")}
+    del features["3"]["width"]  # no boundaries recorded: the default width
+    n = 30
+    states = ["LANE_STATE_STOP"] * 2 + ["LANE_STATE_GO"] * (n - 3) + ["LANE_STATE_ARROW_CAUTION"]
+    tracks = {"sdc": _track("VEHICLE", 60 + np.arange(n) * 1.0, np.zeros(n), 0.0),
+              "7": _track("VEHICLE", 40 + np.arange(n) * 1.0, np.full(n, 3.2), 0.0)}
+    return {"id": "womd-export", "version": "test", "length": n, "map_features": features, "tracks": tracks,
+            "dynamic_map_states": {"2": {"type": "TRAFFIC_LIGHT", "state": {"object_state": states}, "lane": 2,
+                                         "stop_point": np.zeros(3, dtype=np.float32)}},
+            "metadata": {"sdc_id": "sdc", "sample_rate": 0.1, "dataset": "waymo",
+                         "tracks_to_predict": defaultdict(dict, {"7": {"track_index": 1}})}}
+
+
+def test_waymo_export_keeps_its_recorded_topology_limits_widths_and_signals(tmp_path):
+    from cosim.core.scenario import TL_GREEN, TL_RED, TL_YELLOW
+    from cosim.io.scenarionet import DEFAULT_WIDTH_M
+
+    path = tmp_path / "womd.pkl"
+    path.write_bytes(pickle.dumps(_waymo_export()))
+    s = convert_scenarionet(path)
+    lanes = s.lane_graph.by_id
+    assert set(lanes) == {"1", "2", "3", "4"}  # the bike lane left out
+    assert lanes["1"].successors == ("2",) and lanes["4"].predecessors == ("2",)
+    assert lanes["1"].left == "3" and lanes["3"].right == "1"
+    assert lanes["2"].is_connector and (lanes["2"].left, lanes["2"].right) == (None, None)
+    assert lanes["1"].width == pytest.approx(3.2) and lanes["3"].width == DEFAULT_WIDTH_M
+    assert lanes["1"].speed_limit == pytest.approx(30 * 0.44704) and lanes["4"].speed_limit == pytest.approx(11.176)
+    assert lanes["2"].speed_limit == pytest.approx(30 * 0.44704)  # none recorded: the greater of its neighbours'
+    assert s.traffic_lights.lane_ids == ("2",)
+    codes = s.traffic_lights.states[:, 0].tolist()
+    assert codes[:3] == [TL_RED, TL_RED, TL_GREEN] and codes[-1] == TL_YELLOW
+    assert s.city == "unknown" and "successors" not in s.metadata["inferred"]
+
+
+def test_city_from_nuplan_and_nuscenes_map_names(tmp_path):
+    path = tmp_path / "hand.pkl"
+    for location, city, lefthand in (("us-nv-las-vegas-strip", "us-nv-las-vegas-strip", False),
+                                     ("sg-one-north", "sg-one-north", True), ("boston-seaport", "boston", False)):
+        path.write_bytes(pickle.dumps(_hand_scene(location)))
+        s = convert_scenarionet(path)
+        assert (s.city, s.lefthand) == (city, lefthand)
+
+
 def test_restricted_unpickler_refuses_code_and_foreign_classes(tmp_path):
     marker = tmp_path / "pwned"
 

@@ -7,7 +7,7 @@ and the importer's docstring says which parts were inferred.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -108,6 +108,81 @@ def branch_connectors(centerlines: dict[str, np.ndarray], predecessors: dict[str
                 and neighbours[lane_id] == (None, None):
             out.add(lane_id)
     return out
+
+
+def crossing_lanes(centerlines: dict[str, np.ndarray], end_margin_m: float = 2.0) -> set[str]:
+    """The lanes whose centerline crosses another's more than ``end_margin_m`` from the ends of both (lanes that
+    merge or fork meet at their ends; lanes that cross are inside an intersection)."""
+    import shapely
+
+    ids = list(centerlines)
+    lines = np.array([shapely.LineString(centerlines[i]) for i in ids])
+    left, right = shapely.STRtree(lines).query(lines, predicate="crosses")
+    out = set()
+    for a, b in zip(left.tolist(), right.tolist(), strict=True):
+        if a >= b:
+            continue
+        points = shapely.get_coordinates(shapely.intersection(lines[a], lines[b]))
+        for point in shapely.points(points):
+            if all(end_margin_m < shapely.line_locate_point(line, point) < shapely.length(line) - end_margin_m
+                   for line in (lines[a], lines[b])):
+                out.update((ids[a], ids[b]))
+                break
+    return out
+
+
+@dataclass(frozen=True)
+class RecordedLane:
+    """A lane as a source with recorded topology gives it (Waymo Open Motion, ScenarioNet's Waymo exports).
+
+    centerline: (P, 2). speed_limit: m/s, or None where the source has none. entry / exit: predecessor and successor
+    ids. left / right: (neighbour id, number of centerline points shared) candidates. width: m, or None.
+    """
+
+    id: str
+    centerline: np.ndarray
+    speed_limit: float | None
+    entry: tuple[str, ...]
+    exit: tuple[str, ...]
+    left: tuple[tuple[str, int], ...]
+    right: tuple[tuple[str, int], ...]
+    width: float | None
+    interpolating: bool
+
+
+def lanes_from_records(records: list[RecordedLane], controlled: set[str], default_limit: float,
+                       default_width: float, width_range: tuple[float, float] = (2.5, 5.0)) -> tuple[Lane, ...]:
+    """Lanes from recorded topology. Connectors are the lanes inside intersections: the source's interpolating
+    lanes, the ``controlled`` ones (signals sit on connectors), lanes crossing another away from their ends and short
+    lanes at branching points (:func:`branch_connectors`); a connector has no neighbours (SUMO builds it as a
+    connection), and a normal lane's neighbour is the normal lane sharing the longest stretch of it. A lane without
+    a limit takes the greatest limit of the lanes it joins, else ``default_limit``."""
+    lines = {r.id: dedupe(r.centerline) for r in records}
+    lines = {i: line for i, line in lines.items() if len(line) >= 2}
+    by_id = {r.id: r for r in records if r.id in lines}
+    successors = {i: [s for s in r.exit if s in lines] for i, r in by_id.items()}
+    predecessors = {i: [p for p in r.entry if p in lines] for i, r in by_id.items()}
+    connectors = {i for i, r in by_id.items() if r.interpolating or i in controlled} | crossing_lanes(lines)
+
+    def best(candidates) -> str | None:
+        kept = [(shared, n) for n, shared in candidates if n in lines and n not in connectors]
+        return max(kept)[1] if kept else None
+
+    neighbours = {i: (None, None) if i in connectors else (best(r.left), best(r.right)) for i, r in by_id.items()}
+    connectors |= branch_connectors(lines, predecessors, successors, neighbours)
+    neighbours = {i: (None, None) if i in connectors else tuple(None if m in connectors else m for m in n)
+                  for i, n in neighbours.items()}
+    out = []
+    for i, r in by_id.items():
+        limit = r.speed_limit
+        if limit is None:
+            joined = [by_id[j].speed_limit for j in (*predecessors[i], *successors[i])
+                      if by_id[j].speed_limit is not None]
+            limit = max(joined) if joined else default_limit
+        width = default_width if r.width is None else float(np.clip(r.width, *width_range))
+        out.append(Lane(i, lines[i], width, float(limit), tuple(predecessors[i]), tuple(successors[i]),
+                        *neighbours[i], is_connector=i in connectors))
+    return consistent_lanes(out)
 
 
 def predecessors_of(successors: dict[str, list[str]]) -> dict[str, list[str]]:

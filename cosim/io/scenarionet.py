@@ -1,17 +1,22 @@
-"""ScenarioNet pickles (here: nuScenes v1.0-mini) to canonical Scenarios.
+"""ScenarioNet pickles (nuScenes, and the Waymo and nuPlan exports) to canonical Scenarios.
 
 A pickle can run arbitrary code when loaded, so files are read only through :func:`cosim.io.safepickle.load_plain`,
 which admits plain data and plain numpy arrays, within size and depth limits, and refuses everything else.
 
-ScenarioNet's lane features (``LANE_SURFACE_STREET``) carry a centerline and a polygon but no connectivity, no
-neighbours and no speed limits, so the lane graph is inferred from geometry (see :mod:`cosim.io.common`): a lane
-follows another where their ends meet within 1 m in a direction within 35 degrees; neighbours run beside each other
-at one lane width, the same way; widths are polygon area over centerline length (clipped to 2.5-5 m, 3.5 m
-without a polygon); every lane gets :data:`DEFAULT_SPEED_LIMIT`. Lanes with two or more predecessors or successors
-are the connectors of an intersection where they are short. Singapore's maps drive on the left. The ego's size is
-stored as (width, length) by ScenarioNet's nuScenes converter and is put right (a car is never wider than long).
-Logged traffic-light states (``dynamic_map_states``) are not converted yet: nuScenes has none. Only lanes within
-:data:`~cosim.io.common.CROP_MARGIN_M` of the recorded positions are kept (the exported maps reach far beyond).
+Lanes come in two kinds of export. Where they record their topology (Waymo's: ``entry_lanes``, ``exit_lanes``,
+``left_neighbor`` / ``right_neighbor``, ``speed_limit_mph``, per-point ``width``, ``interpolating``) it is used as
+recorded (:func:`cosim.io.common.lanes_from_records`, as the Waymo importer does; bike lanes left out). Otherwise
+(nuScenes' ``LANE_SURFACE_STREET``: a centerline and a polygon, nothing else) the lane graph is inferred from
+geometry (see :mod:`cosim.io.common`): a lane follows another where their ends meet within 1 m in a direction
+within 35 degrees; neighbours run beside each other at one lane width, the same way; widths are polygon area over
+centerline length (clipped to 2.5-5 m, 3.5 m without a polygon); short lanes at branching points are connectors.
+Lanes without a limit get :data:`DEFAULT_SPEED_LIMIT`. Logged traffic-light states (``dynamic_map_states``: one
+entry per controlled lane with a state name per step, Waymo's ``LANE_STATE_*`` or MetaDrive's ``TRAFFIC_LIGHT_*``)
+become the scenario's signals on their connectors. The city is the map name's first part (``boston``,
+``singapore``), a nuPlan map name whole (as the nuPlan importer has it), ``unknown`` without a map (Waymo); maps
+in Singapore drive on the left. The ego's size is stored as (width, length) by ScenarioNet's nuScenes converter and
+is put right (a car is never wider than long). Only lanes within :data:`~cosim.io.common.CROP_MARGIN_M` of the
+recorded positions are kept (the exported maps reach far beyond).
 """
 
 from __future__ import annotations
@@ -20,15 +25,27 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.core.scenario import Lane, LaneGraph, Scenario, Tracks
+from cosim.core.scenario import (
+    TL_GREEN,
+    TL_RED,
+    TL_UNKNOWN,
+    TL_YELLOW,
+    Lane,
+    LaneGraph,
+    Scenario,
+    Tracks,
+    TrafficLights,
+)
 from cosim.errors import CosimError
 from cosim.io.common import (
     CROP_MARGIN_M,
+    RecordedLane,
     branch_connectors,
     consistent_lanes,
     dedupe,
     infer_neighbours,
     infer_successors,
+    lanes_from_records,
     predecessors_of,
 )
 from cosim.io.safepickle import load_plain
@@ -37,8 +54,12 @@ from cosim.io.safepickle import load_plain
 #: for unposted streets in practice (Boston's 25 mph is lower), stands in for them.
 DEFAULT_SPEED_LIMIT = 13.89
 DEFAULT_WIDTH_M = 3.5
+MPH = 0.44704
 _KINDS = {"VEHICLE": "vehicle", "PEDESTRIAN": "pedestrian", "CYCLIST": "bicycle"}
-_LEFTHAND_LOCATIONS = ("singapore",)
+_LEFTHAND_LOCATIONS = ("singapore", "sg-")
+#: nuPlan's map names: the city is the whole name, as the nuPlan importer writes it
+_NUPLAN_LOCATIONS = ("sg-one-north", "us-ma-boston", "us-nv-las-vegas-strip", "us-pa-pittsburgh-hazelwood")
+_BIKE_LANE = "LANE_BIKE_LANE"
 
 
 def read_pickle(path: str | Path) -> dict:
@@ -53,12 +74,76 @@ def is_scenarionet(path: Path) -> bool:
     return path.is_file() and path.suffix == ".pkl" and path.name not in ("dataset_summary.pkl", "dataset_mapping.pkl")
 
 
-def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray) -> LaneGraph:
-    """Lanes with a point inside the box [lo, hi] (the recorded positions plus CROP_MARGIN_M), topology inferred."""
+def _signal_code(name) -> int:
+    """A logged light state's name (Waymo's LANE_STATE_*, MetaDrive's TRAFFIC_LIGHT_*) as a TL_* code."""
+    name = str(name).upper() if name is not None else ""
+    if "FLASHING_CAUTION" in name or "CAUTION" in name or "YELLOW" in name:
+        return TL_YELLOW
+    if "STOP" in name or "RED" in name:
+        return TL_RED
+    if name.endswith("GO") or "GREEN" in name:
+        return TL_GREEN
+    return TL_UNKNOWN
+
+
+def _light_states(doc: dict) -> dict[str, list]:
+    """Controlled lane id -> its state name per step (None where not logged)."""
+    out = {}
+    for light_id, light in (doc.get("dynamic_map_states") or {}).items():
+        states = (light.get("state") or {}).get("object_state")
+        if states is None:
+            continue
+        lane = light.get("lane")
+        out[str(lane if lane is not None else light_id)] = list(states)
+    return out
+
+
+def _neighbours(feature: dict, side: str) -> tuple[tuple[str, int], ...]:
+    """(neighbour id, points shared) of one side of a lane with recorded neighbours."""
+    return tuple((str(n["feature_id"]), int(n.get("self_end_index", 0)) - int(n.get("self_start_index", 0)))
+                 for n in feature.get(side) or ())
+
+
+def has_topology(features: dict) -> bool:
+    """Whether the export records lane topology (Waymo's entry / exit lanes) rather than bare centerlines."""
+    return any("exit_lanes" in f or "entry_lanes" in f for f in features.values()
+               if str(f.get("type", "")).startswith("LANE_"))
+
+
+def _recorded_lanes(features: dict, lo: np.ndarray, hi: np.ndarray, controlled: set[str]) -> tuple[Lane, ...]:
+    """Lanes with recorded topology (Waymo exports) with a point inside [lo, hi]."""
+    records = []
+    for fid, feature in features.items():
+        kind = str(feature.get("type", ""))
+        if not kind.startswith("LANE_") or kind == _BIKE_LANE:
+            continue
+        pts = np.asarray(feature["polyline"], dtype=np.float64)[:, :2]
+        if len(pts) < 2 or not np.isfinite(pts).all() or not ((pts >= lo) & (pts <= hi)).all(axis=1).any():
+            continue
+        mph, kmh = float(feature.get("speed_limit_mph") or 0.0), float(feature.get("speed_limit_kmh") or 0.0)
+        limit = mph * MPH if mph > 0 else (kmh / 3.6 if kmh > 0 else None)
+        width = None
+        if feature.get("width") is not None:  # per point: distance to the left and to the right boundary
+            total = np.asarray(feature["width"], dtype=np.float64).reshape(len(pts), -1).sum(axis=1)
+            total = total[np.isfinite(total) & (total > 0)]
+            width = float(np.median(total)) if len(total) else None
+        records.append(RecordedLane(str(fid), pts, limit, tuple(map(str, feature.get("entry_lanes") or ())),
+                                    tuple(map(str, feature.get("exit_lanes") or ())),
+                                    _neighbours(feature, "left_neighbor"), _neighbours(feature, "right_neighbor"),
+                                    width, bool(feature.get("interpolating", False))))
+    if not records:
+        return ()
+    return lanes_from_records(records, controlled, DEFAULT_SPEED_LIMIT, DEFAULT_WIDTH_M)
+
+
+def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray, controlled: set[str]) -> LaneGraph:
+    """Lanes with a point inside the box [lo, hi] (the recorded positions plus CROP_MARGIN_M): recorded topology
+    where the export has it, else inferred."""
+    recorded = has_topology(features)
     centerlines, widths, polygons, crosswalks = {}, {}, [], []
     for fid, feature in features.items():
         kind = str(feature.get("type", ""))
-        if kind.startswith("LANE_"):
+        if kind.startswith("LANE_") and not recorded:
             pts = dedupe(np.asarray(feature["polyline"], dtype=np.float64)[:, :2])
             if len(pts) < 2 or not np.isfinite(pts).all() or not ((pts >= lo) & (pts <= hi)).all(axis=1).any():
                 continue
@@ -77,6 +162,11 @@ def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray) -> L
             poly = np.asarray(feature["polygon"], dtype=np.float64)[:, :2]
             if ((poly >= lo) & (poly <= hi)).all(axis=1).any():
                 crosswalks.append(poly)
+    if recorded:
+        lanes = _recorded_lanes(features, lo, hi, controlled)
+        if not lanes:
+            raise CosimError("the map has no lanes", path)
+        return LaneGraph(lanes, crosswalks=tuple(crosswalks))
     if not centerlines:
         raise CosimError("the map has no lanes", path)
     successors = infer_successors(centerlines)
@@ -122,8 +212,9 @@ def convert_scenarionet(path: str | Path) -> Scenario:
     if not len(seen):
         raise CosimError("no valid track positions", path)
     try:
+        lights = _light_states(doc)
         graph = _lane_graph(doc["map_features"], path, seen.min(axis=0) - CROP_MARGIN_M,
-                            seen.max(axis=0) + CROP_MARGIN_M)
+                            seen.max(axis=0) + CROP_MARGIN_M, set(lights))
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
         raise CosimError(f"malformed ScenarioNet map: {type(err).__name__}: {err}", path) from None
     steps = {len(r[7]) for r in rows}
@@ -158,9 +249,30 @@ def convert_scenarionet(path: str | Path) -> Scenario:
     others = [r for r in rows if r[0] != ego_id and r[7][window].any() and r[0] != "ego"]
     agents = tracks_of(others) if others else Tracks.empty(last - first + 1)
     scenario_id = str(doc.get("id") or meta.get("scenario_id") or path.stem)
-    return Scenario(id=scenario_id, dataset=str(meta.get("dataset", "scenarionet")), city=location.split("-")[0],
+    signals = _signals(lights, graph, window, path)
+    inferred = ["connectors"] + ([] if has_topology(doc["map_features"]) else ["successors", "neighbours", "widths"])
+    if all(lane.speed_limit == DEFAULT_SPEED_LIMIT for lane in graph.lanes):
+        inferred.append("speed limits")
+    city = location if location in _NUPLAN_LOCATIONS else location.split("-")[0]
+    return Scenario(id=scenario_id, dataset=str(meta.get("dataset", "scenarionet")), city=city,
                     scenario_type="scenarionet", dt=dt, lane_graph=graph, ego=ego, agents=agents,
-                    lefthand=location.startswith(_LEFTHAND_LOCATIONS),
+                    traffic_lights=signals, lefthand=location.startswith(_LEFTHAND_LOCATIONS),
                     metadata={"source_file": path.name, "location": location, "first_step": first,
-                              "inferred": ["successors",
-                              "neighbours", "connectors", "widths", "speed limits"]})
+                              "inferred": inferred})
+
+
+def _signals(lights: dict[str, list], graph: LaneGraph, window: slice, path: Path) -> TrafficLights | None:
+    """The logged light states of the scenario's steps on the connectors they control."""
+    by_id = graph.by_id
+    lanes = sorted(lane for lane in lights if lane in by_id and by_id[lane].is_connector)
+    if not lanes:
+        return None
+    steps = window.stop - window.start
+    states = np.full((steps, len(lanes)), TL_UNKNOWN, dtype=np.int8)
+    for column, lane in enumerate(lanes):
+        logged = lights[lane][window]
+        if len(logged) != steps:
+            raise CosimError(f"traffic light on lane {lane}: {len(lights[lane])} states, shorter than the tracks",
+                             path)
+        states[:, column] = [_signal_code(name) for name in logged]
+    return TrafficLights(tuple(lanes), states)

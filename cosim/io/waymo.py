@@ -45,20 +45,18 @@ from cosim.core.scenario import (
     TL_UNKNOWN,
     TL_YELLOW,
     History,
-    Lane,
     LaneGraph,
     Scenario,
     Tracks,
     TrafficLights,
 )
 from cosim.errors import CosimError
-from cosim.io.common import CROP_MARGIN_M, branch_connectors, consistent_lanes, dedupe
+from cosim.io.common import CROP_MARGIN_M, RecordedLane, lanes_from_records
 
 MPH = 0.44704
 #: Surface streets in WOMD's US cities are mostly posted at 25-35 mph; 30 mph stands in where no lane nearby has one.
 DEFAULT_SPEED_LIMIT = 30 * MPH
 DEFAULT_WIDTH_M = 3.7
-WIDTH_RANGE_M = (2.5, 5.0)
 _KINDS = {1: "vehicle", 2: "pedestrian", 3: "bicycle"}
 _BIKE_LANE = 3
 #: TrafficSignalLaneState.State -> cosim's TL_* codes.
@@ -258,16 +256,9 @@ def _scenario(proto, path: Path, index: int) -> Scenario:
                               "inferred": ["widths (from boundary lines)", "speed limits where missing"]})
 
 
-def _neighbour(neighbours, known) -> str | None:
-    """The neighbour sharing the longest stretch of the lane."""
-    best = max((n for n in neighbours if str(n.feature_id) in known),
-               key=lambda n: n.self_end_index - n.self_start_index, default=None)
-    return None if best is None else str(best.feature_id)
-
-
-def _width(centerline: np.ndarray, lane, lines: dict[int, np.ndarray]) -> float:
+def _width(centerline: np.ndarray, lane, lines: dict[int, np.ndarray]) -> float | None:
     """Twice the median distance from the centerline to its boundary lines (each side's median, summed where both
-    sides are recorded)."""
+    sides are recorded); None without any."""
     import shapely
 
     sides = []
@@ -283,30 +274,8 @@ def _width(centerline: np.ndarray, lane, lines: dict[int, np.ndarray]) -> float:
         if distances:
             sides.append(float(np.median(np.concatenate(distances))))
     if not sides:
-        return DEFAULT_WIDTH_M
-    width = sum(sides) if len(sides) == 2 else 2 * sides[0]
-    return float(np.clip(width, *WIDTH_RANGE_M))
-
-
-def _crossing(centerlines: dict[str, np.ndarray], end_margin_m: float = 2.0) -> set[str]:
-    """The lanes whose centerline crosses another's more than ``end_margin_m`` from the ends of both (lanes that
-    merge or fork meet at their ends; lanes that cross are inside an intersection)."""
-    import shapely
-
-    ids = list(centerlines)
-    lines = np.array([shapely.LineString(centerlines[i]) for i in ids])
-    left, right = shapely.STRtree(lines).query(lines, predicate="crosses")
-    out = set()
-    for a, b in zip(left.tolist(), right.tolist(), strict=True):
-        if a >= b:
-            continue
-        points = shapely.get_coordinates(shapely.intersection(lines[a], lines[b]))
-        for point in shapely.points(points):
-            if all(end_margin_m < shapely.line_locate_point(line, point) < shapely.length(line) - end_margin_m
-                   for line in (lines[a], lines[b])):
-                out.update((ids[a], ids[b]))
-                break
-    return out
+        return None
+    return sum(sides) if len(sides) == 2 else 2 * sides[0]
 
 
 def _lane_graph(proto, lo: np.ndarray, hi: np.ndarray, controlled: set[int], where: str, path: Path) -> LaneGraph:
@@ -323,35 +292,21 @@ def _lane_graph(proto, lo: np.ndarray, hi: np.ndarray, controlled: set[int], whe
             polygon = np.array([(p.x, p.y) for p in feature.crosswalk.polygon]).reshape(-1, 2)
             if len(polygon) >= 3 and ((polygon >= lo) & (polygon <= hi)).all(axis=1).any():
                 crosswalks.append(polygon)
-    centerlines = {}
+    records = []
     for fid, lane in lanes.items():
         raw = np.array([(p.x, p.y) for p in lane.polyline]).reshape(-1, 2)
         if len(raw) < 2 or not np.isfinite(raw).all() or not ((raw >= lo) & (raw <= hi)).all(axis=1).any():
             continue
-        centerlines[fid] = raw
-    if not centerlines:
+        records.append(RecordedLane(
+            str(fid), raw, lane.speed_limit_mph * MPH if lane.speed_limit_mph > 0 else None,
+            tuple(map(str, lane.entry_lanes)), tuple(map(str, lane.exit_lanes)),
+            tuple((str(n.feature_id), n.self_end_index - n.self_start_index) for n in lane.left_neighbors),
+            tuple((str(n.feature_id), n.self_end_index - n.self_start_index) for n in lane.right_neighbors),
+            _width(raw, lane, lines), bool(lane.interpolating)))
+    if not records:
         raise CosimError(f"{where}: the map has no lanes near the recorded positions", path)
-    ids = {str(fid): fid for fid in centerlines}
-    lines_of = {i: dedupe(centerlines[fid]) for i, fid in ids.items()}
-    lines_of = {i: line for i, line in lines_of.items() if len(line) >= 2}
-    successors = {i: [str(s) for s in lanes[ids[i]].exit_lanes if str(s) in lines_of] for i in lines_of}
-    predecessors = {i: [str(p) for p in lanes[ids[i]].entry_lanes if str(p) in lines_of] for i in lines_of}
-    connectors = {i for i in lines_of if lanes[ids[i]].interpolating or ids[i] in controlled} | _crossing(lines_of)
-    beside = set(lines_of) - connectors  # neighbours are normal lanes only
-    neighbours = {i: (None, None) if i in connectors else
-                  (_neighbour(lanes[ids[i]].left_neighbors, beside), _neighbour(lanes[ids[i]].right_neighbors, beside))
-                  for i in lines_of}
-    connectors |= branch_connectors(lines_of, predecessors, successors, neighbours)
-    limits = {i: lanes[ids[i]].speed_limit_mph * MPH for i in lines_of if lanes[ids[i]].speed_limit_mph > 0}
-    out = []
-    for i, line in lines_of.items():
-        limit = limits.get(i)
-        if limit is None:  # the limit of the lanes it joins, else the default
-            joined = [limits[j] for j in (*predecessors[i], *successors[i]) if j in limits]
-            limit = max(joined) if joined else DEFAULT_SPEED_LIMIT
-        out.append(Lane(i, line, _width(centerlines[ids[i]], lanes[ids[i]], lines), float(limit),
-                        tuple(predecessors[i]), tuple(successors[i]), *neighbours[i], is_connector=i in connectors))
-    return LaneGraph(consistent_lanes(out), crosswalks=tuple(crosswalks))
+    return LaneGraph(lanes_from_records(records, {str(c) for c in controlled}, DEFAULT_SPEED_LIMIT, DEFAULT_WIDTH_M),
+                     crosswalks=tuple(crosswalks))
 
 
 def _signals(proto, graph: LaneGraph, future: slice, steps: int) -> TrafficLights | None:
