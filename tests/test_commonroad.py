@@ -119,3 +119,82 @@ def test_every_converted_scene_has_an_expert_route_along_the_ego(tmp_path):
             seg = np.diff(lane.centerline, axis=0)
             assert d.min() < lane.width / 2 + 1.0 + np.linalg.norm(seg, axis=1).max() / 2, (s.id, step)
         np.testing.assert_allclose(s.goal[:2], [s.ego.x[0, -1], s.ego.y[0, -1]])
+
+
+def _lanelet(lid, x0, x1, y, pred=(), succ=(), refs="", extra=""):
+    bound = lambda yy: "".join(f"<point><x>{x}</x><y>{yy}</y></point>" for x in (x0, (x0 + x1) / 2, x1))  # noqa: E731
+    return (f'<lanelet id="{lid}"><leftBound>{bound(y + 1.75)}</leftBound><rightBound>{bound(y - 1.75)}'
+            "</rightBound>" + "".join(f'<predecessor ref="{p}"/>' for p in pred)
+            + "".join(f'<successor ref="{q}"/>' for q in succ) + refs + extra + "</lanelet>")
+
+
+def _state(t, x, exact=True):
+    position = (f"<point><x>{x}</x><y>0</y></point>" if exact else
+                f"<rectangle><length>2</length><width>1</width><orientation>0</orientation>"
+                f"<center><x>{x}</x><y>0</y></center></rectangle>")
+    time = (f"<exact>{t}</exact>" if exact else
+            f"<intervalStart>{t - 1}</intervalStart><intervalEnd>{t + 1}</intervalEnd>")
+    return (f"<position>{position}</position><orientation><exact>0</exact></orientation><time>{time}</time>"
+            f"<velocity><exact>10</exact></velocity>")
+
+
+def _hand_2020a(country="DEU", tags="<urban/>"):
+    """2020a: lanelet 1 (x 0..100, a 274 sign of 8.33 m/s, a traffic light) -> 2 (x 100..120, the intersection's
+    straight successor) -> 3 (x 120..220, no sign: inherits through 2); lanelet 9 elsewhere, no sign. The light
+    cycles red 3, green 4, yellow 2 steps with offset 1. The ego drives x = 10 + t over 20 steps; one car's initial
+    state is an interval and a rectangle."""
+    lanelets = (_lanelet(1, 0, 100, 0, succ=(2,), refs='<trafficSignRef ref="50"/><trafficLightRef ref="60"/>')
+                + _lanelet(2, 100, 120, 0, pred=(1,), succ=(3,)) + _lanelet(3, 120, 220, 0, pred=(2,))
+                + _lanelet(9, 0, 100, 40))
+    sign_id = "R2-1" if country == "USA" else "274"
+    sign = (f'<trafficSign id="50"><trafficSignElement><trafficSignID>{sign_id}</trafficSignID>'
+            "<additionalValue>8.33</additionalValue></trafficSignElement><virtual>false</virtual></trafficSign>")
+    light = ('<trafficLight id="60"><cycle>' + "".join(
+        f"<cycleElement><duration>{d}</duration><color>{c}</color></cycleElement>"
+        for d, c in ((3, "red"), (4, "green"), (2, "yellow"))) + "<timeOffset>1</timeOffset></cycle>"
+        "<direction>all</direction><active>true</active></trafficLight>")
+    intersection = ('<intersection id="70"><incoming id="71"><incomingLanelet ref="1"/>'
+                    '<successorsStraight ref="2"/></incoming></intersection>')
+    ego = ('<dynamicObstacle id="100"><type>car</type><shape><rectangle><length>4.5</length><width>1.8</width>'
+           f"</rectangle></shape><initialState>{_state(0, 10)}</initialState><trajectory>"
+           + "".join(f"<state>{_state(t, 10 + t)}</state>" for t in range(1, 20)) + "</trajectory></dynamicObstacle>")
+    car = ('<dynamicObstacle id="101"><type>car</type><shape><rectangle><length>4.5</length><width>1.8</width>'
+           f"</rectangle></shape><initialState>{_state(5, 30, exact=False)}</initialState></dynamicObstacle>")
+    return (f'<?xml version="1.0"?><commonRoad benchmarkID="{country}_Hand-1_1_T-1" commonRoadVersion="2020a" '
+            f'timeStepSize="0.1"><scenarioTags>{tags}</scenarioTags>{lanelets}{sign}{light}{intersection}'
+            f"{ego}{car}</commonRoad>")
+
+
+@pytest.mark.parametrize("country", ["DEU", "USA"])
+def test_2020a_signs_intersections_lights_and_uncertain_states(tmp_path, country):
+    from cosim.core.scenario import TL_GREEN, TL_RED, TL_YELLOW
+
+    path = tmp_path / "hand.xml"
+    path.write_text(_hand_2020a(country))
+    s = convert_commonroad(path)
+    lanes = s.lane_graph.by_id
+    assert lanes["1"].speed_limit == pytest.approx(8.33) and lanes["3"].speed_limit == pytest.approx(8.33)
+    assert lanes["9"].speed_limit == pytest.approx(13.41 if country == "USA" else 13.89)  # 30 mph; 50 km/h
+    assert lanes["2"].is_connector and not lanes["1"].is_connector
+    assert s.traffic_lights.lane_ids == ("2",)
+    # the ego's steps 0..19; the cycle (red 3, green 4, yellow 2) shifted by the offset of 1 step
+    cycle = [TL_RED] * 3 + [TL_GREEN] * 4 + [TL_YELLOW] * 2
+    assert s.traffic_lights.states[:, 0].tolist() == [cycle[(t + 1) % 9] for t in range(20)]
+    car = s.agents.index["101"]
+    assert s.agents.valid[car].tolist() == [t == 5 for t in range(20)]  # the interval [4, 6] at its centre
+    assert s.agents.x[car, 5] == pytest.approx(30.0)  # the rectangle's centre
+    assert s.metadata["uncertain_states"] == 2
+    if country == "DEU":  # the connector's signal reaches SUMO, and the log replays there
+        from cosim.env.env import prepare_network
+
+        links = {c for tls in prepare_network(s).tls_links.values() for _, c in tls}
+        assert links == {"2"}
+        result, _ = simulate(s, RunConfig(agents="log"))
+        assert result.validity["teleports"] == 0
+
+
+def test_country_default_limits_on_highways(tmp_path):
+    path = tmp_path / "hand.xml"
+    for country, expected in (("ESP", 33.33), ("DEU", 36.11), ("USA", 29.06), ("XYZ", 33.33)):
+        path.write_text(_hand_2020a(country, tags="<highway/>"))
+        assert convert_commonroad(path).lane_graph.by_id["9"].speed_limit == pytest.approx(expected)
