@@ -122,3 +122,26 @@ def test_route_planners_refuse_a_scenario_without_a_route():
         with pytest.raises(CosimError, match=f"planner '{name}' needs the scenario's expert route"):
             make_planner(name, s)
     make_planner("log-replay", s)  # the expert needs none
+
+
+def test_a_vehicle_past_its_log_is_cleared_for_a_logged_agent_inserted_on_it():
+    """A's log ends at step 20 (x = 110 m); SUMO's IDM carries it on (faster: it reaches x = 133 m at step 39).
+    B's log starts at step 40 at x = 133 m, where A is. A is removed before B is inserted, once, and noted; no
+    collision follows (before this rule B hit A at step 40). C, in the other lane beside B, is left alone."""
+    steps = 60
+    ego = track_from_speeds(20.0, 0.0, np.full(steps, 8.0))
+    a = track_from_speeds(90.0, 0.0, np.full(steps, 10.0))
+    b = track_from_speeds(93.0, 0.0, np.full(steps, 10.0))  # x = 133 m at step 40
+    c = track_from_speeds(90.0, 3.2, np.full(steps, 10.0))
+    valid = np.ones((3, steps), dtype=bool)
+    valid[0, 21:] = False
+    valid[1, :40] = False
+    s = scenario(straight_road(2, 900.0), ego, ["A", "B", "C"], [a, b, c], route=("L0",))
+    s = replace(s, agents=replace(s.agents, valid=valid))
+    result, history = simulate(s, RunConfig("log-replay", "idm", "default"))
+    removed = history.events["continuations_removed"]
+    assert removed == [{"step": 40, "removed": "A", "for": "B"}]
+    assert result.validity["continuations_removed"] == 1 and result.validity["collisions"] == []
+    row = s.agents.index
+    assert not history.agent_present[row["A"], 40:].any() and history.agent_present[row["A"], 21:40].all()
+    assert history.agent_present[row["C"]].all()

@@ -39,6 +39,9 @@ VOLATILE = ("timing", "files")
 #: whose config holds them at these values is digested as if it did not have them (its results are what count).
 ADDED_CONFIG_DEFAULTS = {"world": "", "fits": "", "clusters": "", "model": "", "ensemble": "weighted",
                          "unroll": "coupled", "lane_change": ""}
+#: Validity counts and event lists added since, with their empty values: digested as if absent likewise.
+ADDED_VALIDITY_DEFAULTS = {"continuations_removed": 0}
+ADDED_EVENT_DEFAULTS = {"continuations_removed": []}
 
 
 def digest_run(folder: Path) -> dict[str, str]:
@@ -50,10 +53,20 @@ def digest_run(folder: Path) -> dict[str, str]:
     for key, default in ADDED_CONFIG_DEFAULTS.items():
         if key in config and config[key] == default:
             del config[key]
+    validity = result.get("validity", {})
+    for key, default in ADDED_VALIDITY_DEFAULTS.items():
+        if key in validity and validity[key] == default:
+            del validity[key]
     out = {"result": hashlib.sha256(json.dumps(result, sort_keys=False).encode()).hexdigest()}
     with np.load(folder / "history.npz", allow_pickle=False) as npz:
         for name in sorted(npz.files):
             array = npz[name]
+            if name == "events":
+                events = json.loads(str(array))
+                for key, default in ADDED_EVENT_DEFAULTS.items():
+                    if key in events and events[key] == default:
+                        del events[key]
+                array = np.array(json.dumps(events))
             buf = io.BytesIO()
             buf.write(str(array.dtype).encode() + str(array.shape).encode())
             buf.write(np.ascontiguousarray(array).tobytes())

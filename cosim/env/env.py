@@ -8,9 +8,10 @@
 
 Step i (t = i * dt) is the state after the (i + 1)-th ``simulationStep``. Before that step the environment places
 the ego, lets the agent controllers retire and move their agents, inserts the agents that appear at i (each exactly
-at its logged state), and sets the logged signal states; SUMO-driven agents are moved by SUMO itself and so see the
-others one step late, as SUMO always does. After it, every vehicle's box centre, heading and speed are read back
-and the event recorders observe the step.
+at its logged state; a vehicle SUMO still drives past the end of its log that sits where one is inserted is removed
+first and counted as ``continuations_removed``), and sets the logged signal states; SUMO-driven agents are moved by
+SUMO itself and so see the others one step late, as SUMO always does. After it, every vehicle's box centre, heading
+and speed are read back and the event recorders observe the step.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ AGENT_MODES = ("log", "idm")
 EGO_HISTORY_STEPS = 21
 #: Steps of agent history in an observation (the last 2 s, now last).
 AGENT_HISTORY_STEPS = 20
+#: Room kept ahead of and behind a logged agent at its insertion, clear of vehicles past the end of their log (m).
+CLEARANCE_M = 1.0
 
 
 def check_agent_mode(name: str) -> None:
@@ -118,9 +121,11 @@ class ClosedLoopEnv:
         steps, n = scenario.num_steps, agents.num
         self._lengths = np.array([*agents.length, scenario.ego.length[0]])
         self._insert_at: dict[int, list[str]] = {}
+        self._last_logged = np.full(agents.num, -1, dtype=np.int64)
         for agent_id in routes.agents:
-            first = int(np.flatnonzero(agents.valid[rows[agent_id]])[0])
-            self._insert_at.setdefault(first, []).append(agent_id)
+            logged = np.flatnonzero(agents.valid[rows[agent_id]])
+            self._insert_at.setdefault(int(logged[0]), []).append(agent_id)
+            self._last_logged[rows[agent_id]] = int(logged[-1])
         past = scenario.history.num_steps if scenario.history is not None else 0
         self._past = past  # agent rows of _states hold the logged history first (observations only)
         self._ego = np.full((steps, 4), np.nan)
@@ -199,6 +204,10 @@ class ClosedLoopEnv:
             controller.retire(i, sim, self._alive)
         for agent_id in self._insert_at.get(i, ()):
             state = self._filled[agents.index[agent_id], i]
+            for other in self._continuations_in_the_way(agents.index[agent_id], state, i):
+                sim.remove(other)
+                self._alive.discard(other)
+                self._insertions.note_cleared(i, other, agent_id)
             try:
                 sim.add(routes.agents[agent_id], self._controller_of[agent_id].sumo_driven, *state[:3])
             except sim.sumo.TraCIException as err:
@@ -221,6 +230,24 @@ class ClosedLoopEnv:
             raise CosimError(f"the ego left the network at step {i}", self.scenario.id)
         self.step_index = i
         return self.observation(i)
+
+    def _continuations_in_the_way(self, row: int, state: np.ndarray, i: int) -> list[str]:
+        """Vehicles SUMO still drives past the end of their log (the continuation beyond the log) whose box, at the
+        last step, overlaps the box of the logged agent about to be inserted (with CLEARANCE_M to spare ahead and
+        behind): left there, they would collide with it at once, an artefact of the continuation, not of driving."""
+        agents, column = self.scenario.agents, self._past + i - 1
+        if i == 0:
+            return []
+        ended = [a for a in self._alive if self._last_logged[agents.index[a]] < i]
+        if not ended:
+            return []
+        others = np.array([agents.index[a] for a in ended])
+        xy = self._states[others, column, :2] - state[:2]
+        cos, sin = np.cos(state[2]), np.sin(state[2])
+        along, across = xy[:, 0] * cos + xy[:, 1] * sin, -xy[:, 0] * sin + xy[:, 1] * cos
+        hit = ((np.abs(along) < (agents.length[row] + agents.length[others]) / 2 + CLEARANCE_M)
+               & (np.abs(across) < (agents.width[row] + agents.width[others]) / 2))
+        return sorted(ended[k] for k in np.flatnonzero(hit))
 
     def _read_back(self, i: int, t0: float) -> StepFrame:
         """Box centres, headings and speeds of every vehicle after step i into the state arrays."""
@@ -277,7 +304,8 @@ class ClosedLoopEnv:
         driven_rows = np.array([rows[a] for a in driven], dtype=np.int64)
         brakes = emergency_brakes(states[driven_rows], present[driven_rows], scenario.dt, driven)
         events = {"collisions": self._collisions.events(), "teleports": self._teleports.events(),
-                  "insertion_failures": self._insertions.events(), "emergency_brakes": brakes}
+                  "insertion_failures": self._insertions.events(), "emergency_brakes": brakes,
+                  "continuations_removed": self._insertions.cleared()}
         validity = {**self._teleports.validity(), **self._collisions.validity(), **self._insertions.validity(),
                     **self._placements.validity(), "emergency_brakes": len(brakes),
                     "unmatched_agents": list(self.routes.unmatched)}

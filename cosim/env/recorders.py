@@ -67,13 +67,18 @@ class Teleports:
 
 
 class InsertionFailures:
-    """Agents SUMO refused to insert (the environment notes them as they happen)."""
+    """Agents SUMO refused to insert, and vehicles past the end of their log removed to make room for a logged one
+    (the environment notes both as they happen)."""
 
     def __init__(self) -> None:
         self._events: list[dict] = []
+        self._cleared: list[dict] = []
 
     def note(self, step: int, agent_id: str, reason: str) -> None:
         self._events.append({"step": step, "id": agent_id, "reason": reason})
+
+    def note_cleared(self, step: int, removed: str, for_agent: str) -> None:
+        self._cleared.append({"step": step, "removed": removed, "for": for_agent})
 
     def observe(self, frame: StepFrame) -> None:
         """Nothing to read back: failures are noted at insertion."""
@@ -81,8 +86,11 @@ class InsertionFailures:
     def events(self) -> list[dict]:
         return self._events
 
+    def cleared(self) -> list[dict]:
+        return self._cleared
+
     def validity(self) -> dict:
-        return {"insertion_failures": len(self._events)}
+        return {"insertion_failures": len(self._events), "continuations_removed": len(self._cleared)}
 
 
 class PlacementErrors:

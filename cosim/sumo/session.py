@@ -31,7 +31,14 @@ class VehicleStates:
 
 
 class SumoSession:
-    """Context manager around libsumo.start/close with DESIGN.md's options (0.1 s, no teleports, warn on collision)."""
+    """Context manager around libsumo.start/close with DESIGN.md's options (0.1 s, no teleports, warn on collision).
+
+    match_threshold_m: how far from a vehicle's position moveToXY looks for lanes to map it to (SUMO's default is
+    100 m, which makes every placement search a 200-m square of a dense network); where no lane is that close, the
+    placement is retried with SUMO's default.
+    """
+
+    match_threshold_m: float = 5.0
 
     def __init__(self, network: SumoNetwork, types_file: Path, seed: int = 0, step_length: float = 0.1,
                  fcd_path: Path | None = None) -> None:
@@ -100,7 +107,11 @@ class SumoSession:
         """
         xf, yf = front_bumper(x, y, yaw, length)
         edge, index = (SumoNetwork.edge_of(lane_hint), SumoNetwork.index_of(lane_hint)) if lane_hint else ("", -1)
-        self.sumo.vehicle.moveToXY(veh_id, edge, index, xf, yf, yaw_to_sumo_angle(yaw), 2)
+        angle = yaw_to_sumo_angle(yaw)
+        try:
+            self.sumo.vehicle.moveToXY(veh_id, edge, index, xf, yf, angle, 2, self.match_threshold_m)
+        except self.sumo.TraCIException:  # no lane within match_threshold_m: SUMO's own search
+            self.sumo.vehicle.moveToXY(veh_id, edge, index, xf, yf, angle, 2)
         self.sumo.vehicle.setSpeed(veh_id, max(speed, 0.0))
 
     def remove(self, veh_id: str) -> None:
