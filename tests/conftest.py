@@ -8,6 +8,15 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "scenarios" / "synthetic-cities"
 sys.path.insert(0, str(Path(__file__).parent))
 
+#: The test files that take longest (minutes each on 2 cores), started first so that the two workers finish together.
+LONGEST_FIRST = ("test_readme_examples.py", "test_readme_demo.py", "test_experiment.py", "test_readme_real.py",
+                 "test_sweep.py", "test_board.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(Path(str(item.fspath)).name, len(rank)))
+
 
 @pytest.fixture(scope="session", autouse=True)
 def fresh_cache(tmp_path_factory):
