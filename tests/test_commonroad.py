@@ -198,3 +198,40 @@ def test_country_default_limits_on_highways(tmp_path):
     for country, expected in (("ESP", 33.33), ("DEU", 36.11), ("USA", 29.06), ("XYZ", 33.33)):
         path.write_text(_hand_2020a(country, tags="<highway/>"))
         assert convert_commonroad(path).lane_graph.by_id["9"].speed_limit == pytest.approx(expected)
+
+
+def test_lanelet_outlines_tile_the_road_at_a_kink(tmp_path):
+    """Lanelet 1 runs along +x to x = 50, lanelet 2 turns 30 degrees left from there; their bounds share the joint.
+    The point (50.5, -1.3) lies inside lanelet 2's bounds but in the wedge that centerline buffers with flat ends
+    leave on the outer side of the kink: drivable with the lanelets' own outlines, not with buffers."""
+    from dataclasses import replace
+
+    from cosim.core.scenario import LaneGraph
+    from cosim.geometry.map import MetricMap
+
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+
+    def bound(points):
+        return "".join(f"<point><x>{x:.4f}</x><y>{y:.4f}</y></point>" for x, y in points)
+
+    def lanelet(lid, left, right, extra=""):
+        return f'<lanelet id="{lid}"><leftBound>{bound(left)}</leftBound><rightBound>{bound(right)}</rightBound>' \
+               f"{extra}</lanelet>"
+
+    turn = lambda y0: [(50 + d * c, y0 + d * s) for d in (0, 25, 50)]  # noqa: E731  (from the shared joint)
+    xml = ('<?xml version="1.0"?><commonRoad benchmarkID="DEU_Kink-1_1_T-1" commonRoadVersion="2020a" '
+           'timeStepSize="0.1">'
+           + lanelet(1, [(0, 1.75), (25, 1.75), (50, 1.75)], [(0, -1.75), (25, -1.75), (50, -1.75)],
+                     '<successor ref="2"/>')
+           + lanelet(2, turn(1.75), turn(-1.75), '<predecessor ref="1"/>')
+           + '<dynamicObstacle id="100"><type>car</type><shape><rectangle><length>4.5</length><width>1.8</width>'
+           "</rectangle></shape><initialState>" + _state(0, 10) + "</initialState><trajectory>"
+           + "".join(f"<state>{_state(t, 10 + t)}</state>" for t in range(1, 10)) + "</trajectory></dynamicObstacle>"
+           "</commonRoad>")
+    path = tmp_path / "kink.xml"
+    path.write_text(xml)
+    graph = convert_commonroad(path).lane_graph
+    point = np.array([[50.5, -1.3]])
+    assert MetricMap(graph).in_drivable_area(point)[0]
+    buffered = LaneGraph(tuple(replace(lane, polygon=None) for lane in graph.lanes))
+    assert not MetricMap(buffered).in_drivable_area(point)[0]

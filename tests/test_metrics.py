@@ -290,3 +290,28 @@ def test_centre_acceleration_uses_the_bicycle_models_forward_yaw_rate():
     expected = np.round(savgol_filter(raw, 8, 2, mode="interp"), 8)
     got = comfort_signals(ego, 5.0, dt, 0.0, MetricOptions())["lon_acceleration"]
     np.testing.assert_allclose(got, expected, atol=1e-8)
+
+
+def test_a_crossing_plain_lane_is_never_the_expert_route():
+    """Lane A runs along +x, lane B along +y crosses it at x = 50 (both plain lanes, as CommonRoad 2018b maps
+    leave intersections). The expert starts inside the crossing, 1.2 m left of A's centre, where B's centerline is
+    the nearer one, and drives A to x = 80: by nuPlan's nearest-centerline rule alone its route starts on B, and
+    switching from B to A credits it with the rest of B's length; with headings A is its lane throughout and its
+    progress is the 30.5 m it drove."""
+    from cosim.core.scenario import Lane, LaneGraph
+    from cosim.geometry.map import MetricMap
+    from cosim.metrics.closed_loop import progress_ratio
+    from cosim.metrics.route import get_route, get_route_simplified
+
+    graph = LaneGraph((Lane("A", np.array([[0.0, 0.0], [100.0, 0.0]]), 3.5, 15.0),
+                       Lane("B", np.array([[50.0, -50.0], [50.0, 50.0]]), 3.5, 15.0)))
+    m = MetricMap(graph)
+    xy = np.column_stack([np.linspace(49.5, 80.0, 62), np.full(62, 1.2)])
+    yaw = np.zeros(62)
+    names = lambda route: [m.lanes[e[0]].id for e in get_route_simplified(route)]  # noqa: E731
+    assert names(get_route(m, xy)) == ["B", "A"]  # nuPlan's rule alone
+    _, _, without = progress_ratio(m, xy, xy, 2.0)
+    assert without > 60.0  # the over-credit (B's remaining 48.8 m)
+    assert names(get_route(m, xy, yaw)) == ["A"]
+    _, _, credited = progress_ratio(m, xy, xy, 2.0, yaw)
+    assert credited == pytest.approx(30.5, abs=0.01)

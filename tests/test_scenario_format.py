@@ -185,6 +185,8 @@ def test_other_invalid_content(tmp_path):
         (replace(s, traffic_lights=TrafficLights(("C0",), np.full((30, 1), 7, dtype=np.int8))), "traffic-light"),
         (replace(s, metadata={"x": float("nan")}), "metadata is not plain JSON"),
         (replace(s, lane_graph=LaneGraph((Lane("A0", np.zeros((1, 2)), 3.0, 10.0),))), "centerline must have"),
+        (replace(s, lane_graph=LaneGraph((replace(s.lane_graph.lanes[0], polygon=np.zeros((2, 2))),
+                                          *s.lane_graph.lanes[1:]))), "polygon must be"),
     ]
     for bad, fragment in cases:
         with pytest.raises(CosimError, match=fragment):
@@ -204,3 +206,20 @@ def test_failed_save_keeps_previous_scenario(tmp_path):
 def test_straight_road_helper_is_valid(tmp_path):
     s = scenario(straight_road(), track_from_speeds(10.0, 0.0, np.full(5, 3.0)))
     assert load(save(s, tmp_path / "ok")).num_steps == 5
+
+
+def test_lane_polygons_round_trip_and_files_without_them_are_unchanged(tmp_path):
+    """A source's lane outlines are saved and loaded exactly (a lane without one stays None); a scenario without any
+    writes no polygon arrays, so its files (and every content hash of them) are what they were."""
+    import zipfile
+
+    original = _sample()
+    save(original, tmp_path / "plain")
+    with zipfile.ZipFile(tmp_path / "plain" / "arrays.npz") as z:
+        assert not any("polygon" in name for name in z.namelist())
+    outline = np.array([[-100.0, -101.6], [-5.0, -101.6], [-5.0, -98.4], [-100.0, -98.4]])
+    lanes = (replace(original.lane_graph.lanes[0], polygon=outline), *original.lane_graph.lanes[1:])
+    with_outline = replace(original, lane_graph=LaneGraph(lanes))
+    save(with_outline, tmp_path / "outlined")
+    loaded = load(tmp_path / "outlined").lane_graph.lanes
+    assert np.array_equal(loaded[0].polygon, outline) and all(lane.polygon is None for lane in loaded[1:])

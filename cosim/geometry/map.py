@@ -3,7 +3,8 @@
 nuPlan reads lanes, lane connectors, roadblocks (lane groups), roadblock connectors, intersections and the drivable
 area from its GeoPackage. A lane graph has lanes with centerlines and widths, so:
 
-* lane and connector polygons: the centerline buffered by half the width with flat ends;
+* lane and connector polygons: the source's own outline where the lane has one (:attr:`Lane.polygon`: sources
+  whose lanes tile the road), else the centerline buffered by half the width with flat ends;
 * roadblock: a chain of lateral neighbours (one SUMO edge); roadblock connector: the connectors joining the same
   pair of roadblocks;
 * intersections: the connected regions covered by connector polygons;
@@ -19,7 +20,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 
-from cosim.core.scenario import LaneGraph
+from cosim.core.scenario import Lane, LaneGraph
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,11 @@ class MapLane:
     outgoing: tuple[int, ...]
 
 
+#: Lanes whose direction differs from a vehicle's heading by this much or more are not taken for its lane where
+#: lanes overlap (PDM-Closed's tolerance for its starting roadblock).
+HEADING_MATCH_RAD = np.pi / 4
+
+
 class MetricMap:
     """Lanes, roadblocks, intersections and drivable area of one lane graph, with vectorised point queries."""
 
@@ -47,7 +53,7 @@ class MetricMap:
         self.lanes: tuple[MapLane, ...] = tuple(
             MapLane(
                 index=i, id=lane.id, is_connector=lane.is_connector,
-                polygon=LineString(lane.centerline).buffer(lane.width / 2, cap_style="flat"),
+                polygon=lane_polygon(lane),
                 baseline=LineString(lane.centerline), speed_limit=lane.speed_limit, roadblock=roadblock[lane.id],
                 incoming=tuple(pos[p] for p in lane.predecessors), outgoing=tuple(pos[s] for s in lane.successors))
             for i, lane in enumerate(lanes))
@@ -92,17 +98,36 @@ class MetricMap:
         keep = inside.any(axis=0)
         return lanes[keep], inside[:, keep]
 
-    def containing(self, xy: np.ndarray, hits: list[frozenset[int]]) -> list[tuple[int, ...]]:
+    def containing(self, xy: np.ndarray, hits: list[frozenset[int]], yaw: np.ndarray | None = None
+                   ) -> list[tuple[int, ...]]:
         """As nuPlan's ``get_current_route_objects``: one lane containing the point (the nearest centerline where
-        lanes overlap), else every lane connector containing it, else nothing."""
+        lanes overlap), else every lane connector containing it, else nothing.
+
+        yaw: (K,) headings of whatever is at the points; where given and several lanes (not connectors) contain a
+        point, only those running within HEADING_MATCH_RAD of it are candidates (when any is), so that a lane
+        crossing the one being driven (overlapping lanes of maps that do not mark intersections, e.g. CommonRoad
+        2018b) is never taken for it. nuPlan's lanes overlap only as connectors, which this leaves alone.
+        """
         out = []
         for p, found in enumerate(hits):
             lanes = [i for i in found if not self._is_connector[i]]
             if len(lanes) > 1:
                 point = shapely.points(xy[p])
+                if yaw is not None:
+                    aligned = [i for i in lanes if self.heading_error(i, xy[p], float(yaw[p])) < HEADING_MATCH_RAD]
+                    lanes = aligned or lanes
                 lanes = [min(lanes, key=lambda i: self.lanes[i].baseline.distance(point))]
             out.append((lanes[0],) if lanes else tuple(sorted(found)))
         return out
+
+    def heading_error(self, lane: int, point: np.ndarray, yaw: float) -> float:
+        """|yaw - the lane's direction where the point projects onto its baseline| in [0, pi]."""
+        baseline = self.lanes[lane].baseline
+        s = float(shapely.line_locate_point(baseline, shapely.points(point)))
+        a, b = (s, s + 0.5) if s + 0.5 <= baseline.length else (max(s - 0.5, 0.0), s)
+        p, q = baseline.interpolate(a), baseline.interpolate(b)
+        direction = np.arctan2(q.y - p.y, q.x - p.x)
+        return float(abs((yaw - direction + np.pi) % (2 * np.pi) - np.pi))
 
     def roadblocks_containing(self, xy: np.ndarray) -> list[frozenset[str]]:
         """For each of the (K, 2) points, the roadblocks (and roadblock connectors) whose polygon contains it."""
@@ -127,6 +152,18 @@ class MetricMap:
     def arc_length(self, lane: int, xy: np.ndarray) -> np.ndarray:
         """Arc length of the projections of (K, 2) points onto a lane's baseline."""
         return shapely.line_locate_point(self.lanes[lane].baseline, shapely.points(xy))
+
+
+def lane_polygon(lane: Lane) -> Polygon:
+    """The lane's own outline where it has a valid one (self-intersections repaired), else its centerline buffered
+    by half its width."""
+    if lane.polygon is not None:
+        outline = Polygon(lane.polygon)
+        if not outline.is_valid:
+            outline = outline.buffer(0)
+        if outline.geom_type == "Polygon" and not outline.is_empty and outline.area > 0:
+            return outline
+    return LineString(lane.centerline).buffer(lane.width / 2, cap_style="flat")
 
 
 def _roadblocks(graph: LaneGraph) -> dict[str, str]:

@@ -10,10 +10,11 @@ are annotated in the ego frame at each lidar sweep (~10 Hz) and are moved to the
 sweep's time (interpolated from the ~170 Hz poses); velocities are central differences. The ego-vehicle frame's
 origin is the rear axle, so the ego's box centre is :data:`EGO_REAR_AXLE_TO_CENTER_M` ahead of it.
 
-Maps: VEHICLE and BUS lane segments become lanes (BIKE lanes are left out), intersection segments become
-connectors, centerlines are averaged from the two boundaries where missing (the sensor-log maps), the width is the
-median boundary distance. AV2 maps have no speed limits: every lane gets :data:`DEFAULT_SPEED_LIMIT`. Neighbours
-are kept where they drive the same way; drivable areas and pedestrian crossings are carried over.
+Maps: VEHICLE and BUS lane segments become lanes (BIKE lanes are left out), intersection segments become connectors,
+centerlines are averaged from the two boundaries where missing (the sensor-log maps), the width is the median
+boundary distance, the outline the two boundaries themselves. AV2 maps have no speed limits: every lane gets
+:data:`DEFAULT_SPEED_LIMIT`. Neighbours are kept where they drive the same way; drivable areas and pedestrian
+crossings are carried over.
 """
 
 from __future__ import annotations
@@ -101,12 +102,13 @@ def load_map(path: Path) -> LaneGraph:
     lanes: list[Lane] = []
     try:
         segments = {str(k): v for k, v in doc["lane_segments"].items() if v.get("lane_type") in ("VEHICLE", "BUS")}
-        centerlines, widths = {}, {}
+        centerlines, widths, outlines = {}, {}, {}
         for seg_id, seg in segments.items():
             left, right = dedupe(_xy(seg["left_lane_boundary"])), dedupe(_xy(seg["right_lane_boundary"]))
             if len(left) < 2 or len(right) < 2:
                 raise CosimError(f"lane segment {seg_id} has a boundary with fewer than two points", path)
             center, width = centerline_from_bounds(left, right)
+            outlines[seg_id] = np.vstack([left, right[::-1]])
             if seg.get("centerline"):
                 given = dedupe(_xy(seg["centerline"]))
                 center = given if len(given) >= 2 else center
@@ -125,7 +127,8 @@ def load_map(path: Path) -> LaneGraph:
                               tuple(str(p) for p in seg.get("predecessors") or ()),
                               tuple(str(s) for s in seg.get("successors") or ()),
                               same_way(seg.get("left_neighbor_id"), seg_id),
-                              same_way(seg.get("right_neighbor_id"), seg_id), bool(seg.get("is_intersection"))))
+                              same_way(seg.get("right_neighbor_id"), seg_id), bool(seg.get("is_intersection")),
+                              outlines[seg_id]))
         drivable = tuple(dedupe(_xy(a["area_boundary"])) for a in doc.get("drivable_areas", {}).values())
         crossings = tuple(np.vstack([_xy(c["edge1"]), _xy(c["edge2"])[::-1]])
                           for c in doc.get("pedestrian_crossings", {}).values())

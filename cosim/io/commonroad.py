@@ -1,7 +1,8 @@
 """CommonRoad scenarios (XML, formats 2018b and 2020a, plain or gzipped) to canonical Scenarios.
 
 Lanelets become lanes: the centerline is the mean of the two bounds (resampled to a common arc-length parameter),
-the width the median distance between them, neighbours the same-direction adjacencies. Obstacles become tracks
+the width the median distance between them, the outline the two bounds themselves (so lanes tile the road as the
+lanelets do), neighbours the same-direction adjacencies. Obstacles become tracks
 (2018b ``<obstacle>``, 2020a ``<dynamicObstacle>``/``<staticObstacle>``). These files carry no recorded ego (only a
 planning problem), so one recorded vehicle is taken as the ego (``longest`` present, or a given id) and removed from
 the agents; the scenario keeps the steps where the ego is present. ``none`` keeps every vehicle as an agent and
@@ -120,7 +121,7 @@ def _lanes(root, path: Path, default_limit: float, country: str) -> tuple[Lane, 
             if node is not None and node.get("drivingDir", "same") == "same":
                 adjacent[side] = node.get("ref")
         raw[lid] = {
-            "centerline": centerline, "width": width,
+            "centerline": centerline, "width": width, "polygon": np.vstack([lb, rb[::-1]]),
             "limit": float(limit_text) if limit_text else min(signed) if signed else None,
             "pred": [p.get("ref") for p in lanelet.findall("predecessor")],
             "succ": [s.get("ref") for s in lanelet.findall("successor")], **adjacent,
@@ -140,7 +141,8 @@ def _lanes(root, path: Path, default_limit: float, country: str) -> tuple[Lane, 
         Lane(lid, d["centerline"], d["width"], d["limit"] if d["limit"] is not None else default_limit,
              tuple(p for p in d["pred"] if p in known), tuple(s for s in d["succ"] if s in known),
              d.get("adjacentLeft") if d.get("adjacentLeft") in known else None,
-             d.get("adjacentRight") if d.get("adjacentRight") in known else None, is_connector=lid in connectors)
+             d.get("adjacentRight") if d.get("adjacentRight") in known else None, is_connector=lid in connectors,
+             polygon=d["polygon"])
         for lid, d in raw.items()])
 
 

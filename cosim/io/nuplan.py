@@ -15,13 +15,14 @@ every other category a static object; sizes are each track's median box. Traffic
 connector, 'green' 0, 'yellow' 1, 'red' 2, absent or other 3.
 
 Map (``map.gpkg`` of the log's ``map_version``, found under ``--map-root``; section 4.2): read with sqlite3 and
-shapely's WKB reader from the GeoPackage blobs; every layer is reprojected (pyproj) from its own spatial reference to
-the CRS named by the ``meta`` table's ``projectedCoordSystem``, the frame of the log's poses. Lanes come from
+shapely's WKB reader from the GeoPackage blobs; every layer is reprojected (pyproj) from its own spatial reference
+to the CRS named by the ``meta`` table's ``projectedCoordSystem``, the frame of the log's poses. Lanes come from
 ``lanes_polygons`` with their ``baseline_paths``, lane connectors from ``lane_connectors`` (predecessor
 ``exit_lane_fid``, successor ``entry_lane_fid``), neighbours from the lane group and ``lane_index`` (smaller is
-further left), widths from the lane polygons (area over centerline length), speed limits from ``speed_limit_mps``
-(:data:`DEFAULT_SPEED_LIMIT` where NaN); crosswalks and the drivable layers are carried over. Only the part of the map
-within :data:`~cosim.io.common.CROP_MARGIN_M` of the scenario's recorded positions is kept.
+further left), outlines and widths from the lane (connector) polygons (area over centerline length), speed limits
+from ``speed_limit_mps`` (:data:`DEFAULT_SPEED_LIMIT` where NaN); crosswalks and the drivable layers are carried
+over. Only the part of the map within :data:`~cosim.io.common.CROP_MARGIN_M` of the scenario's recorded positions is
+kept.
 """
 
 from __future__ import annotations
@@ -338,6 +339,12 @@ def _polygons(geom) -> list[np.ndarray]:
     return [np.asarray(p.exterior.coords)[:, :2] for p in parts if not p.is_empty and p.geom_type == "Polygon"]
 
 
+def _outline(geom) -> np.ndarray | None:
+    """A lane (connector) polygon's exterior (the largest part of a multipolygon), or None."""
+    parts = _polygons(geom) if geom is not None else []
+    return max(parts, key=len) if parts else None
+
+
 def read_map(path: str | Path, bounds: tuple[float, float, float, float] | None = None) -> LaneGraph:
     """The lane graph of a nuPlan GeoPackage, limited to lanes within ``bounds`` (xmin, ymin, xmax, ymax)."""
     import shapely
@@ -385,7 +392,7 @@ def read_map(path: str | Path, bounds: tuple[float, float, float, float] | None 
         length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
         width = float(np.clip(polygon.area / max(length, 1e-6), 2.0, 6.0))
         lanes.append(Lane(fid, pts, width, limit(speed), tuple(into.get(fid, ())), tuple(out_of.get(fid, ())),
-                          left_of.get(fid), right_of.get(fid)))
+                          left_of.get(fid), right_of.get(fid), polygon=_outline(polygon)))
     known = {lane.id for lane in lanes}
     for fid, exit_lane, entry_lane, speed, _ in conn_rows:
         fid = str(fid)
@@ -396,7 +403,8 @@ def read_map(path: str | Path, bounds: tuple[float, float, float, float] | None 
         poly = conn_polys.get(fid)
         width = float(np.clip(poly.area / max(length, 1e-6), 2.0, 6.0)) if poly is not None else \
             DEFAULT_CONNECTOR_WIDTH
-        lanes.append(Lane(fid, pts, width, limit(speed), (str(exit_lane),), (str(entry_lane),), is_connector=True))
+        lanes.append(Lane(fid, pts, width, limit(speed), (str(exit_lane),), (str(entry_lane),), is_connector=True,
+                          polygon=_outline(poly)))
     if bounds is not None:
         box = shapely.box(*bounds)
         lanes = [lane for lane in lanes if shapely.intersects(shapely.LineString(lane.centerline), box)]

@@ -7,16 +7,16 @@ Lanes come in two kinds of export. Where they record their topology (Waymo's: ``
 ``left_neighbor`` / ``right_neighbor``, ``speed_limit_mph``, per-point ``width``, ``interpolating``) it is used as
 recorded (:func:`cosim.io.common.lanes_from_records`, as the Waymo importer does; bike lanes left out). Otherwise
 (nuScenes' ``LANE_SURFACE_STREET``: a centerline and a polygon, nothing else) the lane graph is inferred from
-geometry (see :mod:`cosim.io.common`): a lane follows another where their ends meet within 1 m in a direction
-within 35 degrees; neighbours run beside each other at one lane width, the same way; widths are polygon area over
-centerline length (clipped to 2.5-5 m, 3.5 m without a polygon); short lanes at branching points are connectors.
-Lanes without a limit get :data:`DEFAULT_SPEED_LIMIT`. Logged traffic-light states (``dynamic_map_states``: one
-entry per controlled lane with a state name per step, Waymo's ``LANE_STATE_*`` or MetaDrive's ``TRAFFIC_LIGHT_*``)
-become the scenario's signals on their connectors. The city is the map name's first part (``boston``,
-``singapore``), a nuPlan map name whole (as the nuPlan importer has it), ``unknown`` without a map (Waymo); maps
-in Singapore drive on the left. The ego's size is stored as (width, length) by ScenarioNet's nuScenes converter and
-is put right (a car is never wider than long). Only lanes within :data:`~cosim.io.common.CROP_MARGIN_M` of the
-recorded positions are kept (the exported maps reach far beyond).
+geometry (see :mod:`cosim.io.common`): a lane follows another where their ends meet within 1 m in a direction within
+35 degrees; neighbours run beside each other at one lane width, the same way; a lane's polygon is its outline and
+its area over the centerline length its width (clipped to 2.5-5 m, 3.5 m without a polygon); short lanes at
+branching points are connectors. Lanes without a limit get :data:`DEFAULT_SPEED_LIMIT`. Logged traffic-light states
+(``dynamic_map_states``: one entry per controlled lane with a state name per step, Waymo's ``LANE_STATE_*`` or
+MetaDrive's ``TRAFFIC_LIGHT_*``) become the scenario's signals on their connectors. The city is the map name's first
+part (``boston``, ``singapore``), a nuPlan map name whole (as the nuPlan importer has it), ``unknown`` without a map
+(Waymo); maps in Singapore drive on the left. The ego's size is stored as (width, length) by ScenarioNet's nuScenes
+converter and is put right (a car is never wider than long). Only lanes within
+:data:`~cosim.io.common.CROP_MARGIN_M` of the recorded positions are kept (the exported maps reach far beyond).
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray, cont
     """Lanes with a point inside the box [lo, hi] (the recorded positions plus CROP_MARGIN_M): recorded topology
     where the export has it, else inferred."""
     recorded = has_topology(features)
-    centerlines, widths, polygons, crosswalks = {}, {}, [], []
+    centerlines, widths, polygons, crosswalks, outlines = {}, {}, [], [], {}
     for fid, feature in features.items():
         kind = str(feature.get("type", ""))
         if kind.startswith("LANE_") and not recorded:
@@ -156,6 +156,7 @@ def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray, cont
                                        - np.dot(poly[:, 1], np.roll(poly[:, 0], 1))))
                 width = float(np.clip(area / max(length, 1e-6), 2.5, 5.0))
                 polygons.append(poly)
+                outlines[str(fid)] = poly
             centerlines[str(fid)] = pts
             widths[str(fid)] = width
         elif kind == "CROSSWALK" and feature.get("polygon") is not None:
@@ -174,7 +175,7 @@ def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray, cont
     neighbours = infer_neighbours(centerlines, widths)
     connector = branch_connectors(centerlines, predecessors, successors, neighbours)
     lanes = [Lane(i, centerlines[i], widths[i], DEFAULT_SPEED_LIMIT, tuple(predecessors[i]), tuple(successors[i]),
-                  *neighbours[i], is_connector=i in connector) for i in centerlines]
+                  *neighbours[i], is_connector=i in connector, polygon=outlines.get(i)) for i in centerlines]
     return LaneGraph(consistent_lanes(lanes), crosswalks=tuple(crosswalks), drivable_areas=tuple(polygons))
 
 

@@ -211,9 +211,10 @@ def _progress_along(m: MetricMap, pairs, xy: np.ndarray) -> float:
     return total
 
 
-def progress_ratio(m: MetricMap, expert_xy, ego_xy, threshold_m: float) -> tuple[float, float, float]:
-    """(ratio, ego progress, expert progress) along the expert's route."""
-    expert_route = get_route(m, expert_xy)
+def progress_ratio(m: MetricMap, expert_xy, ego_xy, threshold_m: float, expert_yaw=None
+                   ) -> tuple[float, float, float]:
+    """(ratio, ego progress, expert progress) along the expert's route (expert_yaw: its headings, see get_route)."""
+    expert_route = get_route(m, expert_xy, expert_yaw)
     pairs = _route_pairs(m, expert_route)
     if not pairs:
         return 1.0, 0.0, 0.0
@@ -375,8 +376,8 @@ def compute_metrics(scenario: Scenario, history: SimulationHistory, agents_mode:
     centre = ego[:, :2]
     rear_axle = np.column_stack(along_heading(ego[:, 0], ego[:, 1], ego[:, 2], -(REAR_AXLE_FRACTION * length)))
     corners = box_corners(ego[:, 0], ego[:, 1], ego[:, 2], length, width)
-    ego_route = get_route(m, centre)
-    corner_routes = corners_route(m, corners)
+    ego_route = get_route(m, centre, ego[:, 2])
+    corner_routes = corners_route(m, corners, ego[:, 2])
     common = in_common_or_connected(m, corner_routes)
     agents = observed_agents(scenario, history, agents_mode)
 
@@ -386,7 +387,7 @@ def compute_metrics(scenario: Scenario, history: SimulationHistory, agents_mode:
     log_ego = scenario.ego
     expert = np.column_stack([log_ego.x[0], log_ego.y[0]])
     threshold = 2.0 if options.nuplan_quirks else 0.1
-    ratio, p_ego, p_exp = progress_ratio(m, expert, centre, threshold)
+    ratio, p_ego, p_exp = progress_ratio(m, expert, centre, threshold, log_ego.yaw[0])
     first_lat = float(log_ego.speed[0, 0] * (np.unwrap(log_ego.yaw[0])[1] - log_ego.yaw[0, 0]) / dt) \
         if scenario.num_steps > 1 else 0.0
     signals = comfort_signals(ego, length, dt, first_lat, options)

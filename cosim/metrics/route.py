@@ -21,10 +21,11 @@ def _with_candidates(m: MetricMap, hits: frozenset[int], candidates: Entry) -> E
     return found
 
 
-def get_route(m: MetricMap, xy: np.ndarray) -> list[Entry]:
-    """Per point of a (K, 2) path: the lane, or the connectors, holding it (nuPlan's ``get_route``)."""
+def get_route(m: MetricMap, xy: np.ndarray, yaw: np.ndarray | None = None) -> list[Entry]:
+    """Per point of a (K, 2) path: the lane, or the connectors, holding it (nuPlan's ``get_route``); yaw (K,): the
+    headings along the path, which decide between overlapping lanes (MetricMap.containing)."""
     hits = m.hits(xy)
-    fresh = m.containing(xy, hits)
+    fresh = m.containing(xy, hits, yaw)
     in_intersection = m.in_intersection(xy)
     route: list[Entry] = []
     current: Entry = ()
@@ -76,11 +77,13 @@ def get_route_simplified(route: list[Entry]) -> list[Entry]:
     return out
 
 
-def corners_route(m: MetricMap, corners: np.ndarray) -> list[tuple[Entry, Entry, Entry, Entry]]:
-    """Per sample, the route entry of each corner FL, RL, RR, FR of (K, 4, 2) corner positions."""
+def corners_route(m: MetricMap, corners: np.ndarray, yaw: np.ndarray | None = None
+                  ) -> list[tuple[Entry, Entry, Entry, Entry]]:
+    """Per sample, the route entry of each corner FL, RL, RR, FR of (K, 4, 2) corner positions; yaw (K,): the
+    box's heading per sample."""
     flat = corners.reshape(-1, 2)
     hits = m.hits(flat)
-    fresh = m.containing(flat, hits)
+    fresh = m.containing(flat, hits, None if yaw is None else np.repeat(yaw, 4))
     out = []
     candidates: list[int] = []
     for k in range(len(corners)):

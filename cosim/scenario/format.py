@@ -78,6 +78,9 @@ def validate(scenario: Scenario, where: str | Path = "<scenario>") -> None:
             fail(f"lane {lane.id!r}: width must be at least {MIN_LANE_WIDTH_M} m, got {lane.width}")
         if not (math.isfinite(lane.speed_limit) and lane.speed_limit > 0):
             fail(f"lane {lane.id!r}: speed limit must be positive, got {lane.speed_limit}")
+        poly = lane.polygon
+        if poly is not None and (poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.isfinite(poly).all()):
+            fail(f"lane {lane.id!r}: polygon must be (K>=3, 2) finite points, got shape {poly.shape}")
         refs = [*lane.predecessors, *lane.successors, *(r for r in (lane.left, lane.right) if r is not None)]
         for ref in refs:
             if ref not in known:
@@ -194,6 +197,9 @@ def save(scenario: Scenario, folder: str | Path) -> Path:
     }
     arrays: dict[str, np.ndarray] = {}
     arrays["lane_points"], arrays["lane_offsets"] = _pack_polylines([lane.centerline for lane in lanes])
+    if any(lane.polygon is not None for lane in lanes):  # only then: files of sources without them are unchanged
+        arrays["lane_polygon_points"], arrays["lane_polygon_offsets"] = _pack_polylines(
+            [np.zeros((0, 2)) if lane.polygon is None else lane.polygon for lane in lanes])
     arrays["lane_width"] = np.array([lane.width for lane in lanes], dtype=np.float64)
     arrays["lane_speed_limit"] = np.array([lane.speed_limit for lane in lanes], dtype=np.float64)
     arrays["crosswalk_points"], arrays["crosswalk_offsets"] = _pack_polylines(list(scenario.lane_graph.crosswalks))
@@ -254,11 +260,18 @@ def _from_parts(doc: dict, arrays: dict[str, np.ndarray]) -> Scenario:
     lane_docs = doc["lanes"]
     if len(centerlines) != len(lane_docs) or len(arrays["lane_width"]) != len(lane_docs):
         raise ValueError(f"{len(lane_docs)} lanes in the JSON but {len(centerlines)} centerlines in the arrays")
+    polygons: list = [None] * len(lane_docs)
+    if "lane_polygon_points" in arrays:
+        polygons = [p if len(p) else None
+                    for p in _unpack_polylines(arrays["lane_polygon_points"], arrays["lane_polygon_offsets"])]
+        if len(polygons) != len(lane_docs):
+            raise ValueError(f"{len(lane_docs)} lanes in the JSON but {len(polygons)} lane polygons in the arrays")
     lanes = tuple(
         Lane(id=str(d["id"]), centerline=pts, width=float(w), speed_limit=float(v),
              predecessors=tuple(d["predecessors"]), successors=tuple(d["successors"]),
-             left=d["left"], right=d["right"], is_connector=bool(d["is_connector"]))
-        for d, pts, w, v in zip(lane_docs, centerlines, arrays["lane_width"], arrays["lane_speed_limit"], strict=True)
+             left=d["left"], right=d["right"], is_connector=bool(d["is_connector"]), polygon=poly)
+        for d, pts, w, v, poly in zip(lane_docs, centerlines, arrays["lane_width"], arrays["lane_speed_limit"],
+                                      polygons, strict=True)
     )
     graph = LaneGraph(
         lanes=lanes,
