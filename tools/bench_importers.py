@@ -5,11 +5,13 @@
 For every dataset: convert every source (timing the importer), build each scenario's SUMO network in a cold cache
 (timing netconvert and the lane map), then run every scenario with ``--planner log-replay --agents log`` and with
 ``--agents idm --params default`` and count what ran, teleports, placement errors and realism; every failure is
-listed with its reason; per dataset also the scenarios with an expert route, connectors and the connectors
-with logged signal states. nuPlan's logs come without maps (not public); they are converted here against a corridor
-map built from each log's own ego path (tests/nuplan_fixture.py), which exercises the database side end to end
-but says nothing about real nuPlan maps. The conversion target is <= 1 s per 20-s scenario including netconvert;
-the baseline beside it is the importer alone (reading and building the Scenario), measured in the same process.
+listed with its reason; per dataset also the scenarios with an expert route, connectors, the connectors with logged
+signal states, the lanes whose limit is not the importer's default (so came from the source; a source limit equal to
+the default is counted as defaulted) and the lanes with the source's own outline. nuPlan's logs come without maps
+(not public); they are converted here against a corridor map built from each log's own ego path
+(tests/nuplan_fixture.py), which exercises the database side end to end but says nothing about real nuPlan maps. The
+conversion target is <= 1 s per 20-s scenario including netconvert; the baseline beside it is the importer alone
+(reading and building the Scenario), measured in the same process.
 """
 
 from __future__ import annotations
@@ -64,6 +66,16 @@ def _run_one(job):
     return scenario.id, result, None
 
 
+def _default_limits(fmt: str) -> set[float]:
+    """The limits an importer gives lanes its source has none for (a lane at one of them counts as defaulted)."""
+    from cosim.io import argoverse2, commonroad, nuplan, scenarionet, waymo
+
+    if fmt == "commonroad":
+        return {v for pair in (*commonroad.DEFAULT_LIMITS.values(), commonroad.OTHER_LIMITS) for v in pair}
+    module = {"av2": argoverse2, "nuplan": nuplan, "scenarionet": scenarionet, "waymo": waymo}[fmt]
+    return {module.DEFAULT_SPEED_LIMIT}
+
+
 def _dataset(name: str, fmt: str, data: Path, work: Path, workers: int) -> dict:
     from cosim.env.env import prepare_network
     from cosim.io.sources import ConvertOptions, convert_source, find_sources
@@ -72,6 +84,7 @@ def _dataset(name: str, fmt: str, data: Path, work: Path, workers: int) -> dict:
     folder = data / name
     maps = _nuplan_fixture_maps(folder, work / "maps") if fmt == "nuplan" else {}
     sources, _skipped = find_sources([folder], fmt)
+    defaults = {round(v, 2) for v in _default_limits(fmt)}
     rows, failures = [], []
     out = work / name
     for source in sources:
@@ -87,11 +100,13 @@ def _dataset(name: str, fmt: str, data: Path, work: Path, workers: int) -> dict:
             prepare_network(scenario)
             network_s = time.perf_counter() - t1
             save(scenario, out / scenario.id)
-            lights = scenario.traffic_lights
+            lights, lanes = scenario.traffic_lights, scenario.lane_graph.lanes
             rows.append({"id": scenario.id, "steps": scenario.num_steps, "agents": scenario.agents.num,
                          "importer_s": importer_s, "network_s": network_s, "seconds": scenario.num_steps * 0.1,
-                         "route": bool(scenario.route),
-                         "connectors": sum(lane.is_connector for lane in scenario.lane_graph.lanes),
+                         "route": bool(scenario.route), "lanes": len(lanes),
+                         "limited": sum(round(lane.speed_limit, 2) not in defaults for lane in lanes),
+                         "outlined": sum(lane.polygon is not None for lane in lanes),
+                         "connectors": sum(lane.is_connector for lane in lanes),
                          "signalised": 0 if lights is None else len(lights.lane_ids)})
     runs = {}
     seen = sorted({r["id"] for r in rows})
@@ -118,6 +133,11 @@ def _dataset(name: str, fmt: str, data: Path, work: Path, workers: int) -> dict:
     return {"name": name, "format": fmt, "sources": len(sources), "rows": rows, "runs": runs, "failures": failures}
 
 
+def _share(rows: list[dict], key: str) -> str:
+    lanes = sum(x["lanes"] for x in rows)
+    return f"{100 * sum(x[key] for x in rows) / lanes:.0f} %" if lanes else "-"
+
+
 def _ms(values) -> str:
     return f"{1e3 * statistics.median(values):.0f}" if values else "-"
 
@@ -139,8 +159,8 @@ def main() -> None:
                    if (args.data / name).is_dir() and (args.datasets is None or name in args.datasets)]
     lines = ["| dataset | sources | scenarios | agents | importer ms/scen. | +network ms/scen. | total ms, median / "
              "max (20-s scen.) | log runs clean | idm runs clean | teleports | median / max placement m | IDM ADE m "
-             "| unmatched agents | with route | connectors / scen. | signalised connectors (scen.) |",
-             "|" + "---|" * 16]
+             "| unmatched agents | with route | connectors / scen. | signalised connectors (scen.) "
+             "| lanes with a limit from the source | lanes with the source's outline |", "|" + "---|" * 18]
     for r in reports:
         rows = r["rows"]
         long = [x["importer_s"] + x["network_s"] for x in rows if x["seconds"] >= 19.0]
@@ -155,7 +175,8 @@ def main() -> None:
                      f"{log['teleports']} + {idm['teleports']} | {place} | {ade} | {log['unmatched']} | "
                      f"{sum(x['route'] for x in rows)}/{len(rows)} | "
                      f"{statistics.mean(x['connectors'] for x in rows) if rows else 0:.1f} | "
-                     f"{sum(x['signalised'] for x in rows)} ({sum(x['signalised'] > 0 for x in rows)}) |")
+                     f"{sum(x['signalised'] for x in rows)} ({sum(x['signalised'] > 0 for x in rows)}) | "
+                     f"{_share(rows, 'limited')} | {_share(rows, 'outlined')} |")
     all_runs = sum(r["runs"][a]["total"] for r in reports for a in ("log", "idm"))
     clean = sum(r["runs"][a]["clean"] for r in reports for a in ("log", "idm"))
     lines.append("")
