@@ -222,3 +222,30 @@ def test_training_leaves_out_logs_shorter_than_the_history(tmp_path):
     kept, notes = _with_history(logs)
     assert [log.id for log in kept] == [full.id]
     assert len(notes) == 1 and "1 of 2 training logs" in notes[0] and "BOS-short" in notes[0]
+
+
+def test_setups_that_cannot_exist_for_a_city_are_left_out_with_a_note(tmp_path):
+    """A test city without training logs has no city fit (no city oracle there) and nothing to hold out: the grid
+    leaves those runs out and says so, rather than failing them."""
+    from cosim.paper.pipeline import Log, grid, held_out_cities
+    from cosim.paper.plan import ExperimentPlan, ModelPlan
+
+    logs = [Log("a-train", "f/a1", "A", "train", "", False, False),
+            Log("a-test", "f/a2", "A", "test", "", False, False), Log("b-test", "f/b1", "B", "test", "", False, False)]
+    city_fits = tmp_path / "city.json"
+    city_fits.write_text(json.dumps({"level": "city", "params": {"A": {"v0": 10.0}}}))
+    plan = ExperimentPlan("t", tmp_path / "x.toml", models=ModelPlan(train=True, hold_out=("all",)),
+                          setups=("pdm-closed", "city-oracle"), modes=("R",), k_sweep=())
+    held_out = held_out_cities(plan, logs)
+    assert held_out == ["A"]
+    models = {"city": "m/city", "log": "m/log", "log-without-A": "m/log-a"}
+    setups, notes = grid(plan, logs, {"city": city_fits, "log": tmp_path / "log.json"}, {}, models,
+                         tmp_path / "k.json", held_out)
+    scenarios = {(s.name, s.part): s.sweep.scenarios for s in setups}
+    assert scenarios[("pdm-closed", "main")] == ("f/a2", "f/b1")
+    assert scenarios[("city-oracle", "main")] == ("f/a2",)
+    assert scenarios[("log-net", "hold-out:A")] == ("f/a2",)
+    assert any("city-oracle: 1 test logs left out, of B" in n for n in notes)
+    assert any("B not held out" in n for n in notes)
+    with pytest.raises(Exception, match="no training logs in B"):
+        held_out_cities(ExperimentPlan("t", tmp_path / "x.toml", models=ModelPlan(train=True, hold_out=("B",))), logs)

@@ -344,12 +344,24 @@ def grid(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], clusters:
                "city-net": {"model": models["city"]}, "log-net": {"model": models["log"]},
                "ensemble": {"model": models["log"]}}
     setups = []
+    fitted_cities = set(json.loads(Path(fits["city"]).read_text()).get("params", {}))
+    unfitted = sorted({log.city for log in test} - fitted_cities)
     for name in plan.setups:
         if name == "truth" and not truth:
             notes.append("truth: left out (the test logs have no ground-truth parameters: real logs)")
             continue
+        logs_of = test
+        if name == "city-oracle" and unfitted:  # a city without training logs has no city fit: no oracle there
+            logs_of = [log for log in test if log.city in fitted_cities]
+            notes.append(f"city-oracle: {len(test) - len(logs_of)} test logs left out, of {', '.join(unfitted)} "
+                         "(no training log there, so no city fit)")
         for mode in plan.modes:
-            setups.append(Setup(name, mode, "main", _sweep_config(plan, name, mode, test, options.get(name, {}), own)))
+            setups.append(Setup(name, mode, "main", _sweep_config(plan, name, mode, logs_of, options.get(name, {}),
+                                                                  own)))
+    untrained = sorted({log.city for log in test} - {log.city for log in logs if log.split == "train"})
+    if held_out and untrained:
+        notes.append(f"leave-one-city-out: {', '.join(untrained)} not held out (no training log there: a head "
+                     "without it is the all-city head)")
     for city in held_out:
         members = [log for log in test if log.city == city]
         for mode in [m for m in plan.modes if m != "R-default"]:
@@ -371,12 +383,17 @@ def held_out_cities(plan: ExperimentPlan, logs: list[Log]) -> list[str]:
     if not plan.models.train or not plan.models.hold_out:
         return []
     test_cities = sorted({log.city for log in evaluated(plan, logs)})
+    trained = {log.city for log in logs if log.split == "train"}
     if "all" in plan.models.hold_out:
-        return test_cities
+        return [c for c in test_cities if c in trained]  # the others are noted by grid()
     unknown = [c for c in plan.models.hold_out if c not in test_cities]
     if unknown:
         raise CosimError(f"[behaviornet] hold_out: no test logs in {', '.join(unknown)} (cities: "
                          f"{', '.join(test_cities)})", plan.path)
+    untrained = [c for c in plan.models.hold_out if c not in trained]
+    if untrained:
+        raise CosimError(f"[behaviornet] hold_out: no training logs in {', '.join(untrained)}, so nothing to hold "
+                         "out", plan.path)
     return list(plan.models.hold_out)
 
 
