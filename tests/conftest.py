@@ -20,8 +20,13 @@ def pytest_collection_modifyitems(session, config, items):
 
 @pytest.fixture(scope="session", autouse=True)
 def fresh_cache(tmp_path_factory):
-    """Every test session converts networks from scratch into its own cache."""
-    cache = tmp_path_factory.mktemp("cosim-cache")
+    """Every test session converts networks (and builds BehaviorNet samples) from scratch into its own cache, one
+    cache for the session's xdist workers together (entries are written atomically, for concurrent processes), so
+    that a network or a sample two test files need is built once."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # xdist: the session's shared folder
+    cache = root / "cosim-cache"
+    cache.mkdir(exist_ok=True)
     old = os.environ.get("COSIM_CACHE")
     os.environ["COSIM_CACHE"] = str(cache)
     yield cache
