@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pyproj
 import shapely
+import shapely.ops
 
 WGS84 = 4326
 
