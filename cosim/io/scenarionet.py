@@ -136,10 +136,10 @@ def _recorded_lanes(features: dict, lo: np.ndarray, hi: np.ndarray, controlled: 
     return lanes_from_records(records, controlled, DEFAULT_SPEED_LIMIT, DEFAULT_WIDTH_M)
 
 
-def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray, controlled: set[str]) -> LaneGraph:
-    """Lanes with a point inside the box [lo, hi] (the recorded positions plus CROP_MARGIN_M): recorded topology
-    where the export has it, else inferred."""
-    recorded = has_topology(features)
+def _lane_graph(features: dict, path: Path, lo: np.ndarray, hi: np.ndarray, controlled: set[str], recorded: bool
+                ) -> LaneGraph:
+    """Lanes with a point inside the box [lo, hi] (the recorded positions plus CROP_MARGIN_M): the export's recorded
+    topology where it has one (``recorded``, see has_topology), else inferred."""
     centerlines, widths, polygons, crosswalks, outlines = {}, {}, [], [], {}
     for fid, feature in features.items():
         kind = str(feature.get("type", ""))
@@ -214,8 +214,9 @@ def convert_scenarionet(path: str | Path) -> Scenario:
         raise CosimError("no valid track positions", path)
     try:
         lights = _light_states(doc)
+        recorded = has_topology(doc["map_features"])
         graph = _lane_graph(doc["map_features"], path, seen.min(axis=0) - CROP_MARGIN_M,
-                            seen.max(axis=0) + CROP_MARGIN_M, set(lights))
+                            seen.max(axis=0) + CROP_MARGIN_M, set(lights), recorded)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
         raise CosimError(f"malformed ScenarioNet map: {type(err).__name__}: {err}", path) from None
     steps = {len(r[7]) for r in rows}
@@ -251,7 +252,7 @@ def convert_scenarionet(path: str | Path) -> Scenario:
     agents = tracks_of(others) if others else Tracks.empty(last - first + 1)
     scenario_id = str(doc.get("id") or meta.get("scenario_id") or path.stem)
     signals = _signals(lights, graph, window, path)
-    inferred = ["connectors"] + ([] if has_topology(doc["map_features"]) else ["successors", "neighbours", "widths"])
+    inferred = ["connectors"] + ([] if recorded else ["successors", "neighbours", "widths"])
     if all(lane.speed_limit == DEFAULT_SPEED_LIMIT for lane in graph.lanes):
         inferred.append("speed limits")
     city = location if location in _NUPLAN_LOCATIONS else location.split("-")[0]

@@ -233,14 +233,14 @@ def _scenario(proto, path: Path, index: int) -> Scenario:
     end = now + int(np.argmin(np.r_[valid[now:], False]))  # the present step up to the SDC's first gap
     future, past = slice(now, end), slice(0, now)
     others = [r for i, r in enumerate(rows) if i != proto.sdc_track_index and r[2]["valid"][future].any()]
-    ego = _tracks(["ego"], ["vehicle"], [ego_row[2]], future)
-    agents = _tracks([r[0] for r in others], [r[1] for r in others], [r[2] for r in others], future) if others \
-        else Tracks.empty(end - now)
-    history = None
-    if now > 0:
-        history = History(_tracks(["ego"], ["vehicle"], [ego_row[2]], past),
-                          _tracks([r[0] for r in others], [r[1] for r in others], [r[2] for r in others], past)
-                          if others else Tracks.empty(now))
+
+    def agent_tracks(steps: slice) -> Tracks:
+        if not others:
+            return Tracks.empty(steps.stop - steps.start)
+        return _tracks([r[0] for r in others], [r[1] for r in others], [r[2] for r in others], steps)
+
+    ego, agents = _tracks(["ego"], ["vehicle"], [ego_row[2]], future), agent_tracks(future)
+    history = History(_tracks(["ego"], ["vehicle"], [ego_row[2]], past), agent_tracks(past)) if now > 0 else None
     seen = np.concatenate([np.column_stack([r[2]["x"][future][r[2]["valid"][future]],
                                             r[2]["y"][future][r[2]["valid"][future]]])
                            for r in [ego_row, *others]])
