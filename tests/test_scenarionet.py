@@ -98,6 +98,11 @@ def test_waymo_export_keeps_its_recorded_topology_limits_widths_and_signals(tmp_
     assert lanes["1"].left == "3" and lanes["3"].right == "1"
     assert lanes["2"].is_connector and (lanes["2"].left, lanes["2"].right) == (None, None)
     assert lanes["1"].width == pytest.approx(3.2) and lanes["3"].width == DEFAULT_WIDTH_M
+    # the outline from the per-point widths: the rectangle x 0..100, y -1.6..1.6; none without widths
+    outline = lanes["1"].polygon
+    assert outline.shape == (22, 2) and lanes["3"].polygon is None
+    np.testing.assert_allclose(np.sort(np.unique(outline[:, 1].round(6))), [-1.6, 1.6], atol=1e-6)
+    assert outline[:, 0].min() == pytest.approx(0.0) and outline[:, 0].max() == pytest.approx(100.0)
     assert lanes["1"].speed_limit == pytest.approx(30 * 0.44704) and lanes["4"].speed_limit == pytest.approx(11.176)
     assert lanes["2"].speed_limit == pytest.approx(30 * 0.44704)  # none recorded: the greater of its neighbours'
     assert s.traffic_lights.lane_ids == ("2",)

@@ -243,6 +243,57 @@ def test_real_file_matches_its_own_bytes():
 
 
 @needs_data(WOMD)
+def test_real_lane_outlines_lie_on_the_recorded_boundary_lines():
+    """Lanes tile the road from WOMD's own boundaries: read back here by the wire-format reader, every outline point
+    beside a centerline point whose lane records its own boundary on that side lies on that boundary line (within
+    2 cm), and most normal lanes have an outline."""
+    import shapely
+
+    data = REAL.read_bytes()
+    (length,) = struct.unpack("<Q", data[:8])
+    features = list(map(_fields, _get(_fields(data[12:12 + length]), 8)))
+
+    def points(message_list) -> np.ndarray:
+        return np.array([[struct.unpack("<d", _get(_fields(p), k)[0])[0] for k in (1, 2)] for p in message_list])
+
+    polylines = {_get(f, 1)[0]: points(_get(_fields((_get(f, 4) or _get(f, 5))[0]), 2))
+                 for f in features if _get(f, 4) or _get(f, 5)}
+    lines = {k: shapely.LineString(v) for k, v in polylines.items() if len(v) >= 2}
+    lanes = {str(_get(f, 1)[0]): _fields(_get(f, 3)[0]) for f in features if _get(f, 3)}
+    [s] = convert_womd(REAL)
+    normal = [lane for lane in s.lane_graph.lanes if not lane.is_connector]
+    assert sum(lane.polygon is not None for lane in normal) >= 0.7 * len(normal)
+    checked = on_line = 0
+    for lane in s.lane_graph.lanes:
+        if lane.polygon is None:
+            continue
+        n = len(points(_get(lanes[lane.id], 8)))
+        assert len(lane.polygon) == 2 * n and shapely.Polygon(lane.polygon).is_valid
+        centre = np.asarray(lane.centerline)
+        for field, side in ((13, lane.polygon[:n]), (14, lane.polygon[n:][::-1])):
+            ok = np.zeros(n, bool)  # a point where segments meet may follow either line
+            covered, on = np.zeros(n, bool), np.zeros(n, bool)
+            for segment in map(_fields, _get(lanes[lane.id], field)):
+                start, end = (_get(segment, 1) or [0])[0], (_get(segment, 2) or [0])[0]
+                line = lines.get(_get(segment, 3)[0])
+                if line is None:
+                    continue
+                at = slice(start, end + 1)
+                gaps = shapely.distance(shapely.points(side[at]), line)
+                # where the line's nearest point is ahead or behind (past its end), the outline keeps that distance
+                # out along the normal instead
+                out = np.abs(np.linalg.norm(side[at] - centre[at], axis=1)
+                             - shapely.distance(shapely.points(centre[at]), line))
+                ok[at] |= (gaps < 0.02) | (out < 0.02)
+                on[at] |= gaps < 0.02
+                covered[at] = True
+            assert ok[covered].all(), (lane.id, field)
+            checked += int(covered.sum())
+            on_line += int(on.sum())
+    assert checked > 500 and on_line > 0.9 * checked
+
+
+@needs_data(WOMD)
 def test_real_scenario_runs_in_sumo_with_its_signals(tmp_path):
     """Converted with cosim convert (auto-detected), every logged signal reaches SUMO as a traffic-light link on
     its connector, and log replay reproduces the log."""

@@ -27,8 +27,9 @@ class Lane:
     left / right: ids of the lateral neighbours driving the same direction, or None.
     is_connector: True for lanes inside an intersection that join two roads (nuPlan lane connectors).
     polygon: (K, 2) float64, K >= 3, the lane's outline from the source's own boundaries (CommonRoad bounds, AV2
-    lane boundaries, nuPlan and nuScenes lane polygons), so that lanes tile the road as in the source; None where
-    the source has none (the metrics and planners then buffer the centerline by half the width).
+    lane boundaries, nuPlan and nuScenes lane polygons, Waymo boundary lines, ScenarioNet Waymo widths), so that
+    lanes tile the road as in the source; None where the source has none (the metrics and planners then buffer the
+    centerline by half the width).
     """
 
     id: str

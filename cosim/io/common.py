@@ -51,6 +51,31 @@ def angle_diff(a: float | np.ndarray, b: float | np.ndarray):
     return np.abs((np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi)
 
 
+def beside(centerline: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """(P, 2) the points at a signed ``distance`` (P,) beside each of the (P, 2) centerline points, along the
+    normal (positive to the left)."""
+    tangent = np.gradient(centerline, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    return centerline + distance[:, None] * np.column_stack([-tangent[:, 1], tangent[:, 0]])
+
+
+def outline_from_sides(centerline: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray | None:
+    """(2P, 2) a lane's outline from the (P, 2) points of its left and right boundary beside each of its (P, 2)
+    centerline points: left side forwards, right side backwards. None where a point is missing (NaN) or the outline
+    is not a simple polygon holding the centerline (all but 0.1 m + 2 % of it: boundary points that are not square
+    to the lane's ends may leave its end points a little outside); the map then buffers the centerline, as for
+    lanes without boundaries."""
+    import shapely
+
+    if len(centerline) < 2 or not (np.isfinite(left).all() and np.isfinite(right).all()):
+        return None
+    outline = np.vstack([left, right[::-1]])
+    polygon, line = shapely.Polygon(outline), shapely.LineString(centerline)
+    if not polygon.is_valid or polygon.area <= 0 or line.difference(polygon).length > 0.1 + 0.02 * line.length:
+        return None
+    return outline
+
+
 def consistent_lanes(lanes: list[Lane]) -> tuple[Lane, ...]:
     """The lanes with references to lanes outside the list dropped, and connectors only where SUMO can build them.
 
@@ -137,6 +162,7 @@ class RecordedLane:
 
     centerline: (P, 2). speed_limit: m/s, or None where the source has none. entry / exit: predecessor and successor
     ids. left / right: (neighbour id, number of centerline points shared) candidates. width: m, or None.
+    outline: (K, 2) from the source's boundaries, or None.
     """
 
     id: str
@@ -148,6 +174,7 @@ class RecordedLane:
     right: tuple[tuple[str, int], ...]
     width: float | None
     interpolating: bool
+    outline: np.ndarray | None = None
 
 
 def lanes_from_records(records: list[RecordedLane], controlled: set[str], default_limit: float,
@@ -181,7 +208,7 @@ def lanes_from_records(records: list[RecordedLane], controlled: set[str], defaul
             limit = max(joined) if joined else default_limit
         width = default_width if r.width is None else float(np.clip(r.width, *width_range))
         out.append(Lane(i, lines[i], width, float(limit), tuple(predecessors[i]), tuple(successors[i]),
-                        *neighbours[i], is_connector=i in connectors))
+                        *neighbours[i], is_connector=i in connectors, polygon=r.outline))
     return consistent_lanes(out)
 
 

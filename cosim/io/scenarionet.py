@@ -5,7 +5,8 @@ which admits plain data and plain numpy arrays, within size and depth limits, an
 
 Lanes come in two kinds of export. Where they record their topology (Waymo's: ``entry_lanes``, ``exit_lanes``,
 ``left_neighbor`` / ``right_neighbor``, ``speed_limit_mph``, per-point ``width``, ``interpolating``) it is used as
-recorded (:func:`cosim.io.common.lanes_from_records`, as the Waymo importer does; bike lanes left out). Otherwise
+recorded (:func:`cosim.io.common.lanes_from_records`, as the Waymo importer does; bike lanes left out; the
+outline is the centerline offset by the per-point widths, where both sides are recorded). Otherwise
 (nuScenes' ``LANE_SURFACE_STREET``: a centerline and a polygon, nothing else) the lane graph is inferred from
 geometry (see :mod:`cosim.io.common`): a lane follows another where their ends meet within 1 m in a direction within
 35 degrees; neighbours run beside each other at one lane width, the same way; a lane's polygon is its outline and
@@ -40,12 +41,14 @@ from cosim.errors import CosimError
 from cosim.io.common import (
     CROP_MARGIN_M,
     RecordedLane,
+    beside,
     branch_connectors,
     consistent_lanes,
     dedupe,
     infer_neighbours,
     infer_successors,
     lanes_from_records,
+    outline_from_sides,
     predecessors_of,
 )
 from cosim.io.safepickle import load_plain
@@ -122,15 +125,18 @@ def _recorded_lanes(features: dict, lo: np.ndarray, hi: np.ndarray, controlled: 
             continue
         mph, kmh = float(feature.get("speed_limit_mph") or 0.0), float(feature.get("speed_limit_kmh") or 0.0)
         limit = mph * MPH if mph > 0 else (kmh / 3.6 if kmh > 0 else None)
-        width = None
+        width, outline = None, None
         if feature.get("width") is not None:  # per point: distance to the left and to the right boundary
-            total = np.asarray(feature["width"], dtype=np.float64).reshape(len(pts), -1).sum(axis=1)
+            sides = np.asarray(feature["width"], dtype=np.float64).reshape(len(pts), -1)
+            total = sides.sum(axis=1)
             total = total[np.isfinite(total) & (total > 0)]
             width = float(np.median(total)) if len(total) else None
+            if sides.shape[1] == 2 and (sides > 0).all():
+                outline = outline_from_sides(pts, beside(pts, sides[:, 0]), beside(pts, -sides[:, 1]))
         records.append(RecordedLane(str(fid), pts, limit, tuple(map(str, feature.get("entry_lanes") or ())),
                                     tuple(map(str, feature.get("exit_lanes") or ())),
                                     _neighbours(feature, "left_neighbor"), _neighbours(feature, "right_neighbor"),
-                                    width, bool(feature.get("interpolating", False))))
+                                    width, bool(feature.get("interpolating", False)), outline))
     if not records:
         return ()
     return lanes_from_records(records, controlled, DEFAULT_SPEED_LIMIT, DEFAULT_WIDTH_M)

@@ -20,10 +20,14 @@ What is converted, and how:
   controls (they start at its stop point and cross the intersection), the lanes that cross another lane away from
   both their ends, and short lanes at branching points (:func:`~cosim.io.common.branch_connectors`, as for
   ScenarioNet): real files leave ``interpolating`` unset. A connector has no neighbours (SUMO builds it as a
-  connection). Widths are twice the median
-  distance from the centerline to its boundary lines (both sides where both are recorded), else
-  :data:`DEFAULT_WIDTH_M`. Speed limits are WOMD's (mph); a lane without one takes the limit of the lanes it joins,
-  else :data:`DEFAULT_SPEED_LIMIT`.
+  connection). Widths are twice the median distance from the centerline to its boundary lines (both sides where both
+  are recorded), else :data:`DEFAULT_WIDTH_M`. A lane's outline runs along its boundary lines (the nearest boundary
+  point beside each centerline point, or that distance along the normal where the nearest point is ahead or behind, as
+  past a line's end; the boundaries it shares with a neighbour included), where a boundary is recorded beside at least
+  half of its points: beside a point with one side recorded the other side mirrors its distance, beside a point with
+  neither the outline is half the width out. Lanes with less (e.g. inside intersections, where WOMD records no
+  boundaries) are buffered by the map, as lanes without boundaries are. Speed limits are WOMD's (mph); a lane without
+  one takes the limit of the lanes it joins, else :data:`DEFAULT_SPEED_LIMIT`.
 - Signals: the per-step lane states (arrow and plain stop / caution / go; flashing stop as red, flashing caution as
   yellow) on the lanes they control (connectors, as nuPlan's), the scenario's steps only.
 - Crosswalks as polygons. Not converted: stop signs, speed bumps, driveways, road-line types.
@@ -51,7 +55,7 @@ from cosim.core.scenario import (
     TrafficLights,
 )
 from cosim.errors import CosimError
-from cosim.io.common import CROP_MARGIN_M, RecordedLane, lanes_from_records
+from cosim.io.common import CROP_MARGIN_M, RecordedLane, beside, lanes_from_records, outline_from_sides
 
 MPH = 0.44704
 #: Surface streets in WOMD's US cities are mostly posted at 25-35 mph; 30 mph stands in where no lane nearby has one.
@@ -256,26 +260,64 @@ def _scenario(proto, path: Path, index: int) -> Scenario:
                               "inferred": ["widths (from boundary lines)", "speed limits where missing"]})
 
 
-def _width(centerline: np.ndarray, lane, lines: dict[int, np.ndarray]) -> float | None:
-    """Twice the median distance from the centerline to its boundary lines (each side's median, summed where both
-    sides are recorded); None without any."""
+def _boundary_sides(centerline: np.ndarray, lane, lines: dict[int, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """(left, right): for each centerline point, the nearest point (P, 2) of the boundary line WOMD records beside
+    it on that side (the lane's own boundaries, and those it shares with a neighbour, which WOMD stores with the
+    neighbour), NaN where no boundary segment covers the point."""
     import shapely
 
     sides = []
-    for boundaries in (lane.left_boundaries, lane.right_boundaries):
-        distances = []
-        for segment in boundaries:
+    for boundaries, neighbours in ((lane.left_boundaries, lane.left_neighbors),
+                                   (lane.right_boundaries, lane.right_neighbors)):
+        nearest = np.full((len(centerline), 2), np.nan)
+        for segment in [*(b for n in neighbours for b in n.boundaries), *boundaries]:  # its own boundaries win
             line = lines.get(segment.boundary_feature_id)
-            if line is None or len(line) < 2:
-                continue
-            points = centerline[max(segment.lane_start_index, 0):segment.lane_end_index + 1]
-            if len(points):
-                distances.append(shapely.distance(shapely.points(points), shapely.linestrings(line)))
-        if distances:
-            sides.append(float(np.median(np.concatenate(distances))))
-    if not sides:
+            lo, hi = max(segment.lane_start_index, 0), min(segment.lane_end_index, len(centerline) - 1)
+            if line is not None and len(line) >= 2 and hi >= lo:
+                geometry = shapely.linestrings(line)
+                at = shapely.line_locate_point(geometry, shapely.points(centerline[lo:hi + 1]))
+                nearest[lo:hi + 1] = shapely.get_coordinates(shapely.line_interpolate_point(geometry, at))
+        sides.append(nearest)
+    return tuple(sides)
+
+
+def _width(centerline: np.ndarray, sides: tuple[np.ndarray, ...]) -> float | None:
+    """Twice the median distance from the centerline to its boundary lines (each side's median, summed where both
+    sides are recorded); None without any."""
+    medians = []
+    for nearest in sides:
+        known = np.isfinite(nearest[:, 0])
+        if known.any():
+            medians.append(float(np.median(np.linalg.norm(nearest[known] - centerline[known], axis=1))))
+    if not medians:
         return None
-    return sum(sides) if len(sides) == 2 else 2 * sides[0]
+    return sum(medians) if len(medians) == 2 else 2 * medians[0]
+
+
+def _outline(centerline: np.ndarray, sides: tuple[np.ndarray, ...]) -> np.ndarray | None:
+    """The lane's outline from its boundary lines where a boundary is recorded beside at least half of its points:
+    the recorded boundary points; beside a point without one side, the other side's distance mirrored (as
+    ScenarioNet does), without either, the lane's half width. None otherwise (the map buffers the centerline)."""
+    left, right = sides
+    has_left, has_right = np.isfinite(left[:, 0]), np.isfinite(right[:, 0])
+    if (has_left | has_right).mean() < 0.5:
+        return None
+    to_left = np.where(has_left, np.linalg.norm(left - centerline, axis=1), np.nan)
+    to_right = np.where(has_right, np.linalg.norm(right - centerline, axis=1), np.nan)
+    half = 0.5 * (_width(centerline, sides) or DEFAULT_WIDTH_M)
+    to_left, to_right = (np.where(np.isfinite(d), d, np.where(np.isfinite(o), o, half))
+                         for d, o in ((to_left, to_right), (to_right, to_left)))
+    tangent = np.gradient(centerline, axis=0)
+
+    def across(points: np.ndarray, known: np.ndarray) -> np.ndarray:  # a boundary point beside, not ahead / behind
+        offset = points - centerline
+        cosine = np.abs((offset * tangent).sum(axis=1)) / np.maximum(
+            np.linalg.norm(offset, axis=1) * np.linalg.norm(tangent, axis=1), 1e-9)
+        return known & (cosine < 0.5)
+
+    return outline_from_sides(
+        centerline, np.where(across(left, has_left)[:, None], left, beside(centerline, to_left)),
+        np.where(across(right, has_right)[:, None], right, beside(centerline, -to_right)))
 
 
 def _lane_graph(proto, lo: np.ndarray, hi: np.ndarray, controlled: set[int], where: str, path: Path) -> LaneGraph:
@@ -302,7 +344,8 @@ def _lane_graph(proto, lo: np.ndarray, hi: np.ndarray, controlled: set[int], whe
             tuple(map(str, lane.entry_lanes)), tuple(map(str, lane.exit_lanes)),
             tuple((str(n.feature_id), n.self_end_index - n.self_start_index) for n in lane.left_neighbors),
             tuple((str(n.feature_id), n.self_end_index - n.self_start_index) for n in lane.right_neighbors),
-            _width(raw, lane, lines), bool(lane.interpolating)))
+            _width(raw, sides := _boundary_sides(raw, lane, lines)), bool(lane.interpolating),
+            _outline(raw, sides)))
     if not records:
         raise CosimError(f"{where}: the map has no lanes near the recorded positions", path)
     return LaneGraph(lanes_from_records(records, {str(c) for c in controlled}, DEFAULT_SPEED_LIMIT, DEFAULT_WIDTH_M),
