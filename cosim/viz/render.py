@@ -22,6 +22,7 @@ from cosim.geometry.frames import PACIFICA_LENGTH, PACIFICA_WIDTH
 from cosim.viz import pyplot
 
 VIEW_M = 60.0
+ANIMATION_DPI = 80
 FRAMES = ("follow", "fixed")
 LANE_FILL, LANE_LINE, EGO, AGENT, PLAN, PROPOSAL = "#cfe0f5", "#3b6fb6", "#f2c12e", "#8c8c8c", "#d9480f", "#f4a261"
 WORLD = "#2b8a3e"  # the world model's predicted agents
@@ -77,8 +78,9 @@ def _fixed_view(history: SimulationHistory) -> tuple[float, float, float]:
     return float(centre[0]), float(centre[1]), float(max(hi - lo) / 2 + VIEW_M / 2)
 
 
-def _decorate(ax, half_m: float, plans: bool, legend: bool = True) -> None:
-    """The legend (what each colour is) and a scale bar of a round length near a fifth of the view."""
+def _decorate(ax, half_m: float, plans: bool, legend: bool = True, opaque: bool = False) -> None:
+    """The legend (what each colour is; ``opaque`` for animations, see :func:`_freeze_legend`) and a scale bar of a
+    round length near a fifth of the view."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
     from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
@@ -90,42 +92,74 @@ def _decorate(ax, half_m: float, plans: bool, legend: bool = True) -> None:
                     Line2D([], [], color=PROPOSAL, lw=0.6, label="proposals"),
                     Line2D([], [], color=WORLD, lw=0.8, ls=":", label="world model (boxes at +4 s)")]
     if legend:
-        ax.legend(handles=handles, loc="lower left", fontsize=6, framealpha=0.85, handlelength=1.2)
+        ax.legend(handles=handles, loc="lower left", fontsize=6, framealpha=1.0 if opaque else 0.85,
+                  handlelength=1.2)
     bar = next(length for length in (5, 10, 20, 50, 100, 200, 500, 1000, 1e9) if length >= 2 * half_m / 6)
     ax.add_artist(AnchoredSizeBar(ax.transData, bar, f"{bar:g} m", "lower right", pad=0.4, frameon=True,
                                   size_vertical=half_m / 120, fontproperties={"size": 6}))
 
 
+def _gif_writer_class():
+    """matplotlib's Pillow GIF writer with each frame's palette chosen by Pillow's fast octree method (its default,
+    median cut, took most of the writing time; the frames are flat colours and their antialiased blends)."""
+    from matplotlib import animation
+    from PIL import Image
+
+    class GifWriter(animation.PillowWriter):
+        def finish(self) -> None:
+            frames = [f.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE) for f in self._frames]
+            frames[0].save(self.outfile, save_all=True, append_images=frames[1:], duration=int(1000 / self.fps),
+                           loop=0)
+
+    return GifWriter
+
+
+def _freeze_legend(fig, ax) -> None:
+    """Replace the (opaque) legend by a picture of itself: it is the same in every frame of an animation, and
+    drawing its text anew took half of each frame's time."""
+    legend = ax.get_legend()
+    fig.canvas.draw()
+    x0, y0, x1, y1 = (round(v) for v in legend.get_window_extent().padded(1).extents)  # with its frame's stroke
+    height = fig.canvas.get_width_height()[1]
+    pixels = np.asarray(fig.canvas.buffer_rgba())[height - y1:height - y0, x0:x1].copy()
+    legend.remove()
+    fig.figimage(pixels, xo=x0, yo=y0, origin="upper", zorder=10)
+
+
 def _frame(ax, history: SimulationHistory, sizes, ego_size, step: int, plans: bool, artists: list,
            view: tuple[float, float, float] | None) -> None:
-    from matplotlib.patches import Polygon
+    """Draw one step's vehicles (and plans) as a few collections, replacing the previous step's ``artists``."""
+    from matplotlib.collections import LineCollection, PolyCollection
 
     for artist in artists:
         artist.remove()
     artists.clear()
     present = history.agent_present[:, step]
-    states = history.agent_states[present, step]
-    for (x, y, yaw, _), (length, width) in zip(states, sizes[present], strict=True):
-        artists.append(ax.add_patch(Polygon(box_corners(x, y, yaw, length, width), closed=True, fc=AGENT,
-                                            ec="#444444", lw=0.5, zorder=3)))
+    boxes = [box_corners(x, y, yaw, length, width)
+             for (x, y, yaw, _), (length, width) in zip(history.agent_states[present, step], sizes[present],
+                                                         strict=True)]
+    artists.append(ax.add_collection(PolyCollection(boxes, facecolors=AGENT, edgecolors="#444444", linewidths=0.5,
+                                                    zorder=3), autolim=False))
     ex, ey, eyaw, espeed = history.ego[step]
-    artists.append(ax.add_patch(Polygon(box_corners(ex, ey, eyaw, *ego_size), closed=True, fc=EGO, ec="#7a5c00",
-                                        lw=0.8, zorder=4)))
+    artists.append(ax.add_collection(PolyCollection([box_corners(ex, ey, eyaw, *ego_size)], facecolors=EGO,
+                                                    edgecolors="#7a5c00", linewidths=0.8, zorder=4), autolim=False))
     if plans and 0 < step <= len(history.plans):
         if history.proposals is not None:
-            for candidate in history.proposals[step - 1]:
-                if np.isfinite(candidate[:, 0]).any():
-                    artists += ax.plot(candidate[:, 0], candidate[:, 1], color=PROPOSAL, lw=0.5, zorder=5)
+            candidates = [c[np.isfinite(c[:, 0]), :2] for c in history.proposals[step - 1]]
+            artists.append(ax.add_collection(LineCollection([c for c in candidates if len(c)], colors=PROPOSAL,
+                                                            linewidths=0.5, zorder=5), autolim=False))
         plan = history.plans[step - 1]
         plan = plan[np.isfinite(plan[:, 0])]
-        artists += ax.plot(plan[:, 0], plan[:, 1], color=PLAN, lw=1.2, zorder=6)
+        artists += ax.plot(plan[:, 0], plan[:, 1], color=PLAN, lw=1.2, zorder=6, scalex=False, scaley=False)
         if history.world is not None:  # the world model's prediction for the chosen proposal: paths, boxes at the end
-            for row in np.flatnonzero(np.isfinite(history.world[step - 1, :, 0, 0])):
-                track = history.world[step - 1, row]
-                artists += ax.plot(track[:, 0], track[:, 1], color=WORLD, lw=0.8, ls=":", zorder=5)
-                length, width = sizes[row]
-                artists.append(ax.add_patch(Polygon(box_corners(*track[-1], length, width), closed=True, fill=False,
-                                                    ec=WORLD, lw=0.6, ls="--", zorder=5)))
+            rows = np.flatnonzero(np.isfinite(history.world[step - 1, :, 0, 0]))
+            tracks = history.world[step - 1, rows]
+            artists.append(ax.add_collection(LineCollection(list(tracks[:, :, :2]), colors=WORLD, linewidths=0.8,
+                                                            linestyles=":", zorder=5), autolim=False))
+            ends = [box_corners(*track[-1], *sizes[row]) for row, track in zip(rows, tracks, strict=True)]
+            artists.append(ax.add_collection(PolyCollection(ends, facecolors="none", edgecolors=WORLD,
+                                                            linewidths=0.6, linestyles="--", zorder=5),
+                                             autolim=False))
     cx, cy, half = view if view is not None else (ex, ey, VIEW_M)
     ax.set_xlim(cx - half, cx + half)
     ax.set_ylim(cy - half, cy + half)
@@ -182,18 +216,21 @@ def render_run(run: str | Path, out: str | Path, plans: bool = False, fps: int =
         fig.tight_layout()
         fig.savefig(tmp, dpi=110)
     else:
-        fig, ax = plt.subplots(figsize=(5, 5))
+        fig, ax = plt.subplots(figsize=(5, 5), dpi=ANIMATION_DPI)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
         ax.set_title(title, fontsize=8)
         _draw_map(ax, lanes)
-        _decorate(ax, half, plans)
+        _decorate(ax, half, plans, opaque=True)
         artists: list = []
-        anim = animation.FuncAnimation(fig, lambda k: _frame(ax, history, sizes, ego_size, k, plans, artists, view),
-                                       frames=range(0, steps, stride), interval=1000 * stride / fps)
-        rate = max(1, round(fps / stride))
-        anim.save(tmp, writer=writer or animation.PillowWriter(fps=rate), dpi=80)
+        _frame(ax, history, sizes, ego_size, 0, plans, artists, view)
+        _freeze_legend(fig, ax)
+        writer = writer or _gif_writer_class()(fps=max(1, round(fps / stride)))
+        with writer.saving(fig, tmp, dpi=ANIMATION_DPI):  # one draw per frame (FuncAnimation draws each twice)
+            for k in range(0, steps, stride):
+                _frame(ax, history, sizes, ego_size, k, plans, artists, view)
+                writer.grab_frame()
     plt.close(fig)
     tmp.replace(out)
     return out
