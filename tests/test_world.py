@@ -209,6 +209,29 @@ def test_a_merge_goes_ahead_of_a_yielding_driver_and_behind_one_that_will_not_yi
     assert int(np.argmax(cv.last_scores)) >= 15  # the car keeps 12 m/s: merging ahead looks safe either way
 
 
+def test_a_lane_change_that_moves_in_just_ahead_of_a_car_is_ruled_out():
+    """The ego on the ending lane at 12 m/s, a car in the target lane at the same speed with its front 1 m behind the
+    ego's rear: the lane changes at the ego's own speed enter its lane less than CUT_IN_MARGIN_M ahead of it, and
+    are scored 0 whatever the car would do (the tracked ego trails the world's ideal path); lane changes that speed
+    up enough are not, nor is staying. With the car 40 m behind, no proposal is ruled out."""
+    from cosim.planning.world import CUT_IN_MARGIN_M
+
+    assert CUT_IN_MARGIN_M > 1.0
+    rear = 150.0 - GEOMETRY.length / 2
+    for car_x, close in ((rear - 1.0 - 2.25, True), (rear - 40.0, False)):
+        obs = _obs([150.0, 0.0, 0.0, 12.0], [("car", car_x, 3.5, 0.0, 12.0, 4.5, 1.8)])
+        driver = _driver({"car": (15.0, 1.0, 0.5, 4.0, 3.0)}, _merge_road(), ("A", "M", "M2"), lane_change=True)
+        driver.plan(obs)
+        _, roll = driver.last_rollout
+        flagged = np.flatnonzero(roll.close_cut_in)
+        assert not (flagged < 15).any()  # the 15 proposals along the ego's own lane never move in on anyone
+        if close:
+            assert len(flagged) and (driver.last_scores[flagged] == 0).all()
+            assert len(flagged) < len(roll.close_cut_in) - 15  # the fastest lane changes get clear in time
+        else:
+            assert not len(flagged)
+
+
 def test_sweep_configs_choose_worlds_and_keep_the_keys_of_older_jobs(tmp_path):
     import hashlib
 

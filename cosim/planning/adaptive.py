@@ -87,10 +87,10 @@ class AdaptiveDriver(PDMClosedPlanner):
                            f.width[cv], red_lanes, steps)
             poses = agent_poses(reactive, roll)
             plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed,
-                                   _occupancy(f, reactive, roll, poses)))
+                                   _occupancy(f, reactive, roll, poses), roll.close_cut_in))
             rolls.append((reactive, roll, poses))
         total = sum(plan.weight for plan in plans)
-        plans = [WorldPlan(plan.weight / total, plan.progress, plan.speed, plan.occupancy) for plan in plans]
+        plans = [replace(plan, weight=plan.weight / total) for plan in plans]
         trajectory = self._decide(obs, c, plans, self.options.ensemble)
         reactive, roll, poses = rolls[self.last_world]
         self.last_rollout = (reactive, roll)

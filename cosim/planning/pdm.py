@@ -332,6 +332,7 @@ class WorldPlan:
     progress: np.ndarray
     speed: np.ndarray
     occupancy: Occupancy
+    unsafe: np.ndarray | None = None  # (J,) proposals this world rules out beyond PDM's scorer (score 0)
 
 
 class PDMClosedPlanner:
@@ -471,6 +472,8 @@ class PDMClosedPlanner:
             sim = self._simulate(c.state, poses[:, : p.proposal_steps + 1])  # (J, 41, 7); poses: (J, 81, 3)
             scores, fault_step = self._score(sim, c.forecast, world.occupancy, c.paths[0],
                                              None if c.progress is None else (*c.progress, c.path_of))
+            if world.unsafe is not None:
+                scores = np.where(world.unsafe, 0.0, scores)
             scored.append((poses, sim, scores, fault_step))
         table = np.stack([entry[2] for entry in scored])  # (W, J)
         weights = np.array([world.weight for world in worlds])

@@ -8,7 +8,8 @@ exponent 4, s* = s0 + max(0, v T + v dv / (2 sqrt(a b))), braking capped at SUMO
 negative, positions advanced with the new speed) with its own parameters. Its leader is the nearest of: another
 rolled-out vehicle ahead on the lanes both share; the ego once its front bumper is in the vehicle's lane and its
 rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their lane: an ego that moves in
-beside or overlapping a vehicle is not braked for, so the scorer sees the collision); an agent kept at constant
+beside or overlapping a vehicle is not braked for, so the scorer sees the collision, and one that moves in with
+its rear less than :data:`CUT_IN_MARGIN_M` ahead of the vehicle's front is unsafe); an agent kept at constant
 velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its path
 (a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of
 the line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have
@@ -47,6 +48,12 @@ MATCH_DISTANCE_M = 2.5
 MATCH_HEADING_RAD = math.radians(45.0)
 #: SUMO's drivers stop for a red or yellow light only if they can at max(this, b) (m/s^2).
 STOP_DECEL = 3.0
+#: A lane change whose front bumper enters a vehicle's lane beside or ahead of it with the ego's rear less than this
+#: far ahead of the vehicle's front, within the forecast horizon, is unsafe (the planner's scorer then gives the
+#: proposal 0, as for an at-fault collision). The rollout puts the ego on the proposal's ideal path at its unrolled
+#: speed, which the tracked ego trails by about a metre two seconds on (LAS-exit-low-00); SUMO's follower brakes for
+#: a leader that appears that close only when it is too late.
+CUT_IN_MARGIN_M = 2.0
 
 
 @dataclass(frozen=True)
@@ -189,12 +196,14 @@ def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str,
 @dataclass(frozen=True)
 class Rollout:
     """One world's rollout for every proposal: the ego's rear-axle progress and speed along its path (J, K + 1),
-    and every reactive agent's arc and speed along its own path (J, R, K + 1), at 0.1-s steps."""
+    every reactive agent's arc and speed along its own path (J, R, K + 1), at 0.1-s steps, and which proposals
+    move in on a vehicle closer than :data:`CUT_IN_MARGIN_M` (J,)."""
 
     ego_progress: np.ndarray
     ego_speed: np.ndarray
     agent_s: np.ndarray
     agent_v: np.ndarray
+    close_cut_in: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -286,7 +295,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     fixed_p, fixed_v = ego.fixed if ego.fixed is not None else (np.zeros((0, 0)), np.zeros((0, 0)))
     ego_consts = np.array([*idm[:8], idm[8], horizon, geometry.length, geometry.width,
                            float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
-    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M])
+    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M])
     out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
                    float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
                    lead.arc, lead.along, lead.corridor, lead.v_along,
@@ -494,7 +503,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
     s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon, ego_len, ego_wid, reach = \
         ego_c[0], ego_c[1], ego_c[2], ego_c[3], ego_c[4], ego_c[5], ego_c[6], ego_c[7], ego_c[8], ego_c[9], \
         ego_c[10], ego_c[11], ego_c[12]
-    max_brake, stop_decel, step = agent_c[0], agent_c[1], agent_c[2]
+    max_brake, stop_decel, step, cut_in_margin = agent_c[0], agent_c[1], agent_c[2], agent_c[3]
     j_count = len(path_of)
     r_count = len(s_init)
     o_count = acv_arc.shape[1]
@@ -503,6 +512,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
     speed = np.zeros((j_count, steps + 1))
     agent_s = np.zeros((j_count, r_count, steps + 1))
     agent_v = np.zeros((j_count, r_count, steps + 1))
+    close_cut_in = np.zeros(j_count, dtype=np.bool_)
     root = 2.0 * math.sqrt(a_max * b_max)
     for j in range(j_count):
         p = path_of[j]
@@ -511,6 +521,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
         agent_s[j, :, 0] = s_init
         agent_v[j, :, 0] = v_init
         lead_progress, lead_v, lead_rear = 0.0, 0.0, 0.0
+        in_lane = np.zeros(r_count, dtype=np.bool_)  # the ego's front in the agent's lane at the step before
         for k in range(1, steps + 1):
             prev = progress[j, k - 1]
             if coupled:
@@ -574,6 +585,11 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                     g = arc - abs(math.cos(rel)) * ego_len - front_i
                     if 0.0 < g < gap:
                         gap, lv = g, ego_v_prev * math.cos(rel)
+                    if k > 1 and not in_lane[i] and k <= horizon and g < cut_in_margin and arc > s - a_len[i] / 2:
+                        close_cut_in[j] = True  # moving in beside it, or just ahead of it
+                    in_lane[i] = True
+                else:
+                    in_lane[i] = False
                 for c in range(o_count):
                     if acv_corr[i, c, fo] and acv_arc[i, c, fo] > s:
                         g = acv_arc[i, c, fo] - acv_along[i, c, fo] - front_i
@@ -588,4 +604,4 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                 nv = max(0.0, v + acc * dt)
                 agent_v[j, i, k] = nv
                 agent_s[j, i, k] = s + nv * dt
-    return progress, speed, agent_s, agent_v
+    return progress, speed, agent_s, agent_v, close_cut_in
