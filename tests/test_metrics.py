@@ -292,6 +292,26 @@ def test_centre_acceleration_uses_the_bicycle_models_forward_yaw_rate():
     np.testing.assert_allclose(got, expected, atol=1e-8)
 
 
+def test_savgol_matrices_from_the_disk_cache_are_scipys_exactly(tmp_path, monkeypatch):
+    """The Savitzky-Golay matrices are cached on disk (so that a process need not import scipy.signal): computed
+    and stored on a miss, read back on a hit, equal bit for bit to scipy's filter of the identity either way; a
+    corrupt entry is recomputed."""
+    from scipy.signal import savgol_filter
+
+    from cosim.geometry import comfort
+
+    monkeypatch.setenv("COSIM_CACHE", str(tmp_path))
+    expected = savgol_filter(np.eye(33), 15, 2, deriv=1, delta=0.1, mode="interp", axis=0)
+    for _ in range(2):  # a miss, then a hit
+        comfort.savgol_matrix.cache_clear()
+        np.testing.assert_array_equal(comfort.savgol_matrix(33, 15, 2, 1, 0.1), expected)
+    [entry] = list(tmp_path.rglob("*.npy"))
+    entry.write_bytes(b"not a matrix")
+    comfort.savgol_matrix.cache_clear()
+    np.testing.assert_array_equal(comfort.savgol_matrix(33, 15, 2, 1, 0.1), expected)
+    comfort.savgol_matrix.cache_clear()
+
+
 def test_a_crossing_plain_lane_is_never_the_expert_route():
     """Lane A runs along +x, lane B along +y crosses it at x = 50 (both plain lanes, as CommonRoad 2018b maps
     leave intersections). The expert starts inside the crossing, 1.2 m left of A's centre, where B's centerline is
