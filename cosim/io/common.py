@@ -51,11 +51,16 @@ def angle_diff(a: float | np.ndarray, b: float | np.ndarray):
     return np.abs((np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi)
 
 
+def unit_tangents(centerline: np.ndarray) -> np.ndarray:
+    """(P, 2) the unit direction of a (P, 2) polyline at each of its points (central differences)."""
+    tangent = np.gradient(centerline, axis=0)
+    return tangent / np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+
+
 def beside(centerline: np.ndarray, distance: np.ndarray) -> np.ndarray:
     """(P, 2) the points at a signed ``distance`` (P,) beside each of the (P, 2) centerline points, along the
     normal (positive to the left)."""
-    tangent = np.gradient(centerline, axis=0)
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    tangent = unit_tangents(centerline)
     return centerline + distance[:, None] * np.column_stack([-tangent[:, 1], tangent[:, 0]])
 
 

@@ -55,7 +55,14 @@ from cosim.core.scenario import (
     TrafficLights,
 )
 from cosim.errors import CosimError
-from cosim.io.common import CROP_MARGIN_M, RecordedLane, beside, lanes_from_records, outline_from_sides
+from cosim.io.common import (
+    CROP_MARGIN_M,
+    RecordedLane,
+    beside,
+    lanes_from_records,
+    outline_from_sides,
+    unit_tangents,
+)
 
 MPH = 0.44704
 #: Surface streets in WOMD's US cities are mostly posted at 25-35 mph; 30 mph stands in where no lane nearby has one.
@@ -307,12 +314,11 @@ def _outline(centerline: np.ndarray, sides: tuple[np.ndarray, ...]) -> np.ndarra
     half = 0.5 * (_width(centerline, sides) or DEFAULT_WIDTH_M)
     to_left, to_right = (np.where(np.isfinite(d), d, np.where(np.isfinite(o), o, half))
                          for d, o in ((to_left, to_right), (to_right, to_left)))
-    tangent = np.gradient(centerline, axis=0)
+    tangent = unit_tangents(centerline)
 
     def across(points: np.ndarray, known: np.ndarray) -> np.ndarray:  # a boundary point beside, not ahead / behind
         offset = points - centerline
-        cosine = np.abs((offset * tangent).sum(axis=1)) / np.maximum(
-            np.linalg.norm(offset, axis=1) * np.linalg.norm(tangent, axis=1), 1e-9)
+        cosine = np.abs((offset * tangent).sum(axis=1)) / np.maximum(np.linalg.norm(offset, axis=1), 1e-9)
         return known & (cosine < 0.5)
 
     return outline_from_sides(
