@@ -6,13 +6,13 @@ Both filter ego signals with Savitzky-Golay windows and test them against the sa
 
 from __future__ import annotations
 
-import os
+import io
 from functools import lru_cache
 from importlib.metadata import version
 
 import numpy as np
 
-from cosim.fileio import cache_root
+from cosim.fileio import atomic_write_bytes, cache_root
 
 #: nuPlan's comfort bounds (m/s^2, m/s^3, rad/s, rad/s^2): a signal must stay strictly inside.
 COMFORT_BOUNDS = {"lon_acceleration": (-4.05, 2.40), "lat_acceleration": (-4.89, 4.89), "jerk": (-8.37, 8.37),
@@ -39,12 +39,11 @@ def savgol_matrix(n: int, window: int, poly: int, deriv: int = 0, delta: float =
     from scipy.signal import savgol_filter
 
     matrix = savgol_filter(np.eye(n), window, poly, deriv=deriv, delta=delta, mode="interp", axis=0)
+    buffer = io.BytesIO()
+    np.save(buffer, matrix, allow_pickle=False)
     try:  # written whole or not at all (concurrent processes may write the same entry)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as fh:
-            np.save(fh, matrix, allow_pickle=False)
-        os.replace(tmp, path)
+        atomic_write_bytes(path, buffer.getvalue())
     except OSError:
         pass  # a read-only cache only costs the import next time
     return matrix
