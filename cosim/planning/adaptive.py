@@ -18,7 +18,15 @@ import numpy as np
 from cosim.core.scenario import TL_RED
 from cosim.geometry.frames import VehicleGeometry
 from cosim.planning.base import Observation, PlannerInit, Trajectory
-from cosim.planning.pdm import Occupancy, PDMClosedPlanner, PDMParams, WorldPlan, leader_inputs, unroll_behind
+from cosim.planning.pdm import (
+    Occupancy,
+    PDMClosedPlanner,
+    PDMParams,
+    WorldPlan,
+    leader_inputs,
+    map_steps,
+    unroll_behind,
+)
 from cosim.planning.world import EgoInputs, Reactive, Rollout, WorldMap, agent_poses, rollout, select_reactive
 from cosim.planning.worlds import WorldOptions, WorldSource
 
@@ -85,47 +93,42 @@ class AdaptiveDriver(PDMClosedPlanner):
             cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)
             roll = rollout(self.world_map, reactive, ego, g, f.x[cv], f.y[cv], f.yaw[cv], f.speed[cv], f.length[cv],
                            f.width[cv], red_lanes, steps)
-            poses = agent_poses(reactive, roll)
+            scored = np.flatnonzero(reactive.rows < len(f.ids))  # the others only lead
             plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed,
-                                   _occupancy(f, reactive, roll, poses), roll.close_cut_in))
-            rolls.append((reactive, roll, poses))
+                                   _occupancy(f, reactive, roll, scored), roll.close_cut_in))
+            rolls.append((reactive, roll, scored))
         total = sum(plan.weight for plan in plans)
         plans = [replace(plan, weight=plan.weight / total) for plan in plans]
         trajectory = self._decide(obs, c, plans, self.options.ensemble)
-        reactive, roll, poses = rolls[self.last_world]
+        reactive, roll, scored = rolls[self.last_world]
         self.last_rollout = (reactive, roll)
-        return self._with_world(trajectory, len(f.ids), ids, poses)
+        return self._with_world(trajectory, ids, scored)
 
-    def _with_world(self, trajectory: Trajectory, scored: int, ids: tuple[str, ...], poses) -> Trajectory:
-        """The trajectory with the chosen world's prediction of the scored agents for the chosen proposal, every
-        0.5 s over the proposal horizon (for renders)."""
-        reactive, _ = self.last_rollout
-        keep = np.flatnonzero(reactive.rows < scored)
-        if not len(keep) or self.last_best is None:
+    def _with_world(self, trajectory: Trajectory, ids: tuple[str, ...], scored: np.ndarray) -> Trajectory:
+        """The trajectory with the chosen world's prediction of the scored agents (reactive indices ``scored``)
+        for the chosen proposal, every 0.5 s over the proposal horizon (for renders)."""
+        if not len(scored) or self.last_best is None:
             return trajectory
+        reactive, roll = self.last_rollout
         every = round(0.5 / self.params.dt)
-        x, y, yaw = poses
-        steps = slice(0, self.params.proposal_steps + 1, every)
+        x, y, yaw = agent_poses(reactive, roll, scored, np.arange(0, self.params.proposal_steps + 1, every))
         best = self.last_best
-        world = np.stack([x[best, keep, steps], y[best, keep, steps], yaw[best, keep, steps]], axis=-1)
+        world = np.stack([x[best], y[best], yaw[best]], axis=-1)
         return replace(trajectory, world=world.astype(np.float32),
-                       world_ids=tuple(ids[r] for r in reactive.rows[keep]))
+                       world_ids=tuple(ids[r] for r in reactive.rows[scored]))
 
 
-def _occupancy(forecast, reactive: Reactive, roll: Rollout, poses) -> Occupancy:
-    """The forecast with each of its reactive agents moved to where its proposal's rollout put it: (J, N, F)."""
+def _occupancy(forecast, reactive: Reactive, roll: Rollout, scored: np.ndarray) -> Occupancy:
+    """The forecast's occupancy maps with its reactive agents (``scored``, indices into the R) moved to where
+    each proposal's rollout put them: (J, N, M)."""
+    base = forecast.occupancy()
     j_count = roll.agent_s.shape[0]
-    x = np.repeat(forecast.x[None], j_count, axis=0)
-    y = np.repeat(forecast.y[None], j_count, axis=0)
-    yaw = np.repeat(forecast.yaw[None], j_count, axis=0)
-    speed = np.repeat(np.repeat(forecast.speed[None, :, None], forecast.x.shape[1], axis=2), j_count, axis=0)
-    scored = np.flatnonzero(reactive.rows < len(forecast.ids))  # the others only lead
+    x, y, yaw = (np.repeat(a, j_count, axis=0) for a in (base.x, base.y, base.yaw))
+    speed = np.repeat(np.repeat(base.speed, x.shape[2], axis=2), j_count, axis=0)
     if len(scored):
-        ax, ay, ayaw = poses
-        f_count = min(forecast.x.shape[1], ax.shape[2])
-        rows = reactive.rows[scored]
-        x[:, rows, :f_count] = ax[:, scored, :f_count]
-        y[:, rows, :f_count] = ay[:, scored, :f_count]
-        yaw[:, rows, :f_count] = ayaw[:, scored, :f_count]
-        speed[:, rows, :f_count] = roll.agent_v[:, scored, :f_count]
+        steps = map_steps(forecast.x.shape[1])
+        steps = steps[steps < roll.agent_s.shape[2]]  # the maps the rollout reaches (all, as PDM's steps are)
+        rows, maps = reactive.rows[scored], len(steps)
+        x[:, rows, :maps], y[:, rows, :maps], yaw[:, rows, :maps] = agent_poses(reactive, roll, scored, steps)
+        speed[:, rows, :maps] = roll.agent_v[:, scored][..., steps]
     return Occupancy(x, y, yaw, speed)

@@ -68,27 +68,40 @@ class Forecast:
 
     def occupancy(self) -> Occupancy:
         """The forecast as the scorer reads it: one world shared by every proposal."""
-        return Occupancy(self.x[None], self.y[None], self.yaw[None], self.speed[None, :, None])
+        cols = map_steps(self.x.shape[1])
+        return Occupancy(self.x[None, :, cols], self.y[None, :, cols], self.yaw[None, :, cols],
+                         self.speed[None, :, None])
+
+
+def map_steps(count: int) -> np.ndarray:
+    """The 0.1-s steps (M,) of ``count`` that PDM's occupancy maps (every 0.2 s) hold: 0, 2, 4, ..., and the last
+    step where ``count`` is even."""
+    return np.unique(np.minimum(np.arange(0, count + 1, 2), count - 1))
 
 
 @dataclass(frozen=True)
 class Occupancy:
-    """Where the scorer sees the agents: x, y, yaw (W, N, F) at t = 0.1 k, and speed (W, N, F or 1), W = 1 (one
-    world for every proposal: PDM's constant-velocity forecast) or J (each proposal's own reactive world)."""
+    """Where the scorer sees the agents: x, y, yaw (W, N, M) in PDM's occupancy maps (the steps ``map_steps``
+    gives, every 0.2 s), and speed (W, N, M or 1), W = 1 (one world for every proposal: PDM's constant-velocity
+    forecast) or J (each proposal's own reactive world)."""
 
     x: np.ndarray
     y: np.ndarray
     yaw: np.ndarray
     speed: np.ndarray
 
-    def at(self, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Occupancy-map sampling: step k (0.1 s units) reads the world at 0.2 * (k // 2) s; (W, N, *k.shape)."""
-        idx = np.minimum((np.asarray(k) // 2) * 2, self.x.shape[2] - 1)
-        return self.x[:, :, idx], self.y[:, :, idx], self.yaw[:, :, idx]
+    def column(self, k: np.ndarray) -> np.ndarray:
+        """Occupancy-map sampling: step k (0.1 s units) reads map k // 2, at 0.2 * (k // 2) s (the last one past
+        the end)."""
+        return np.minimum(np.asarray(k) // 2, self.x.shape[2] - 1)
+
+    def trig(self) -> tuple[np.ndarray, np.ndarray]:
+        """cos and sin of every yaw (W, N, M)."""
+        return np.cos(self.yaw), np.sin(self.yaw)
 
     def speed_of(self, world: np.ndarray, agent: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """The speeds of (world, agent, step) triples, sampled as ``at`` samples positions."""
-        return self.speed[world, agent, np.minimum((np.asarray(k) // 2) * 2, self.speed.shape[2] - 1)]
+        """The speeds of (world, agent, step) triples, sampled as ``column`` samples positions."""
+        return self.speed[world, agent, np.minimum(np.asarray(k) // 2, self.speed.shape[2] - 1)]
 
     def world_of(self, proposals: np.ndarray) -> np.ndarray:
         """The world row each proposal index reads."""
@@ -254,44 +267,47 @@ def idm_step(prev, v, v0, lead_progress, lead_v, lead_rear, s0, headway, a_max, 
 
 
 def _pair_hits(geometry: VehicleGeometry, pairs: np.ndarray, steps: np.ndarray, ex: np.ndarray, ey: np.ndarray,
-               eyaw: np.ndarray, ax: np.ndarray, ay: np.ndarray, ayaw: np.ndarray, length: np.ndarray,
-               width: np.ndarray) -> np.ndarray:
-    """(J, N, n, D) ego-box vs agent-box overlaps (touching included) of every proposal j, agent a, step k and
-    look-ahead d that pairs (J, N) and steps (J, n) allow: ego boxes ex, ey, eyaw (J, n, D), agent boxes ax, ay, ayaw
-    (W, N, n, D) with W = 1 (one world) or J, sizes (N,).
+               eyaw: np.ndarray, occ: Occupancy, trig: tuple[np.ndarray, np.ndarray], columns: np.ndarray,
+               length: np.ndarray, width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The first ego-box vs agent-box overlap (touching included), in step k and then look-ahead d, of every
+    proposal j and agent a: k, d (J, N), -1 where none; among the pairs (J, N) and steps (J, n) allowed. Ego boxes
+    ex, ey (J, n, D) with yaw eyaw (J, n); agent boxes where ``occ`` puts them in map columns[k, d] (n, D) of its
+    (W, N, M) arrays (trig: the cos and sin of its yaws), W = 1 (one world) or J; sizes (N,).
 
     A numba loop over the pairs instead of dense masks: only centres within reach of each other (the sum of half
     diagonals) get the exact separating-axis test, in the same arithmetic as ``geometry.boxes.obb_intersect``.
+    The agents' boxes are read in place (no (W, N, n, D) copies).
     """
     reach = 0.5 * math.hypot(geometry.length, geometry.width) + 0.5 * np.hypot(length, width)
-    shape = ex.shape
-    eyaw = np.broadcast_to(eyaw, shape)
-    return _hits(np.ascontiguousarray(pairs), np.ascontiguousarray(steps), ex, ey, np.cos(eyaw), np.sin(eyaw), ax,
-                 ay, np.cos(ayaw), np.sin(ayaw), reach * reach, np.multiply(length, 0.5), np.multiply(width, 0.5),
-                 geometry.length * 0.5, geometry.width * 0.5)
+    return _hits(np.ascontiguousarray(pairs), np.ascontiguousarray(steps), ex, ey, np.cos(eyaw), np.sin(eyaw),
+                 occ.x, occ.y, trig[0], trig[1], np.ascontiguousarray(columns, dtype=np.int64), reach * reach,
+                 np.multiply(length, 0.5), np.multiply(width, 0.5), geometry.length * 0.5, geometry.width * 0.5)
 
 
 @njit(cache=True)
-def _hits(pairs, steps, ex, ey, ec, es, ax, ay, ac, asn, reach2, hb_l, hb_w, ha_l, ha_w):
+def _hits(pairs, steps, ex, ey, ec, es, ax, ay, ac, asn, columns, reach2, hb_l, hb_w, ha_l, ha_w):
     j_count, n, depth = ex.shape
     w_count, a_count = ax.shape[0], ax.shape[1]
-    out = np.zeros((j_count, a_count, n, depth), dtype=np.bool_)
+    first_k = np.full((j_count, a_count), -1, dtype=np.int64)
+    first_d = np.full((j_count, a_count), -1, dtype=np.int64)
     for j in range(j_count):
         w = j if w_count > 1 else 0
         for a in range(a_count):
             if not pairs[j, a]:
                 continue
             for k in range(n):
-                if not steps[j, k]:
+                if not steps[j, k] or first_k[j, a] >= 0:
                     continue
+                ca, sa = ec[j, k], es[j, k]
                 for d in range(depth):
-                    dx = ex[j, k, d] - ax[w, a, k, d]
-                    dy = ey[j, k, d] - ay[w, a, k, d]
+                    f = columns[k, d]
+                    dx = ex[j, k, d] - ax[w, a, f]
+                    dy = ey[j, k, d] - ay[w, a, f]
                     if not dx * dx + dy * dy <= reach2[a]:
                         continue
-                    ca, sa, cb, sb = ec[j, k, d], es[j, k, d], ac[w, a, k, d], asn[w, a, k, d]
-                    tx = ax[w, a, k, d] - ex[j, k, d]
-                    ty = ay[w, a, k, d] - ey[j, k, d]
+                    cb, sb = ac[w, a, f], asn[w, a, f]
+                    tx = ax[w, a, f] - ex[j, k, d]
+                    ty = ay[w, a, f] - ey[j, k, d]
                     d_ll = abs(ca * cb + sa * sb)
                     d_lw = abs(-ca * sb + sa * cb)
                     if abs(tx * ca + ty * sa) > ha_l + hb_l[a] * d_ll + hb_w[a] * d_lw:
@@ -302,8 +318,9 @@ def _hits(pairs, steps, ex, ey, ec, es, ax, ay, ac, asn, reach2, hb_l, hb_w, ha_
                         continue
                     if abs(-tx * sb + ty * cb) > hb_w[a] + ha_l * d_lw + ha_w * d_ll:
                         continue
-                    out[j, a, k, d] = True
-    return out
+                    first_k[j, a], first_d[j, a] = k, d
+                    break
+    return first_k, first_d
 
 
 @dataclass(frozen=True)
@@ -522,26 +539,26 @@ class PDMClosedPlanner:
         in_intersection = self.map.in_intersection(sim[..., :2].reshape(-1, 2)).reshape(j_count, n)
         relaxed = multiple | non_drivable | in_intersection
         speed, heading = sim[..., 3], sim[..., 2]
-        steps = np.arange(n)
-        agent_x, agent_y, agent_yaw = occ.at(steps)  # (W, N, n)
+        column = occ.column(np.arange(n))  # (n,) the occupancy column of each step
+        trig = occ.trig()
         real = np.array([kind != "red_light" for kind in forecast.kinds], dtype=bool)
         multiplier = np.ones(j_count)
         fault_step = np.full(j_count, np.inf)
         ignored = np.zeros((j_count, len(forecast.ids)), dtype=bool)
         if len(forecast.ids):
             hit = _pair_hits(g, np.broadcast_to(real, (j_count, len(real))), np.ones((j_count, n), dtype=bool),
-                             centers[..., 0:1], centers[..., 1:2], centers[..., 2:3], agent_x[..., None],
-                             agent_y[..., None], agent_yaw[..., None], forecast.length, forecast.width)[..., 0]
+                             centers[..., 0:1], centers[..., 1:2], centers[..., 2], occ, trig, column[:, None],
+                             forecast.length, forecast.width)[0]
             # every (proposal, agent) pair that touches, classified at its first contact with nuPlan's rules
-            jj, aa = np.nonzero(hit.any(axis=2))
-            kk = np.argmax(hit[jj, aa], axis=1)
+            jj, aa = np.nonzero(hit >= 0)
+            kk = hit[jj, aa]
             static = np.array([kind == "static" for kind in forecast.kinds], dtype=bool)[aa]
             ww = occ.world_of(jj)
-            cx, cy = agent_x[ww, aa, kk], agent_y[ww, aa, kk]
+            cx, cy = occ.x[ww, aa, column[kk]], occ.y[ww, aa, column[kk]]
             ang = np.abs((np.arctan2(cy - sim[jj, kk, 1], cx - sim[jj, kk, 0]) - heading[jj, kk] + np.pi)
                          % (2 * np.pi) - np.pi)
             front = boxes_intersect(segment_as_box(corners[jj, kk, 0], corners[jj, kk, 3]),
-                                    box_corners(cx, cy, agent_yaw[ww, aa, kk], forecast.length[aa],
+                                    box_corners(cx, cy, occ.yaw[ww, aa, column[kk]], forecast.length[aa],
                                                 forecast.width[aa]))
             stopped_track = static | (occ.speed_of(ww, aa, kk) <= 0.05)
             lateral_fault = multiple[jj, kk] | non_drivable[jj, kk]
@@ -571,14 +588,15 @@ class PDMClosedPlanner:
                 s_end[rows] = along[i].project(centers[rows, -1, :2])[0]
         raw = np.maximum(0.0, s_end - s_start) * multiplier
         progress = raw / raw.max() if raw.max() > 0.1 else np.where(multiplier > 0, 1.0, 0.0)
-        ttc = self._ttc(sim, centers, forecast, occ, relaxed, ignored, real)
+        ttc = self._ttc(sim, centers, forecast, occ, trig, relaxed, ignored, real)
         comfort = self._comfort(sim)
         scores = multiplier * (5 * progress + 5 * ttc + 2 * comfort) / 12
         if lane_progress is not None:
             scores = scores * lane_progress[1][lane_progress[2]]
         return scores, fault_step
 
-    def _ttc(self, sim, centers, forecast: Forecast, occ: Occupancy, relaxed, ignored, real) -> np.ndarray:
+    def _ttc(self, sim, centers, forecast: Forecast, occ: Occupancy, trig, relaxed, ignored, real
+             ) -> np.ndarray:
         """1 unless a look-ahead of 0, 0.3, 0.6 or 0.9 s meets an agent ahead (or not behind, when off-lane)."""
         g = self.geometry
         j_count, n = sim.shape[:2]
@@ -587,23 +605,21 @@ class PDMClosedPlanner:
             return ok
         deltas = np.array([0, 3, 6, 9])
         k = np.arange(n)[:, None] + deltas[None]  # (n, 4)
-        ax, ay, ayaw = occ.at(k)  # (W, N, n, 4)
+        columns = occ.column(k)  # (n, 4)
         shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
         ex = centers[..., 0:1] + shift * np.cos(centers[..., 2:3])
         ey = centers[..., 1:2] + shift * np.sin(centers[..., 2:3])
-        hit = _pair_hits(g, real[None] & ~ignored, sim[..., 3] >= 0.005, ex, ey, centers[..., 2:3], ax, ay, ayaw,
-                         forecast.length, forecast.width)
         # per proposal and agent only the first hit (in time, then look-ahead) matters: a hit that does not count
         # puts the agent on the proposal's ignore list for the rest of the horizon
-        jj, aa, kk, dd = np.nonzero(hit)
+        first_k, first_d = _pair_hits(g, real[None] & ~ignored, sim[..., 3] >= 0.005, ex, ey, centers[..., 2], occ,
+                                      trig, columns, forecast.length, forecast.width)
+        jj, aa = np.nonzero(first_k >= 0)
         if not len(jj):
             return ok
-        order = np.lexsort((dd, kk, aa, jj))
-        jj, aa, kk, dd = jj[order], aa[order], kk[order], dd[order]
-        first = np.r_[True, (jj[1:] != jj[:-1]) | (aa[1:] != aa[:-1])]
-        jj, aa, kk, dd = jj[first], aa[first], kk[first], dd[first]
+        kk, dd = first_k[jj, aa], first_d[jj, aa]
         ww = occ.world_of(jj)
-        vec_x, vec_y = ax[ww, aa, kk, dd] - sim[jj, kk, 0], ay[ww, aa, kk, dd] - sim[jj, kk, 1]
+        col = columns[kk, dd]
+        vec_x, vec_y = occ.x[ww, aa, col] - sim[jj, kk, 0], occ.y[ww, aa, col] - sim[jj, kk, 1]
         ang = np.abs((np.arctan2(vec_y, vec_x) - sim[jj, kk, 2] + np.pi) % (2 * np.pi) - np.pi)
         counts = (ang < math.radians(30)) | (relaxed[jj, kk] & (ang <= math.radians(150)))
         ok[jj[counts]] = 0.0

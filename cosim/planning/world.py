@@ -196,14 +196,16 @@ def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str,
 @dataclass(frozen=True)
 class Rollout:
     """One world's rollout for every proposal: the ego's rear-axle progress and speed along its path (J, K + 1),
-    every reactive agent's arc and speed along its own path (J, R, K + 1), at 0.1-s steps, and which proposals
-    move in on a vehicle closer than :data:`CUT_IN_MARGIN_M` (J,)."""
+    every reactive agent's arc and speed along its own path (J, R, K + 1), at 0.1-s steps, which proposals
+    move in on a vehicle closer than :data:`CUT_IN_MARGIN_M` (J,), and which agents no proposal can influence
+    (R,) (theirs is the same rollout in every proposal's world)."""
 
     ego_progress: np.ndarray
     ego_speed: np.ndarray
     agent_s: np.ndarray
     agent_v: np.ndarray
     close_cut_in: np.ndarray
+    shared: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -268,9 +270,10 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     a_samples = a_start[:, None] + np.arange(m_a)[None] * TABLE_STEP_M  # (R, M2)
     a_xy = np.zeros((r_count, m_a, 2))
     a_h = np.zeros((r_count, m_a))
-    for i, lp in enumerate(reactive.paths):
-        pose = lp.path.interpolate(a_samples[i])
-        a_xy[i], a_h[i] = pose[:, :2], pose[:, 2]
+    for u, lp in enumerate(ordered):  # the agents of a path at once
+        rows = np.flatnonzero(path_id == u)
+        pose = lp.path.interpolate(a_samples[rows])
+        a_xy[rows], a_h[rows] = pose[..., :2], pose[..., 2]
     ex, ey, earc, efirst = _stack(ego.paths)
     arc2, lat2, head2 = _project(a_xy[..., 0].ravel(), a_xy[..., 1].ravel(), ex, ey, earc, efirst, 15.0)
     a2e_arc = arc2.reshape(n_paths, r_count, m_a)
@@ -296,6 +299,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     ego_consts = np.array([*idm[:8], idm[8], horizon, geometry.length, geometry.width,
                            float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
     agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M])
+    shared = ~_influenced(e2a_arc, e2a_lat, reactive, nb_ptr, nb_j, np.unique(ego.path_of))
     out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
                    float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
                    lead.arc, lead.along, lead.corridor, lead.v_along,
@@ -303,9 +307,8 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    reactive.lane_width / 2, lane_start, lane_limit, lane_n, stop_arc, nb_ptr, nb_j, nb_off, nb_lo,
                    nb_hi,
                    acv_arc, acv_along, acv_corr, acv_v, e2a_arc, e2a_lat, e2a_rel, e_start,
-                   a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts,
-                   ~_influenced(e2a_arc, e2a_lat, reactive, nb_ptr, nb_j, np.unique(ego.path_of)))
-    return Rollout(*out)
+                   a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts, shared)
+    return Rollout(*out, shared)
 
 
 def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, nb_ptr: np.ndarray, nb_j: np.ndarray,
@@ -328,17 +331,23 @@ def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, nb
     return influenced
 
 
-def agent_poses(reactive: Reactive, roll: Rollout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, yaw (J, R, K + 1) of the reactive agents' box centres along their paths (the agents of a path at
-    once)."""
-    j_count, r_count, k_count = roll.agent_s.shape
-    x, y, yaw = (np.zeros((j_count, r_count, k_count)) for _ in range(3))
-    groups: dict[int, list[int]] = {}
-    for i, lp in enumerate(reactive.paths):
-        groups.setdefault(id(lp), []).append(i)
-    for rows in groups.values():
-        pose = reactive.paths[rows[0]].path.interpolate(roll.agent_s[:, rows])
-        x[:, rows], y[:, rows], yaw[:, rows] = pose[..., 0], pose[..., 1], pose[..., 2]
+def agent_poses(reactive: Reactive, roll: Rollout, which: np.ndarray | None = None,
+                steps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x, y, yaw (J, A, S) of the box centres of the reactive agents ``which`` (A indices into the R, default all)
+    along their paths at the rollout's steps ``steps`` (S, default all): the agents of a path at once, those no
+    proposal influences once for every proposal."""
+    which = np.arange(len(reactive.rows)) if which is None else np.asarray(which, dtype=np.int64)
+    j_count, _, k_count = roll.agent_s.shape
+    steps = np.arange(k_count) if steps is None else np.asarray(steps, dtype=np.int64)
+    x, y, yaw = (np.zeros((j_count, len(which), len(steps))) for _ in range(3))
+    groups: dict[tuple[int, bool], list[int]] = {}
+    for n, i in enumerate(which):
+        groups.setdefault((id(reactive.paths[i]), bool(roll.shared[i])), []).append(n)
+    for (_, shared), cols in groups.items():
+        rows = which[cols]
+        arcs = roll.agent_s[:1 if shared else j_count][:, rows][..., steps]
+        pose = reactive.paths[rows[0]].path.interpolate(arcs)
+        x[:, cols], y[:, cols], yaw[:, cols] = pose[..., 0], pose[..., 1], pose[..., 2]
     return x, y, yaw
 
 
@@ -413,11 +422,12 @@ def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
     """Which agents can lead which: CSR lists (ptr (R + 1,), j, offset, lo, hi) of every agent j whose path shares
     lanes with agent i's: while j's centre arc lies in [lo, hi] (the shared lanes, in j's frame), it sits at arc
     s_j + offset on i's path."""
-    relation: dict[tuple[int, int], tuple[float, float, float] | None] = {}
+    n_paths = len(ordered)
+    shares = np.zeros((n_paths, n_paths), dtype=bool)
+    relation = np.zeros((3, n_paths, n_paths))  # offset, lo, hi of path w's agents on path u
     for u, pu in enumerate(ordered):
         where = {lane: k for k, lane in enumerate(pu.lanes)}
         for w, pw in enumerate(ordered):
-            found = None
             for k, lane in enumerate(pw.lanes):
                 if lane in where:
                     ku = where[lane]
@@ -426,21 +436,15 @@ def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
                             pu.lanes[ku + end + 1 - k] == pw.lanes[end + 1]:
                         end += 1
                     hi = pw.lane_start[end + 1] if end + 1 < len(pw.lanes) else pw.path.length
-                    found = (float(pu.lane_start[ku] - pw.lane_start[k]), float(pw.lane_start[k]), float(hi))
+                    shares[u, w] = True
+                    relation[:, u, w] = pu.lane_start[ku] - pw.lane_start[k], pw.lane_start[k], hi
                     break
-            relation[(u, w)] = found
-    ptr, js, off, lo, hi = [0], [], [], [], []
-    for i in range(len(reactive.rows)):
-        for j in range(len(reactive.rows)):
-            rel = relation[(int(path_id[i]), int(path_id[j]))] if i != j else None
-            if rel is not None:
-                js.append(j)
-                off.append(rel[0])
-                lo.append(rel[1])
-                hi.append(rel[2])
-        ptr.append(len(js))
-    return (np.array(ptr, dtype=np.int64), np.array(js, dtype=np.int64), np.array(off, dtype=np.float64),
-            np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64))
+    linked = shares[path_id[:, None], path_id[None, :]]  # (R, R), row-major: i's leaders in order of j
+    np.fill_diagonal(linked, False)
+    i, j = np.nonzero(linked)
+    ptr = np.r_[0, np.cumsum(linked.sum(axis=1))].astype(np.int64)
+    off, lo, hi = (relation[n, path_id[i], path_id[j]] for n in range(3))
+    return ptr, j.astype(np.int64), off, lo, hi
 
 
 def _obstacles(reactive: Reactive, path_id: np.ndarray, n_paths: int, stacked, cv_x, cv_y, cv_yaw, cv_speed,
@@ -510,16 +514,16 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
     f2 = acv_arc.shape[2]
     progress = np.zeros((j_count, steps + 1))
     speed = np.zeros((j_count, steps + 1))
-    agent_s = np.zeros((j_count, r_count, steps + 1))
-    agent_v = np.zeros((j_count, r_count, steps + 1))
+    agent_s = np.zeros((j_count, steps + 1, r_count))  # (J, K + 1, R): a step's agents side by side in memory
+    agent_v = np.zeros((j_count, steps + 1, r_count))
     close_cut_in = np.zeros(j_count, dtype=np.bool_)
     root = 2.0 * math.sqrt(a_max * b_max)
     for j in range(j_count):
         p = path_of[j]
         progress[j, 0] = s_start[j]
         speed[j, 0] = v_start
-        agent_s[j, :, 0] = s_init
-        agent_v[j, :, 0] = v_init
+        agent_s[j, 0] = s_init
+        agent_v[j, 0] = v_init
         lead_progress, lead_v, lead_rear = 0.0, 0.0, 0.0
         in_lane = np.zeros(r_count, dtype=np.bool_)  # the ego's front in the agent's lane at the step before
         for k in range(1, steps + 1):
@@ -531,7 +535,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                                                                              half_length, cv_arc, cv_along, cv_corr,
                                                                              cv_v)
                     for i in range(r_count):
-                        arc, lat, rel = _lookup(a2e_arc, a2e_lat, a2e_rel, p, i, agent_s[j, i, k - 1], a_start[i],
+                        arc, lat, rel = _lookup(a2e_arc, a2e_lat, a2e_rel, p, i, agent_s[j, k - 1, i], a_start[i],
                                                 step)
                         if arc != arc or lat != lat:
                             continue
@@ -543,7 +547,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                             if d < best:
                                 best = d
                                 lead_progress = prev + d
-                                lead_v = agent_v[j, i, k - 1] * math.cos(rel)
+                                lead_v = agent_v[j, k - 1, i] * math.cos(rel)
                                 lead_rear = 0.0
                 progress[j, k], speed[j, k] = idm_step(prev, speed[j, k - 1], v0_e[j], lead_progress, lead_v,
                                                        lead_rear, s0, headway, a_max, b_max, exponent, root, dt)
@@ -556,11 +560,11 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
             fo = min(min(k - 1, int(horizon)) // 2, f2 - 1)
             for i in range(r_count):
                 if j > 0 and shared[i]:  # the ego cannot reach it: the same in every proposal's world
-                    agent_s[j, i, k] = agent_s[0, i, k]
-                    agent_v[j, i, k] = agent_v[0, i, k]
+                    agent_s[j, k, i] = agent_s[0, k, i]
+                    agent_v[j, k, i] = agent_v[0, k, i]
                     continue
-                s = agent_s[j, i, k - 1]
-                v = agent_v[j, i, k - 1]
+                s = agent_s[j, k - 1, i]
+                v = agent_v[j, k - 1, i]
                 front_i = s + a_len[i] / 2
                 limit = lane_limit[i, 0]
                 for m in range(lane_n[i]):
@@ -571,7 +575,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                 lv = 0.0
                 for q in range(nb_ptr[i], nb_ptr[i + 1]):
                     o = nb_j[q]
-                    so = agent_s[j, o, k - 1]
+                    so = agent_s[j, k - 1, o]
                     if so < nb_lo[q] or so > nb_hi[q]:
                         continue
                     arc = so + nb_off[q]
@@ -579,7 +583,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                         continue
                     g = arc - a_len[o] / 2 - front_i
                     if g < gap:
-                        gap, lv = g, agent_v[j, o, k - 1]
+                        gap, lv = g, agent_v[j, k - 1, o]
                 arc, lat, rel = _lookup(e2a_arc, e2a_lat, e2a_rel, p, i, ego_arc_prev, e_start[p], step)
                 if arc == arc and lat == lat and abs(lat) <= a_half_lane[i]:  # the ego's front is in its lane
                     g = arc - abs(math.cos(rel)) * ego_len - front_i
@@ -602,6 +606,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                         gap, lv = g, 0.0
                 acc = _idm_accel(v, desired, par[i, 3], par[i, 4], par[i, 1], par[i, 2], gap, lv, max_brake)
                 nv = max(0.0, v + acc * dt)
-                agent_v[j, i, k] = nv
-                agent_s[j, i, k] = s + nv * dt
-    return progress, speed, agent_s, agent_v, close_cut_in
+                agent_v[j, k, i] = nv
+                agent_s[j, k, i] = s + nv * dt
+    return (progress, speed, np.ascontiguousarray(agent_s.transpose(0, 2, 1)),
+            np.ascontiguousarray(agent_v.transpose(0, 2, 1)), close_cut_in)
