@@ -60,6 +60,7 @@ class MetricMap:
         self._polygons = np.array([lane.polygon for lane in self.lanes], dtype=object)
         shapely.prepare(self._polygons)
         self._tree = shapely.STRtree(self._polygons)
+        self._bounds = shapely.bounds(self._polygons)  # (L, 4) xmin, ymin, xmax, ymax
         self._is_connector = np.array([lane.is_connector for lane in self.lanes], dtype=bool)
         groups: dict[str, list[Polygon]] = {}
         for lane in self.lanes:
@@ -93,8 +94,10 @@ class MetricMap:
         lo, hi = xy.min(axis=0), xy.max(axis=0)
         lanes = np.sort(self._tree.query(shapely.box(lo[0], lo[1], hi[0], hi[1])))
         inside = np.zeros((len(xy), len(lanes)), dtype=bool)
-        for c, lane in enumerate(lanes):
-            inside[:, c] = shapely.contains_xy(self._polygons[lane], xy[:, 0], xy[:, 1])
+        for c, lane in enumerate(lanes):  # only the points in the lane's bounding box can be inside it
+            x0, y0, x1, y1 = self._bounds[lane]
+            rows = np.flatnonzero((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))
+            inside[rows, c] = shapely.contains_xy(self._polygons[lane], xy[rows, 0], xy[rows, 1])
         keep = inside.any(axis=0)
         return lanes[keep], inside[:, keep]
 

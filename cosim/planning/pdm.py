@@ -571,7 +571,7 @@ class PDMClosedPlanner:
         travelled = np.r_[np.zeros((j_count, 1)).T, np.linalg.norm(np.diff(centers[..., :2], axis=1), axis=2).T].T
         against = np.where(oncoming, travelled, 0.0)
         worst = np.zeros(j_count)
-        for j in range(j_count):
+        for j in np.flatnonzero(oncoming.any(axis=1)):  # the others never drive against traffic
             change = np.flatnonzero(np.diff(oncoming[j].astype(int))) + 1
             worst[j] = max((run.sum() for run in np.split(against[j], change)), default=0.0)
         multiplier *= np.where(worst < 2.0, 1.0, np.where(worst < 6.0, 0.5, 0.0))
