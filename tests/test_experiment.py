@@ -139,7 +139,7 @@ def test_example_config_parses_in_both_sizes(tmp_path):
     path = tmp_path / "paper.toml"
     path.write_text(proc.stdout)
     full, quick = load_plan(path), load_plan(path, quick=True)
-    assert full.k == 16 and full.data.generate and full.models.train
+    assert full.k == 16 and full.data.generate and full.models.train and full.k_sweep_heads
     assert quick.data.scenarios == (str(STYLES),) and not quick.models.train
 
 
@@ -150,6 +150,8 @@ def test_example_config_parses_in_both_sizes(tmp_path):
     (f'[data]\nscenarios = ["{STYLES}"]\n[closed_loop]\nsetups = ["pdm-closed", "telepathy"]', "unknown setups"),
     (f'[data]\nscenarios = ["{STYLES}"]\n[clusters]\nk = 1', "[clusters] k"),
     (f'[data]\nscenarios = ["{STYLES}"]\n[verdicts]\nmargin = nan', "[verdicts] margin"),
+    (f'[data]\nscenarios = ["{STYLES}"]\n[clusters]\nk_sweep_heads = true\n[behaviornet]\ntrain = false',
+     "k_sweep_heads = true trains a log head per K"),
     (f'bogus = 1\n[data]\nscenarios = ["{STYLES}"]', "unknown keys bogus"),
     (f'[data]\nscenarios = ["{STYLES}"]\nbogus = 1', "unknown keys in [data]: bogus"),
     ('[data\n', "corrupt experiment config"),
@@ -249,3 +251,28 @@ def test_setups_that_cannot_exist_for_a_city_are_left_out_with_a_note(tmp_path):
     assert any("B not held out" in n for n in notes)
     with pytest.raises(Exception, match="no training logs in B"):
         held_out_cities(ExperimentPlan("t", tmp_path / "x.toml", models=ModelPlan(train=True, hold_out=("B",))), logs)
+
+
+def test_k_sweep_heads_score_a_log_head_trained_per_k_on_val(tmp_path):
+    """With k_sweep_heads the K sweep scores log-net on the val logs with the head trained for each K (the log
+    head itself for the config's K), beside the log-oracle-cluster world of each K's clusters."""
+    from cosim.paper.pipeline import Log, grid
+    from cosim.paper.plan import ExperimentPlan, ModelPlan
+
+    logs = [Log("a-train", "f/a1", "A", "train", "", True, False), Log("a-val", "f/a2", "A", "val", "", True, False),
+            Log("a-test", "f/a3", "A", "test", "", True, False)]
+    city_fits = tmp_path / "city.json"
+    city_fits.write_text(json.dumps({"level": "city", "params": {"A": {"v0": 10.0}}}))
+    plan = ExperimentPlan("t", tmp_path / "x.toml", models=ModelPlan(train=True, hold_out=()), k=8,
+                          setups=("pdm-closed",), modes=("R",), k_sweep=(4, 8), k_sweep_heads=True)
+    models = {"city": "m/city", "log": "m/log", "log-k4": "m/log-k4"}
+    clusters = {"k4": tmp_path / "k4.json", "k8": tmp_path / "k8.json"}
+    setups, _ = grid(plan, logs, {"city": city_fits, "log": tmp_path / "log.json"}, clusters, models,
+                     tmp_path / "k.json", [])
+    sweep = {(s.name, s.part): (s.sweep.scenarios, dict(s.sweep.planner_options)) for s in setups
+             if s.part.startswith("k:")}
+    assert sweep[("log-net", "k:4")] == (("f/a2",), {"model": "m/log-k4"})
+    assert sweep[("log-net", "k:8")] == (("f/a2",), {"model": "m/log"})
+    assert sweep[("log-oracle-cluster", "k:4")][1]["clusters"] == str(clusters["k4"])
+    assert len(sweep) == 4
+

@@ -272,7 +272,8 @@ def _with_history(logs: list[Log]) -> tuple[list[Log], list[str]]:
 
 def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], clusters: dict[str, Path],
            held_out: list[str], out: Path, progress: bool) -> tuple[dict[str, str], list[str]]:
-    """Step 4: (model directories by name: city, log and log-without-<CITY>; notes on training logs left out)."""
+    """Step 4: (model directories by name: city, log, log-without-<CITY> and, for the K sweep, log-k<K>; notes on
+    training logs left out)."""
     from cosim.learning.labels import read_labels
     from cosim.learning.train import TrainOptions, train
 
@@ -288,6 +289,8 @@ def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], cluster
                            train_every_s=plan.models.train_every_s)
     jobs = [("city", "city", fits["city"], None, None), ("log", "log", fits["log"], clusters[f"k{plan.k}"], None)]
     jobs += [(f"log-without-{c}", "log", fits["log"], clusters[f"k{plan.k}-without-{c}"], c) for c in held_out]
+    if plan.k_sweep_heads:  # the K sweep's log heads (K = plan.k is the log head itself)
+        jobs += [(f"log-k{k}", "log", fits["log"], clusters[f"k{k}"], None) for k in plan.k_sweep if k != plan.k]
     models = {}
     for name, head, fit_file, cluster_file, without in jobs:
         members = [log for log in train_logs if log.city != without]
@@ -376,6 +379,10 @@ def grid(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], clusters:
         setups.append(Setup("log-oracle-cluster", "R", f"k:{k}", _sweep_config(
             plan, "log-oracle-cluster", "R", val, {"fits": str(fits["log"]), "clusters": str(clusters[f"k{k}"])},
             val_own)))
+        if plan.k_sweep_heads:
+            model = models["log"] if k == plan.k else models[f"log-k{k}"]
+            setups.append(Setup("log-net", "R", f"k:{k}", _sweep_config(plan, "log-net", "R", val,
+                                                                         {"model": model}, val_own)))
     return setups, notes
 
 

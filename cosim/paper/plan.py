@@ -54,6 +54,7 @@ test_logs_per_city = 0         # at most this many test logs per city (0: all)
 [clusters]
 k = 16                         # the paper's K
 k_sweep = [4, 8, 16, 32]       # R-CLS of the log-oracle-cluster world on val for each K (as the paper tuned K)
+k_sweep_heads = true           # and of AdaptiveDriver w/ Log-BehaviorNet, a log head trained per K (needs train)
 
 [behaviornet]
 train = true                   # false: use the models below (and no leave-one-city-out heads: Table V not run)
@@ -176,6 +177,7 @@ class ExperimentPlan:
     timeout_s: float = 600.0
     margin: float = 1.0
     resamples: int = 10000
+    k_sweep_heads: bool = False  # the K sweep also scores log-net with a log head trained per K
 
 
 def example_text(name: str = "paper") -> str:
@@ -290,7 +292,7 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
         doc = {**doc, **quick_doc}
     data = _data(_table(doc, "data", path, {"generate", "scenarios", "split", "split_group", "interactive_only",
                                             "test_logs_per_city"}), path)
-    clusters = _table(doc, "clusters", path, {"k", "k_sweep"})
+    clusters = _table(doc, "clusters", path, {"k", "k_sweep", "k_sweep_heads"})
     nets = _table(doc, "behaviornet", path, {"train", "city", "log", "epochs", "lr", "batch", "train_every_s",
                                              "hold_out"})
     loop = _table(doc, "closed_loop", path, {"setups", "modes", "seeds", "timeout_s"})
@@ -303,6 +305,12 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
     train = nets.get("train", True)
     if not isinstance(train, bool):
         raise CosimError("[behaviornet] train must be true or false", path)
+    sweep_heads = clusters.get("k_sweep_heads", False)
+    if not isinstance(sweep_heads, bool):
+        raise CosimError("[clusters] k_sweep_heads must be true or false", path)
+    if sweep_heads and not train:
+        raise CosimError("[clusters] k_sweep_heads = true trains a log head per K: it needs [behaviornet] "
+                         "train = true", path)
     models = ModelPlan(train, _resolve(path, str(nets.get("city", "shipped:city"))),
                        _resolve(path, str(nets.get("log", "shipped:log"))),
                        _number(nets, "epochs", 25, path, int, 1, "[behaviornet] epochs"),
@@ -327,5 +335,6 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
                           tuple(dict.fromkeys(sweep)), models, setups, modes, tuple(seeds),
                           _number(loop, "timeout_s", 600, path, float, 1.0, "[closed_loop] timeout_s"),
                           _number(verdicts, "margin", 1.0, path, float, 0.0, "[verdicts] margin"),
-                          _number(verdicts, "resamples", 10000, path, int, 100, "[verdicts] resamples"))
+                          _number(verdicts, "resamples", 10000, path, int, 100, "[verdicts] resamples"),
+                          sweep_heads)
 

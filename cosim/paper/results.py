@@ -165,9 +165,15 @@ def write_results(plan, out: Path, logs, setups, setup_keys, rows, fits, cluster
     for k in plan.k_sweep:
         s = scores.get("log-oracle-cluster", "R", f"k:{k}")
         doc = json.loads(Path(clusters[f"k{k}"]).read_text())
-        k_rows.append({"K": k, "n": len(s), "R-CLS": _cls(list(s.values())), "inertia": round(doc["inertia"], 2),
-                       f"R - K={plan.k}": _text(paired(s, scores.get("log-oracle-cluster", "R", f"k:{plan.k}"),
-                                                       resamples)) if plan.k in plan.k_sweep else "-"})
+        row = {"K": k, "n": len(s), "R-CLS": _cls(list(s.values())), "inertia": round(doc["inertia"], 2),
+               f"R - K={plan.k}": _text(paired(s, scores.get("log-oracle-cluster", "R", f"k:{plan.k}"), resamples))
+               if plan.k in plan.k_sweep else "-"}
+        if plan.k_sweep_heads:  # AdaptiveDriver w/ Log-BehaviorNet, the head trained for this K
+            net = scores.get("log-net", "R", f"k:{k}")
+            row["log-net R-CLS"] = _cls(list(net.values()))
+            row[f"log-net R - K={plan.k}"] = (_text(paired(net, scores.get("log-net", "R", f"k:{plan.k}"),
+                                                           resamples)) if plan.k in plan.k_sweep else "-")
+        k_rows.append(row)
     comparisons, claims = _claims(plan, scores, logs, fits, held_out, margin, resamples)
     figures = _figures(plan, logs, fits, clusters, out)
 
@@ -415,7 +421,9 @@ def _markdown(plan, doc: dict, r_note: str, figures: list[Path]) -> str:
         lines += [f"## {title}", "", _md(t[key]) if t[key] else "(not run in this configuration)", ""]
         if note:
             lines += [note, ""]
-    lines += [f"## K sweep (log-oracle-cluster world, R-CLS on val; this config's K = {plan.k}, the paper's 16)", "",
+    sweep_worlds = "log-oracle-cluster world" + (" and log-net with a log head trained per K" if plan.k_sweep_heads
+                                                 else "")
+    lines += [f"## K sweep ({sweep_worlds}, R-CLS on val; this config's K = {plan.k}, the paper's 16)", "",
               _md(doc["k_sweep"]), "", "## Paired comparisons (x100 R-CLS points unless the mode says NR)", "",
               _md([{**c, "difference": _text(c) if c.get("n") else "-"} for c in doc["comparisons"]],
                   ["claim", "a", "b", "mode", "difference", "rule", "verdict"]), "", "## Figures", ""]
