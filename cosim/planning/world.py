@@ -280,7 +280,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     a2e_lat = lat2.reshape(n_paths, r_count, m_a)
     a2e_rel = a_h[None] - head2.reshape(n_paths, r_count, m_a)
     # pairs of agents sharing lanes, constant-velocity obstacles on each agent path, red stop lines
-    nb_ptr, nb_j, nb_off, nb_lo, nb_hi = _pairs(reactive, path_id, ordered)
+    nb_ptr, nb_j, shares, relation = _pairs(reactive, path_id, ordered)
     acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, len(ordered), (vx, vy, varc, first), cv_x,
                                                      cv_y, cv_yaw, cv_speed, cv_length, cv_width)
     stop_arc = np.array([lp.dead_end for lp in reactive.paths], dtype=float)
@@ -304,8 +304,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
                    lead.arc, lead.along, lead.corridor, lead.v_along,
                    reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
-                   reactive.lane_width / 2, lane_start, lane_limit, lane_n, stop_arc, nb_ptr, nb_j, nb_off, nb_lo,
-                   nb_hi,
+                   reactive.lane_width / 2, lane_start, lane_limit, lane_n, stop_arc, path_id, shares, relation,
                    acv_arc, acv_along, acv_corr, acv_v, e2a_arc, e2a_lat, e2a_rel, e_start,
                    a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts, shared)
     return Rollout(*out, shared)
@@ -419,9 +418,10 @@ def _project(qx, qy, vx, vy, varc, first, margin):
 
 
 def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
-    """Which agents can lead which: CSR lists (ptr (R + 1,), j, offset, lo, hi) of every agent j whose path shares
-    lanes with agent i's: while j's centre arc lies in [lo, hi] (the shared lanes, in j's frame), it sits at arc
-    s_j + offset on i's path."""
+    """Which agents can lead which: CSR lists (ptr (R + 1,), j) of every agent j whose path shares lanes with agent
+    i's, and per pair of the U paths (shares (U, U), relation (3, U, U)): whether path w's agents can lead path u's
+    and, while such an agent's centre arc lies in [lo, hi] (the shared lanes, in w's frame), that it sits at arc
+    s + offset on path u (relation[:, u, w] = offset, lo, hi)."""
     n_paths = len(ordered)
     shares = np.zeros((n_paths, n_paths), dtype=bool)
     relation = np.zeros((3, n_paths, n_paths))  # offset, lo, hi of path w's agents on path u
@@ -441,10 +441,9 @@ def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
                     break
     linked = shares[path_id[:, None], path_id[None, :]]  # (R, R), row-major: i's leaders in order of j
     np.fill_diagonal(linked, False)
-    i, j = np.nonzero(linked)
+    _, j = np.nonzero(linked)
     ptr = np.r_[0, np.cumsum(linked.sum(axis=1))].astype(np.int64)
-    off, lo, hi = (relation[n, path_id[i], path_id[j]] for n in range(3))
-    return ptr, j.astype(np.int64), off, lo, hi
+    return ptr, j.astype(np.int64), shares, relation
 
 
 def _obstacles(reactive: Reactive, path_id: np.ndarray, n_paths: int, stacked, cv_x, cv_y, cv_yaw, cv_speed,
@@ -497,13 +496,31 @@ def _idm_accel(v, desired, a_max, b, s0, headway, gap, lead_v, max_brake):
 
 
 @njit(cache=True)
+def _sort_by(order, count, key):
+    """Insertion sort of each row's first count[u] indices of ``order`` by key[index], in place."""
+    for u in range(order.shape[0]):
+        for a in range(1, count[u]):
+            x = order[u, a]
+            b = a - 1
+            while b >= 0 and key[order[u, b]] > key[x]:
+                order[u, b + 1] = order[u, b]
+                b -= 1
+            order[u, b + 1] = x
+
+
+@njit(cache=True)
 def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, ego_c, lengths_e,
              cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
              lane_n,
-             stop_arc, nb_ptr, nb_j, nb_off, nb_lo, nb_hi, acv_arc, acv_along, acv_corr, acv_v,
+             stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
              e2a_arc, e2a_lat, e2a_rel, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c, shared):
     """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
-    agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once."""
+    agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once.
+
+    An agent's leader among the others is searched in the agents of each path that shares lanes with its own,
+    kept sorted by arc step by step: from the first that may be ahead of it, until none farther can be nearer
+    (the bound uses the same floating-point operations as the gap, so the leader is the one the full scan of
+    every pair finds: the nearest, the lowest index among equals)."""
     s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon, ego_len, ego_wid, reach = \
         ego_c[0], ego_c[1], ego_c[2], ego_c[3], ego_c[4], ego_c[5], ego_c[6], ego_c[7], ego_c[8], ego_c[9], \
         ego_c[10], ego_c[11], ego_c[12]
@@ -518,6 +535,19 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
     agent_v = np.zeros((j_count, steps + 1, r_count))
     close_cut_in = np.zeros(j_count, dtype=np.bool_)
     root = 2.0 * math.sqrt(a_max * b_max)
+    # the agents of each path, sorted by arc (insertion sort each step: they rarely change order)
+    u_count = shares.shape[0]
+    count = np.zeros(u_count, dtype=np.int64)
+    start_order = np.zeros((u_count, max(r_count, 1)), dtype=np.int64)
+    longest_half = np.full(u_count, -np.inf)  # the largest half length on each path
+    for i in range(r_count):
+        u = path_id[i]
+        start_order[u, count[u]] = i
+        count[u] += 1
+        longest_half[u] = max(longest_half[u], a_len[i] / 2)
+    _sort_by(start_order, count, s_init)
+    order = start_order.copy()
+    sorted_s = np.zeros(start_order.shape)
     for j in range(j_count):
         p = path_of[j]
         progress[j, 0] = s_start[j]
@@ -526,6 +556,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
         agent_v[j, 0] = v_init
         lead_progress, lead_v, lead_rear = 0.0, 0.0, 0.0
         in_lane = np.zeros(r_count, dtype=np.bool_)  # the ego's front in the agent's lane at the step before
+        order[:] = start_order
         for k in range(1, steps + 1):
             prev = progress[j, k - 1]
             if coupled:
@@ -558,6 +589,11 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
             ego_arc_prev = progress[j, k - 1]
             ego_v_prev = speed[j, k - 1]
             fo = min(min(k - 1, int(horizon)) // 2, f2 - 1)
+            pos = agent_s[j, k - 1]
+            _sort_by(order, count, pos)
+            for u in range(u_count):
+                for n in range(count[u]):
+                    sorted_s[u, n] = pos[order[u, n]]
             for i in range(r_count):
                 if j > 0 and shared[i]:  # the ego cannot reach it: the same in every proposal's world
                     agent_s[j, k, i] = agent_s[0, k, i]
@@ -573,17 +609,34 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                 desired = min(par[i, 0], limit)
                 gap = np.inf
                 lv = 0.0
-                for q in range(nb_ptr[i], nb_ptr[i + 1]):
-                    o = nb_j[q]
-                    so = agent_s[j, k - 1, o]
-                    if so < nb_lo[q] or so > nb_hi[q]:
+                lead = r_count
+                u = path_id[i]
+                for w in range(u_count):
+                    if not shares[u, w]:
                         continue
-                    arc = so + nb_off[q]
-                    if arc <= s:
-                        continue
-                    g = arc - a_len[o] / 2 - front_i
-                    if g < gap:
-                        gap, lv = g, agent_v[j, k - 1, o]
+                    off, lo, hi = relation[0, u, w], relation[1, u, w], relation[2, u, w]
+                    # from the first agent at or past max(lo, s - off) less a margin (the exact tests follow)
+                    lower = max(lo, s - off - 1e-6 * (1.0 + abs(s) + abs(off)))
+                    a, b = 0, count[w]
+                    while a < b:
+                        mid = (a + b) // 2
+                        if sorted_s[w, mid] < lower:
+                            a = mid + 1
+                        else:
+                            b = mid
+                    for n in range(a, count[w]):
+                        so = sorted_s[w, n]
+                        if so > hi:
+                            break
+                        arc = so + off
+                        if arc - longest_half[w] - front_i > gap:  # no agent farther on can be nearer
+                            break
+                        o = order[w, n]
+                        if o == i or so < lo or arc <= s:
+                            continue
+                        g = arc - a_len[o] / 2 - front_i
+                        if g < gap or (g == gap and o < lead):
+                            gap, lv, lead = g, agent_v[j, k - 1, o], o
                 arc, lat, rel = _lookup(e2a_arc, e2a_lat, e2a_rel, p, i, ego_arc_prev, e_start[p], step)
                 if arc == arc and lat == lat and abs(lat) <= a_half_lane[i]:  # the ego's front is in its lane
                     g = arc - abs(math.cos(rel)) * ego_len - front_i
