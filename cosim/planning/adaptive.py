@@ -27,7 +27,16 @@ from cosim.planning.pdm import (
     map_steps,
     unroll_behind,
 )
-from cosim.planning.world import EgoInputs, Reactive, Rollout, WorldMap, agent_poses, rollout, select_reactive
+from cosim.planning.world import (
+    EgoInputs,
+    Reactive,
+    Rollout,
+    WorldMap,
+    agent_poses,
+    rollout,
+    select_reactive,
+    speed_bound,
+)
 from cosim.planning.worlds import WorldOptions, WorldSource
 
 #: The world also rolls out the vehicles up to this far from the ego (beyond PDM's 50 m), as leaders of the others.
@@ -81,18 +90,24 @@ class AdaptiveDriver(PDMClosedPlanner):
         s_start = c.s_start[c.path_of]
         base = leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f, g, steps, p)
         fixed = unroll_behind(base, s_start, c.v_start, c.v0, steps) if self.options.unroll == "fixed" else None
-        plans, rolls = [], []
+        chosen = []
         for weight, world in worlds:
             rows = world.rows(ids)
             rows[~in_world] = np.nan
-            reactive = select_reactive(self.world_map, ids, kinds, states, lengths, widths, rows)
+            chosen.append((weight, select_reactive(self.world_map, ids, kinds, states, lengths, widths, rows)))
+        # worlds of the same agents (an ensemble's) differ in parameters only: they share the rollout's geometry
+        same_agents = all(np.array_equal(r.rows, chosen[0][1].rows) for _, r in chosen)
+        speed = max(speed_bound(r) for _, r in chosen) if same_agents else None
+        tables = {} if same_agents else None
+        plans, rolls = [], []
+        for weight, reactive in chosen:
             corridor = base.corridor.copy()
             corridor[:, reactive.rows[reactive.rows < len(f.ids)]] = False  # led from the rollout instead
             lead = replace(base, corridor=corridor)
             ego = EgoInputs(c.paths, c.path_of, s_start, c.v_start, c.v0, lead, fixed)
             cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)
             roll = rollout(self.world_map, reactive, ego, g, f.x[cv], f.y[cv], f.yaw[cv], f.speed[cv], f.length[cv],
-                           f.width[cv], red_lanes, steps)
+                           f.width[cv], red_lanes, steps, speed, tables)
             scored = np.flatnonzero(reactive.rows < len(f.ids))  # the others only lead
             plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed,
                                    _occupancy(f, reactive, roll, scored), roll.close_cut_in))

@@ -223,20 +223,57 @@ class EgoInputs:
     fixed: tuple[np.ndarray, np.ndarray] | None = None
 
 
+def speed_bound(reactive: Reactive) -> float:
+    """The fastest any of the reactive agents can drive in its rollout (m/s): max(speed now, min(v0, the fastest
+    limit on its path))."""
+    if not len(reactive.rows):
+        return 0.0
+    limits = np.array([lp.lane_limit.max() for lp in reactive.paths])
+    return float(np.maximum(reactive.v, np.minimum(reactive.params[:, 0], limits)).max())
+
+
 def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: VehicleGeometry,
             cv_x: np.ndarray, cv_y: np.ndarray, cv_yaw: np.ndarray, cv_speed: np.ndarray, cv_length: np.ndarray,
-            cv_width: np.ndarray, red_lanes: set[int], steps: int) -> Rollout:
+            cv_width: np.ndarray, red_lanes: set[int], steps: int, speed: float | None = None,
+            tables: dict | None = None) -> Rollout:
     """Roll the reactive agents (and, coupled, the ego) forward ``steps`` steps for every proposal.
 
     cv_* are the agents kept at constant velocity (C of them, x, y, yaw (C, F) at 0.1-s steps, speed, length,
     width (C,)): obstacles for the reactive agents. red_lanes: lanes whose light is red now (held over the horizon,
-    as PDM holds them).
+    as PDM holds them). The geometry tables depend on the agents, not on their parameters: worlds of the same
+    reactive agents (an ensemble's) share them through ``tables`` (a dict, filled by the first rollout), made long
+    enough for ``speed`` (default: :func:`speed_bound` of these agents; give the largest over the worlds).
     """
-    r_count = len(reactive.rows)
+    if tables is None or not tables:
+        made = _tables(world_map, reactive, ego, geometry, cv_x, cv_y, cv_yaw, cv_speed, cv_length, cv_width,
+                       red_lanes, steps, speed_bound(reactive) if speed is None else speed)
+        if tables is None:
+            tables = made
+        else:
+            tables.update(made)
+    t = tables
     lead = ego.lead
     idm = lead.idm
-    dt = float(idm[5])
-    horizon = int(idm[9])
+    fixed_p, fixed_v = ego.fixed if ego.fixed is not None else (np.zeros((0, 0)), np.zeros((0, 0)))
+    ego_consts = np.array([*idm[:8], idm[8], int(idm[9]), geometry.length, geometry.width,
+                           float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
+    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M])
+    out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
+                   float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
+                   lead.arc, lead.along, lead.corridor, lead.v_along,
+                   reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
+                   reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
+                   t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
+                   t["acv_v"], t["e2a_arc"], t["e2a_lat"], t["e2a_rel"], t["e_start"],
+                   t["a2e_arc"], t["a2e_lat"], t["a2e_rel"], t["a_start"], agent_consts, t["shared"])
+    return Rollout(*out, t["shared"])
+
+
+def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: VehicleGeometry, cv_x, cv_y,
+            cv_yaw, cv_speed, cv_length, cv_width, red_lanes: set[int], steps: int, speed: float) -> dict:
+    """The rollout's geometry (see :func:`rollout`): arrays by name."""
+    r_count = len(reactive.rows)
+    dt = float(ego.lead.idm[5])
     # the ego's front bumper along each proposal path, projected on every agent path
     reach_e = (max(float(ego.v_start), float(ego.v0.max()) if len(ego.v0) else 0.0) * (steps + 5) * dt) + 10.0
     m_e = math.ceil(reach_e / TABLE_STEP_M) + 1
@@ -262,9 +299,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     e2a_rel = (front_heading.reshape(n_paths, m_e)[None] - head.reshape(len(ordered), n_paths, m_e))[path_id]
     e2a_rel = e2a_rel.transpose(1, 0, 2).copy()
     # every agent's centre along its path, projected on every proposal path
-    limits = np.array([lp.lane_limit.max() for lp in reactive.paths])
-    v_max = np.maximum(reactive.v, np.minimum(reactive.params[:, 0], limits)) if r_count else np.zeros(0)
-    reach_a = float(v_max.max()) * (steps + 5) * dt + 10.0 if r_count else 0.0
+    reach_a = speed * (steps + 5) * dt + 10.0 if r_count else 0.0
     m_a = math.ceil(reach_a / TABLE_STEP_M) + 2
     a_start = reactive.s - 2.0
     a_samples = a_start[:, None] + np.arange(m_a)[None] * TABLE_STEP_M  # (R, M2)
@@ -295,19 +330,12 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
             if lane in red_lanes and start > reactive.s[i] + reactive.length[i] / 2 - 0.5:
                 stop_arc[i] = min(stop_arc[i], start)
                 break
-    fixed_p, fixed_v = ego.fixed if ego.fixed is not None else (np.zeros((0, 0)), np.zeros((0, 0)))
-    ego_consts = np.array([*idm[:8], idm[8], horizon, geometry.length, geometry.width,
-                           float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
-    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M])
     shared = ~_influenced(e2a_arc, e2a_lat, reactive, nb_ptr, nb_j, np.unique(ego.path_of))
-    out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
-                   float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
-                   lead.arc, lead.along, lead.corridor, lead.v_along,
-                   reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
-                   reactive.lane_width / 2, lane_start, lane_limit, lane_n, stop_arc, path_id, shares, relation,
-                   acv_arc, acv_along, acv_corr, acv_v, e2a_arc, e2a_lat, e2a_rel, e_start,
-                   a2e_arc, a2e_lat, a2e_rel, a_start, agent_consts, shared)
-    return Rollout(*out, shared)
+    return {"lane_start": lane_start, "lane_limit": lane_limit, "lane_n": lane_n, "stop_arc": stop_arc,
+            "path_id": path_id, "shares": shares, "relation": relation, "acv_arc": acv_arc, "acv_along": acv_along,
+            "acv_corr": acv_corr, "acv_v": acv_v, "e2a_arc": e2a_arc, "e2a_lat": e2a_lat, "e2a_rel": e2a_rel,
+            "e_start": e_start, "a2e_arc": a2e_arc, "a2e_lat": a2e_lat, "a2e_rel": a2e_rel, "a_start": a_start,
+            "shared": shared}
 
 
 def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, nb_ptr: np.ndarray, nb_j: np.ndarray,
