@@ -276,3 +276,35 @@ def test_k_sweep_heads_score_a_log_head_trained_per_k_on_val(tmp_path):
     assert sweep[("log-oracle-cluster", "k:4")][1]["clusters"] == str(clusters["k4"])
     assert len(sweep) == 4
 
+
+
+def test_the_ordering_is_also_checked_on_the_interactive_logs_alone(tmp_path):
+    """Where the test split mixes interactive and free-flow logs, the paper's ordering (and truth over PDM-Closed)
+    is also compared on the interactive logs only: n and the mean difference are those of the interactive logs,
+    computed here by hand."""
+    from types import SimpleNamespace
+
+    from cosim.paper.pipeline import Log
+    from cosim.paper.plan import ExperimentPlan
+    from cosim.paper.results import Scores, _claims
+
+    ids = [f"x{i}" for i in range(6)]
+    logs = [Log(i, f"f/{i}", "A", "test", "merge" if n < 4 else "street", n < 4, True) for n, i in enumerate(ids)]
+    rng = np.random.default_rng(3)
+    setups, keys, rows = [], [], {}
+    for name in ("pdm-closed", "pdm-closed-lc", "log-net", "log-oracle-cluster", "truth"):
+        setups.append(SimpleNamespace(name=name, mode="R", part="main"))
+        keys.append([f"{name}/{i}" for i in ids])
+        for i in ids:
+            rows[f"{name}/{i}"] = {"status": "done", "score": float(rng.uniform(0.5, 1.0)), "scenario_id": i,
+                                   "city": "A", "timing": "{}"}
+    fits = tmp_path / "log.json"
+    fits.write_text(json.dumps({"params": {}}))
+    plan = ExperimentPlan("t", tmp_path / "x.toml", modes=("R",), k_sweep=())
+    comparisons, _ = _claims(plan, Scores(setups, keys, rows), logs, {"log": fits}, [], 1.0, 200)
+    row = next(c for c in comparisons if c["claim"] == "ordering on the interactive logs: pdm-closed < truth")
+    by_hand = 100 * np.mean([rows[f"truth/{i}"]["score"] - rows[f"pdm-closed/{i}"]["score"] for i in ids[:4]])
+    assert row["n"] == 4 and row["mean"] == pytest.approx(by_hand, abs=0.006)  # rounded to 0.01
+    everything = next(c for c in comparisons if c["claim"] == "ordering: pdm-closed < log-net")
+    assert everything["n"] == 6
+    assert sum(c["claim"].startswith("ordering on the interactive logs") for c in comparisons) == 5

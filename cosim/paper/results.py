@@ -238,9 +238,12 @@ def _claims(plan, scores: Scores, logs, fits, held_out, margin: float, resamples
     comparisons = []
 
     def compare(claim: str, a: str, b: str, rule: str, mode: str = "R", part_a: str = "main",
-                city: str | None = None) -> dict:
-        d = paired(scores.get(a, mode, part_a, city), scores.get(b, mode, city=city), resamples) \
-            if scores.has(a, mode, part_a) and scores.has(b, mode) else None
+                city: str | None = None, only: set[str] | None = None) -> dict:
+        def of(name: str, part: str = "main") -> dict[str, float]:
+            got = scores.get(name, mode, part, city)
+            return got if only is None else {k: v for k, v in got.items() if k in only}
+
+        d = paired(of(a, part_a), of(b), resamples) if scores.has(a, mode, part_a) and scores.has(b, mode) else None
         row = {"claim": claim, "a": a if part_a == "main" else f"{a} ({part_a})", "b": b, "mode": mode,
                "rule": rule, **(d or {"n": 0}), "verdict": verdict(rule, d, margin)}
         comparisons.append(row)
@@ -263,6 +266,12 @@ def _claims(plan, scores: Scores, logs, fits, held_out, margin: float, resamples
                 ("log-oracle-cluster", "truth", "at most")]
     for low, high, rule in ordering:  # PDM-Closed < net <= oracle <= truth
         compare(f"ordering: {low} {'<' if rule == 'beats' else '<='} {high}", high, low, rule, "R")
+    tested = {log.id for log in logs if log.split == "test"}
+    interactive = {log.id for log in logs if log.split == "test" and log.interactive}
+    if interactive and interactive != tested:  # the paper's ordering where the ego must interact
+        for low, high, rule in [("pdm-closed", "truth", "beats"), ("pdm-closed-lc", "truth", "beats"), *ordering]:
+            compare(f"ordering on the interactive logs: {low} {'<' if rule == 'beats' else '<='} {high}", high,
+                    low, rule, "R", only=interactive)
     pooled = {"a": {}, "b": {}}
     for city in held_out:
         row = compare("unseen city (Table V): held out vs trained on all", "log-net", "log-net", "close", "R",
