@@ -41,3 +41,22 @@ def test_rear_axle_of_the_pacifica():
     assert rear == pytest.approx([1.0, 2.0 - 1.461, math.pi / 2])
     assert g.rear_to_center(rear) == pytest.approx(centre)
     assert VehicleGeometry.scaled(2 * 5.176, 2.0).rear_axle_to_center == pytest.approx(2 * 1.461)
+
+
+def test_path_interpolation_is_numpys_linear_interpolation_bit_for_bit():
+    """Path.interpolate (a numba loop) gives numpy.interp's numbers for x and y and the heading of the segment each
+    arc length lies on, on random polylines, at random arcs, on every vertex, at both ends and beyond them."""
+    from cosim.geometry.paths import Path
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        n = int(rng.integers(2, 300))
+        path = Path.from_points(np.cumsum(rng.normal(size=(n, 2)) * rng.uniform(0.01, 5.0), axis=0)
+                                + rng.uniform(-1e4, 1e4, 2))
+        s = np.concatenate([rng.uniform(-5.0, path.length + 5.0, 400), path.arc, [1e-5, path.length]])
+        clipped = np.clip(s, 1e-5, path.length)
+        segment = np.clip(np.searchsorted(path.arc, clipped, side="right") - 1, 0, len(path.arc) - 2)
+        expected = np.stack([np.interp(clipped, path.arc, path.points[:, 0]),
+                             np.interp(clipped, path.arc, path.points[:, 1]), path.heading[segment]], axis=-1)
+        assert np.array_equal(path.interpolate(s), expected)
+        assert path.interpolate(s[:400].reshape(2, -1, 1)).shape == (2, 200, 1, 3)

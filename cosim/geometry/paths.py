@@ -31,12 +31,11 @@ class Path:
         return float(self.arc[-1])
 
     def interpolate(self, s: np.ndarray) -> np.ndarray:
-        """(..., 3) x, y, heading at arc lengths s (clipped to the path, as PDM's path does)."""
-        s = np.clip(np.asarray(s, dtype=np.float64), 1e-5, self.length)
-        x = np.interp(s, self.arc, self.points[:, 0])
-        y = np.interp(s, self.arc, self.points[:, 1])
-        idx = np.clip(np.searchsorted(self.arc, s, side="right") - 1, 0, len(self.arc) - 2)
-        return np.stack([x, y, self.heading[idx]], axis=-1)
+        """(..., 3) x, y, heading at arc lengths s (clipped to the path, as PDM's path does): x and y linear in
+        arc length (numpy.interp's arithmetic), the heading of the segment s lies on."""
+        s = np.asarray(s, dtype=np.float64)
+        flat = _interpolate(np.ascontiguousarray(s.reshape(-1)), self.arc, self.points, self.heading)
+        return flat.reshape(*s.shape, 3)
 
     def project(self, xy: np.ndarray, margin: float = 15.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Arc length, signed lateral offset (left positive) and path heading of the nearest points to (..., 2).
@@ -62,6 +61,35 @@ class Path:
         """The path shifted sideways (left positive), vertex by vertex along heading + pi/2, headings kept."""
         shifted = self.points + distance * np.column_stack([-np.sin(self.heading), np.cos(self.heading)])
         return Path(shifted, self.heading, np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(shifted, axis=0), axis=1))])
+
+
+@njit(cache=True)
+def _interpolate(s, arc, points, heading):
+    """(Q, 3) x, y, heading at the Q arc lengths s, each clipped to [1e-5, arc[-1]]: the segment j with
+    arc[j] <= s < arc[j + 1] by bisection, x = slope (s - arc[j]) + x[j] with slope = (x[j + 1] - x[j]) /
+    (arc[j + 1] - arc[j]), and the vertex's own value where s is on it (numpy.interp's arithmetic, so the same
+    numbers), the heading heading[min(j, P - 2)]."""
+    count = len(s)
+    last = len(arc) - 1
+    out = np.empty((count, 3))
+    for q in range(count):
+        x = min(max(s[q], 1e-5), arc[last])
+        lo, hi = 0, last
+        while hi - lo > 1:  # arc[lo] <= x < arc[hi], or x at the last vertex
+            mid = (lo + hi) // 2
+            if arc[mid] <= x:
+                lo = mid
+            else:
+                hi = mid
+        j = last if x >= arc[last] else lo
+        if j == last or arc[j] == x:
+            out[q, 0], out[q, 1] = points[j, 0], points[j, 1]
+        else:
+            width = arc[j + 1] - arc[j]
+            out[q, 0] = (points[j + 1, 0] - points[j, 0]) / width * (x - arc[j]) + points[j, 0]
+            out[q, 1] = (points[j + 1, 1] - points[j, 1]) / width * (x - arc[j]) + points[j, 1]
+        out[q, 2] = heading[min(j, last - 1)]
+    return out
 
 
 @njit(cache=True)
