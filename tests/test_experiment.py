@@ -27,7 +27,8 @@ scenarios = {json.dumps([str(STYLES / c / f"{c}-{lay}-00") for c in ("BOS", "LAS
 split = [0.5, 0.0, 0.5]
 [quick.clusters]
 k = 2
-k_sweep = [2]
+k_sweep = [2, 3]
+k_sweep_heads = true
 [quick.behaviornet]
 train = true
 epochs = 1
@@ -70,6 +71,9 @@ def test_quick_run_writes_every_table_and_a_verdict_per_claim(experiment):
             for value in row.values():
                 assert not (isinstance(value, float) and math.isnan(value)), (name, row)
     assert "## Verdicts" in stdout and "## Table VI" in (out / "results.md").read_text()
+    assert [row["K"] for row in doc["k_sweep"]] == [2, 3]  # each K with its own log head's R-CLS
+    assert all(row["log-net R-CLS"] is not None and row["n"] > 0 for row in doc["k_sweep"])
+    assert json.loads((out / "models" / "log-k3" / "model.json").read_text())["labels"]["clusters"][2]
     for figure in ("fig1_min_gap.png", "fig3_tsne.png", "fig3_cluster_min_gap.png"):
         assert (out / "figures" / figure).stat().st_size > 1000
 
