@@ -126,8 +126,8 @@ class AdaptiveDriver(PDMClosedPlanner):
             return trajectory
         reactive, roll = self.last_rollout
         every = round(0.5 / self.params.dt)
-        chosen = replace(roll, agent_s=roll.agent_s[self.last_best: self.last_best + 1])
-        x, y, yaw = agent_poses(reactive, chosen, scored, np.arange(0, self.params.proposal_steps + 1, every))
+        best_roll = replace(roll, agent_s=roll.agent_s[self.last_best: self.last_best + 1])
+        x, y, yaw = agent_poses(reactive, best_roll, scored, np.arange(0, self.params.proposal_steps + 1, every))
         world = np.stack([x[0], y[0], yaw[0]], axis=-1)
         return replace(trajectory, world=world.astype(np.float32),
                        world_ids=tuple(ids[r] for r in reactive.rows[scored]))
