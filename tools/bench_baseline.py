@@ -1,12 +1,15 @@
 """A benchmark of this checkout beside the same benchmark of another checkout, on the same machine in one run.
 
     python tools/bench_baseline.py --baseline ../old-checkout [--tool bench_planners.py] [--rounds 2]
+    python tools/bench_baseline.py --baseline ../old-checkout --tool bench_adaptive.py --key-columns 2
 
 Speed targets are stated against an earlier commit ("at most 0.6x of the call before the speed work"), and absolute
 times differ several-fold between machines (and drift on a shared one), so both checkouts are measured here, in
 alternation (this, baseline, this, baseline, ...), each by its own copy of the tool run with its own code
-(``PYTHONPATH`` set to the checkout). Every table row both print is shown with the median over the rounds of its
-first figure (the PDM-Closed column of bench_planners.py) for each checkout and their ratio (this / baseline).
+(``PYTHONPATH`` set to the checkout). Every table row both print (named by its first ``--key-columns`` cells) is
+shown with the median over the rounds of the first number in the next cell (bench_planners.py: the PDM-Closed
+column; bench_adaptive.py with 2 key columns, planner and agents: the median call) for each checkout and their
+ratio (this / baseline).
 Make the baseline with ``git worktree add ../old-checkout COMMIT``.
 """
 
@@ -24,20 +27,21 @@ ROOT = Path(__file__).resolve().parents[1]
 NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
 
 
-def figures(output: str) -> dict[str, float]:
-    """The first number of the second column of every Markdown table row of a benchmark's output, by label."""
+def figures(output: str, keys: int = 1) -> dict[str, float]:
+    """The first number of cell ``keys`` of every Markdown table row of a benchmark's output, by its first
+    ``keys`` cells."""
     rows = {}
     for line in output.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) < 2 or set(cells[0]) <= {"-"}:
+        if len(cells) <= keys or set(cells[0]) <= {"-"}:
             continue
-        found = NUMBER.search(cells[1])
+        found = NUMBER.search(cells[keys])
         if found:
-            rows[cells[0]] = float(found.group())
+            rows[" | ".join(cells[:keys])] = float(found.group())
     return rows
 
 
-def measure(checkout: Path, tool: str, extra: list[str]) -> dict[str, float]:
+def measure(checkout: Path, tool: str, extra: list[str], keys: int) -> dict[str, float]:
     script = checkout / "tools" / tool
     if not script.is_file():
         raise SystemExit(f"bench_baseline: {script}: no such benchmark in that checkout")
@@ -47,7 +51,7 @@ def measure(checkout: Path, tool: str, extra: list[str]) -> dict[str, float]:
     if proc.returncode != 0:
         tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise SystemExit(f"bench_baseline: {script} failed: {tail}")
-    return figures(proc.stdout)
+    return figures(proc.stdout, keys)
 
 
 def main() -> int:
@@ -55,14 +59,15 @@ def main() -> int:
     parser.add_argument("--baseline", required=True, type=Path, help="the other checkout (e.g. a git worktree)")
     parser.add_argument("--tool", default="bench_planners.py", help="the benchmark under tools/ (both must have it)")
     parser.add_argument("--rounds", type=int, default=2, help="alternations of the two (median over rounds)")
+    parser.add_argument("--key-columns", type=int, default=1, help="cells naming a row (the figure is the next)")
     parser.add_argument("args", nargs=argparse.REMAINDER, help="arguments for the tool (after --)")
     opts = parser.parse_args()
     extra = [a for a in opts.args if a != "--"]
     baseline = opts.baseline.resolve()
     runs: dict[str, list[dict[str, float]]] = {"this": [], "baseline": []}
     for _ in range(max(opts.rounds, 1)):
-        runs["this"].append(measure(ROOT, opts.tool, extra))
-        runs["baseline"].append(measure(baseline, opts.tool, extra))
+        runs["this"].append(measure(ROOT, opts.tool, extra, opts.key_columns))
+        runs["baseline"].append(measure(baseline, opts.tool, extra, opts.key_columns))
     commit = subprocess.run(["git", "-C", str(baseline), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip() or "?"
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
