@@ -142,7 +142,9 @@ def test_kill_minus_nine_loses_nothing_finished_and_readers_read_meanwhile(tmp_p
 
 def test_ray_backend_gives_the_local_rows(tmp_path):
     ray = pytest.importorskip("ray")
-    path = _config(tmp_path, [PIT], "s0 = [0.5, 2.0]")
+    # a generous timeout: on a loaded machine Ray's workers start slowly, and a timed-out job is not what this
+    # compares (a CI run beside two other experiments timed one out at the default 60 s)
+    path = _config(tmp_path, [PIT], "s0 = [0.5, 2.0]", timeout_s="600")
     local, remote = tmp_path / "local.sqlite", tmp_path / "ray.sqlite"
     run_sweep(load_config(path), local, workers=2, progress=False)
     try:
