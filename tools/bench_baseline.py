@@ -54,6 +54,11 @@ def measure(checkout: Path, tool: str, extra: list[str], keys: int) -> dict[str,
     return figures(proc.stdout, keys)
 
 
+def _commit(checkout: Path) -> str:
+    done = subprocess.run(["git", "-C", str(checkout), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return done.stdout.strip() or "?"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", required=True, type=Path, help="the other checkout (e.g. a git worktree)")
@@ -68,12 +73,8 @@ def main() -> int:
     for _ in range(max(opts.rounds, 1)):
         runs["this"].append(measure(ROOT, opts.tool, extra, opts.key_columns))
         runs["baseline"].append(measure(baseline, opts.tool, extra, opts.key_columns))
-    commit = subprocess.run(["git", "-C", str(baseline), "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip() or "?"
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                          text=True).stdout.strip() or "?"
-    print(f"{opts.tool}, {opts.rounds} alternating rounds on {os.cpu_count()} cores; this = {head}, "
-          f"baseline = {commit} ({baseline})\n")
+    print(f"{opts.tool}, {len(runs['this'])} alternating rounds on {os.cpu_count()} cores; this = {_commit(ROOT)}, "
+          f"baseline = {_commit(baseline)} ({baseline})\n")
     print("| figure | this | baseline | this / baseline |")
     print("|---|---|---|---|")
     for label in runs["this"][0]:

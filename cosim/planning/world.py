@@ -315,7 +315,7 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     a2e_lat = lat2.reshape(n_paths, r_count, m_a)
     a2e_rel = a_h[None] - head2.reshape(n_paths, r_count, m_a)
     # pairs of agents sharing lanes, constant-velocity obstacles on each agent path, red stop lines
-    nb_ptr, nb_j, shares, relation = _pairs(reactive, path_id, ordered)
+    shares, relation = _pairs(ordered)
     acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, len(ordered), (vx, vy, varc, first), cv_x,
                                                      cv_y, cv_yaw, cv_speed, cv_length, cv_width)
     stop_arc = np.array([lp.dead_end for lp in reactive.paths], dtype=float)
@@ -330,7 +330,8 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
             if lane in red_lanes and start > reactive.s[i] + reactive.length[i] / 2 - 0.5:
                 stop_arc[i] = min(stop_arc[i], start)
                 break
-    shared = ~_influenced(e2a_arc, e2a_lat, reactive, nb_ptr, nb_j, np.unique(ego.path_of))
+    shared = ~_influenced(e2a_arc, e2a_lat, reactive, shares[path_id[:, None], path_id[None, :]],
+                          np.unique(ego.path_of))
     return {"lane_start": lane_start, "lane_limit": lane_limit, "lane_n": lane_n, "stop_arc": stop_arc,
             "path_id": path_id, "shares": shares, "relation": relation, "acv_arc": acv_arc, "acv_along": acv_along,
             "acv_corr": acv_corr, "acv_v": acv_v, "e2a_arc": e2a_arc, "e2a_lat": e2a_lat, "e2a_rel": e2a_rel,
@@ -338,24 +339,24 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
             "shared": shared}
 
 
-def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, nb_ptr: np.ndarray, nb_j: np.ndarray,
+def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, may_lead: np.ndarray,
                 used_paths: np.ndarray) -> np.ndarray:
     """(R,) the agents some proposal may influence: those the ego's front may get into the lane of and ahead of
     (a bound over the table: its entries, and the segments between them, that may come within half a lane with an
-    arc ahead of the agent's front now; agents never drive backwards), and every agent one of those may lead."""
+    arc ahead of the agent's front now; agents never drive backwards), and every agent one of those may lead
+    (may_lead (R, R): agent j's path shares lanes with agent i's)."""
     arc, lat = e2a_arc[used_paths], e2a_lat[used_paths]  # (P', R, M)
     half = reactive.lane_width[None, :, None] / 2
     near = (np.minimum(np.abs(lat[..., 1:]), np.abs(lat[..., :-1])) <= half) | (lat[..., 1:] * lat[..., :-1] <= 0)
     ahead = np.maximum(arc[..., 1:], arc[..., :-1]) > (reactive.s + reactive.length / 2)[None, :, None]
     direct = (near & ahead & np.isfinite(lat[..., 1:]) & np.isfinite(lat[..., :-1])).any(axis=(0, 2))
-    influenced = direct.copy()
-    changed = True
-    while changed:  # a follower of an influenced agent is influenced
-        changed = False
-        for i in np.flatnonzero(~influenced):
-            if influenced[nb_j[nb_ptr[i]:nb_ptr[i + 1]]].any():
-                influenced[i] = changed = True
-    return influenced
+    may_lead = may_lead & ~np.eye(len(direct), dtype=bool)
+    influenced = direct
+    while True:  # a follower of an influenced agent is influenced
+        grown = influenced | (may_lead & influenced[None, :]).any(axis=1)
+        if np.array_equal(grown, influenced):
+            return influenced
+        influenced = grown
 
 
 def agent_poses(reactive: Reactive, roll: Rollout, which: np.ndarray | None = None,
@@ -445,11 +446,10 @@ def _project(qx, qy, vx, vy, varc, first, margin):
     return arc, lat, head
 
 
-def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
-    """Which agents can lead which: CSR lists (ptr (R + 1,), j) of every agent j whose path shares lanes with agent
-    i's, and per pair of the U paths (shares (U, U), relation (3, U, U)): whether path w's agents can lead path u's
-    and, while such an agent's centre arc lies in [lo, hi] (the shared lanes, in w's frame), that it sits at arc
-    s + offset on path u (relation[:, u, w] = offset, lo, hi)."""
+def _pairs(ordered: list[LanePath]) -> tuple[np.ndarray, np.ndarray]:
+    """Which of the U paths' agents can lead which (shares (U, U), relation (3, U, U)): whether path w's agents can
+    lead path u's and, while such an agent's centre arc lies in [lo, hi] (the shared lanes, in w's frame), that it
+    sits at arc s + offset on path u (relation[:, u, w] = offset, lo, hi)."""
     n_paths = len(ordered)
     shares = np.zeros((n_paths, n_paths), dtype=bool)
     relation = np.zeros((3, n_paths, n_paths))  # offset, lo, hi of path w's agents on path u
@@ -467,11 +467,7 @@ def _pairs(reactive: Reactive, path_id: np.ndarray, ordered: list[LanePath]):
                     shares[u, w] = True
                     relation[:, u, w] = pu.lane_start[ku] - pw.lane_start[k], pw.lane_start[k], hi
                     break
-    linked = shares[path_id[:, None], path_id[None, :]]  # (R, R), row-major: i's leaders in order of j
-    np.fill_diagonal(linked, False)
-    _, j = np.nonzero(linked)
-    ptr = np.r_[0, np.cumsum(linked.sum(axis=1))].astype(np.int64)
-    return ptr, j.astype(np.int64), shares, relation
+    return shares, relation
 
 
 def _obstacles(reactive: Reactive, path_id: np.ndarray, n_paths: int, stacked, cv_x, cv_y, cv_yaw, cv_speed,
