@@ -14,6 +14,17 @@ Prints, each from cosim commands a user could type (shown as they run):
 5. leave-one-city-out: a log head trained without CITY (default OSL), and the shipped one, on CITY's logs;
 6. the world-model error: ADE of SUMO's IDM agents with the predicted parameters against the oracles, the city fit,
    nuPlan's default and the truth (tools/audit_realism.py on scenarios/synthetic-styles).
+
+Real data (issue 16, item 6), from the heads a ``cosim experiment`` run trained on recorded logs:
+
+    python tools/eval_behaviornet.py --experiment exp-real --work /tmp/cosim-real-eval [--epochs 10]
+
+reads the experiment's split (``logs.json``), fits, clusters and models (``models/city``, ``models/log``,
+``models/log-without-<CITY>``), trains the agent head it does not train (on the same training logs, their agent-level
+fits as labels), and gives the same report on the experiment's test logs: the city head's accuracy and confusion,
+the log head against its clusters and both baselines, the agent head's MAE against the test logs' agent fits (no truth
+on real logs), leave-one-city-out per held-out city, and the ADE audit; with the number of logs and anchors behind
+every figure. Logs too short for 2 s of history (short NGSIM windows) have no anchor and are left out, and said so.
 """
 
 from __future__ import annotations
@@ -41,10 +52,11 @@ def cosim(*args) -> list:
     return [PYTHON, "-m", "cosim.cli", *args]
 
 
-def report(work: Path, name: str, model: str, scenarios: Path, *extra) -> dict:
+def report(work: Path, name: str, model: str, scenarios: Path | list[Path], *extra) -> dict:
     out = work / "eval" / name
     if not (out / "evaluation.json").exists():
-        run(cosim("predict", model, scenarios, "--out", work / "eval" / f"{name}.json", "--report", out, "--quiet",
+        folders = scenarios if isinstance(scenarios, list) else [scenarios]
+        run(cosim("predict", model, *folders, "--out", work / "eval" / f"{name}.json", "--report", out, "--quiet",
                   *extra))
     return json.loads((out / "evaluation.json").read_text())
 
@@ -69,15 +81,78 @@ def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, 
     return float(np.mean(hits_pred)), float(np.mean(hits_fit))
 
 
+def with_anchors(folders: list[Path]) -> tuple[list[Path], list[Path]]:
+    """(the folders whose scenario has at least one BehaviorNet anchor, the others)."""
+    from cosim.learning.samples import SampleSettings, anchor_steps
+    from cosim.scenario import load
+
+    settings = SampleSettings()
+    has = [bool(anchor_steps(load(f), settings)[1]) for f in folders]
+    return [f for f, h in zip(folders, has, strict=True) if h], [f for f, h in zip(folders, has, strict=True) if not h]
+
+
+def real_report(experiment: Path, work: Path, epochs: int, skip_ade: bool) -> int:
+    """The module docstring's real-data report, from a cosim experiment folder."""
+    logs = json.loads((experiment / "logs.json").read_text())["logs"]
+    train, short_train = with_anchors([Path(r["folder"]) for r in logs if r["split"] == "train"])
+    test, short_test = with_anchors([Path(r["folder"]) for r in logs if r["split"] == "test"])
+    city_of = {r["id"]: r["city"] for r in logs}
+    count = {split: sorted({city_of[f.name] for f in folders}) for split, folders in (("train", train), ("test", test))}
+    print(f"experiment {experiment}: {len(train)} training logs with an anchor ({len(short_train)} too short), "
+          f"{len(test)} test logs ({len(short_test)} too short); cities in training {count['train']}, in test "
+          f"{count['test']}", flush=True)
+    fits = {}
+    for split, folders in (("train", train), ("test", test)):
+        fits[split] = work / f"real-{split}-agent.json"
+        if not fits[split].exists():
+            run(cosim("fit", *folders, "--level", "agent", "--out", fits[split], "--workers", "2"))
+    agent_model = work / "models" / "real-agent"
+    if not (agent_model / "model.json").exists():
+        run(cosim("train", *train, "--head", "agent", "--fits", fits["train"], "--out", agent_model,
+                  "--epochs", epochs, "--train-every-s", 1, "--quiet"))
+    models = experiment / "models"
+    k = len(json.loads((models / "log" / "model.json").read_text())["labels"]["clusters"])
+    city = report(work, "real-city", models / "city", test)
+    print("\n1. the experiment's city head on its test logs:", json.dumps(city, indent=1))
+    log = report(work, "real-log", models / "log", test, "--fits", experiment / "fits" / "log.json",
+                 "--city-fits", experiment / "fits" / "city.json")
+    print(f"\n2. the experiment's log head (K = {k}) on its test logs:", json.dumps(log, indent=1))
+    agent = report(work, "real-agent", agent_model, test, "--fits", fits["test"])
+    print("\n3. an agent head trained on the experiment's training logs, on its test logs:",
+          json.dumps(agent, indent=1))
+    print("\n4. leave-one-city-out (log head), each on the held-out city's test logs:")
+    for without in sorted(models.glob("log-without-*")):
+        held = without.name.removeprefix("log-without-")
+        mine = [f for f in test if city_of[f.name] == held]
+        if not mine:
+            print(f"   {held}: no test log with an anchor")
+            continue
+        fit_args = ("--fits", experiment / "fits" / "log.json")
+        a = report(work, f"real-log-without-{held}", without, mine, *fit_args)
+        b = report(work, f"real-log-all-on-{held}", models / "log", mine, *fit_args)
+        print(f"   {held} ({len(mine)} test logs): trained without it log top-1 {a['log_top1']} / top-3 "
+              f"{a['log_top3']}; trained on all {b['log_top1']} / {b['log_top3']} (majority baseline "
+              f"{b['majority_baseline']})")
+    if not skip_ade:
+        print("\n5. world-model error (ADE of SUMO's IDM agents, log-replay ego) on the test logs:", flush=True)
+        run([PYTHON, "tools/audit_realism.py", *test, "--model", models / "log", "--model", agent_model,
+             "--model", models / "city", "--clusters", experiment / "clusters" / f"k{k}.json"])
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, default=Path("/tmp/cosim-checkpoints"))
+    parser.add_argument("--experiment", type=Path, metavar="DIR",
+                        help="evaluate the heads of this cosim experiment run (real data) on its test logs instead")
     parser.add_argument("--hold-out-city", default="OSL")
     parser.add_argument("--epochs", type=int, default=25)
     parser.add_argument("--skip-ade", action="store_true", help="leave out step 6 (SUMO runs, several minutes)")
     args = parser.parse_args()
     work = args.work
     (work / "eval").mkdir(parents=True, exist_ok=True)
+    if args.experiment:
+        return real_report(args.experiment, work, args.epochs, args.skip_ade)
     shipped_log, shipped_city = work / "styles-shipped-log.json", work / "styles-shipped-city.json"
     for level, path in (("log", shipped_log), ("city", shipped_city), ("agent", work / "styles-shipped-agent.json")):
         if not path.exists():
