@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +144,12 @@ def test_world_sources_read_the_scenarios_own_fit_truth_and_cluster(tmp_path):
     agent, params = next(iter(scenario.metadata["truth"]["agents"].items()))
     assert truth.rows((agent,))[0].tolist() == [params[k] for k in ("v0", "s0", "T", "a", "b")]
     assert np.isnan(truth.rows(("not-an-agent",))).all()  # unknown agents stay at constant velocity
+    # a synthetic log without background traffic has a truth: no agent to give parameters (a low-density log)
+    empty = replace(scenario, metadata={**scenario.metadata, "truth": {**scenario.metadata["truth"], "agents": {}}})
+    [(_, truth)] = make_world(WorldOptions("truth"), empty).worlds(obs)
+    assert np.isnan(truth.rows((agent,))).all()
+    with pytest.raises(CosimError, match="needs ground-truth parameters"):
+        make_world(WorldOptions("truth"), replace(scenario, metadata={}))
     [(_, default)] = make_world(WorldOptions("default"), scenario).worlds(obs)
     assert np.isnan(default.default[0]) and default.default[1:].tolist() == [1.0, 1.5, 1.0, 2.0]
     with pytest.raises(CosimError, match="no log entry"):
@@ -251,9 +258,9 @@ def test_sweep_configs_choose_worlds_and_keep_the_keys_of_older_jobs(tmp_path):
     plain = next(job for job in jobs if job.config.planner == "pdm-closed")
     before = {"planner": "pdm-closed", "agents": "idm", "params": "truth", "seed": 0, "corrected_metrics": False,
               "overrides": [], "override_mode": "absolute"}  # a job's config as stores wrote it before worlds
-    doc = json.dumps({"scenario": plain.scenario, "config": before, "inputs": [list(i) for i in plain.inputs]},
-                     sort_keys=True)
-    assert plain.key == hashlib.sha256(doc.encode()).hexdigest()[:20]
+    doc = json.dumps({"config": before, "inputs": [digest for _, digest in plain.inputs]}, sort_keys=True)
+    assert plain.key == hashlib.sha256(doc.encode()).hexdigest()[:20]  # no path in it (schema 3)
+    assert oracle.key == load_config(config).jobs()[jobs.index(oracle)].key
 
 
 def test_the_run_keeps_the_worlds_prediction_where_the_agents_were(tmp_path):

@@ -69,7 +69,7 @@ class Log:
     split: str
     layout: str
     interactive: bool
-    has_truth: bool  # ground-truth parameters of every agent (synthetic logs)
+    has_truth: bool  # ground-truth parameters of every agent (synthetic logs; also one without background traffic)
     truth_log: dict | None = None  # the log's true parameters (v0, s0, T, a, b) where known
     truth_city: dict | None = None  # its city's (synthetic cities: one profile per city)
 
@@ -123,7 +123,7 @@ def _split_logs(plan: ExperimentPlan, folders: dict[str, list[Path]]) -> list[Lo
             truth = scenario.metadata.get("truth", {})
             interactive = scenario.metadata.get("interactive", truth.get("interactive", False))
             rows.append(Log(scenario.id, str(folder), scenario.city, split, str(scenario.metadata.get("layout", "")),
-                            bool(interactive), bool(truth.get("agents")), truth.get("log"), truth.get("city")))
+                            bool(interactive), truth.get("agents") is not None, truth.get("log"), truth.get("city")))
     return assign_splits(plan, rows) if "" in folders else rows
 
 

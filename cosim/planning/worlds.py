@@ -136,7 +136,7 @@ def make_world(options: WorldOptions, scenario: Scenario) -> WorldSource:
         return FixedWorld(WorldParams(row(NUPLAN_DEFAULT)))
     if name == "truth":
         truth = scenario.metadata.get("truth", {}).get("agents")
-        if not truth:
+        if truth is None:  # an empty truth is a log without background traffic: nothing to roll out
             raise CosimError("--world truth needs ground-truth parameters (synthetic logs only)", scenario.id)
         return FixedWorld(WorldParams(NO_PARAMS, {a: row(IDMParams.from_dict(p)) for a, p in truth.items()}))
     if name == "city-oracle":
