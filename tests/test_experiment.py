@@ -4,6 +4,7 @@ a hand computation, the cache on a rerun, and bad configs."""
 import csv
 import json
 import math
+import shutil
 import subprocess
 import sys
 import time
@@ -133,6 +134,18 @@ def test_rerun_reuses_every_step_and_gives_the_same_report(experiment):
     assert "fits:" not in proc.stdout and "behaviornet:" not in proc.stdout  # nothing refitted or retrained
     assert (out / "results.md").read_text() == before
     assert again < first / 2
+
+
+def test_a_copied_experiment_folder_reuses_every_step(experiment, tmp_path):
+    config, out, _, _ = experiment
+    moved = tmp_path / "copied"
+    shutil.copytree(out, moved)
+    proc = subprocess.run([*CLI, "experiment", str(config), "--out", str(moved), "--quick", "--quiet"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "0 run," in proc.stdout and "0 failed" in proc.stdout  # runs keyed by content, not by path
+    assert "fits:" not in proc.stdout and "behaviornet:" not in proc.stdout
+    assert (moved / "results.md").read_text() == (out / "results.md").read_text().replace(str(out), str(moved))
 
 
 def test_example_config_parses_in_both_sizes(tmp_path):

@@ -4,6 +4,7 @@ URIs."""
 
 import ast
 import json
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -71,6 +72,62 @@ def test_a_refit_is_a_new_job(tmp_path):
     fit.write_text(json.dumps({"level": "city", "params": {"PIT": {**entry, "T": 0.9}}}))
     assert set(keys).isdisjoint(j.key for j in load_config(config).jobs())
     assert any(str(fit.resolve()) == path for job in load_config(config).jobs() for path, _ in job.inputs)
+
+
+def _moved_copy(tmp_path, name):
+    """A folder holding a copy of PIT-straight3-00, a fit file and a sweep config naming both, and its store."""
+    folder = tmp_path / name
+    shutil.copytree(PIT, folder / PIT.name)
+    entry = {"v0": 10.0, "s0": 2.0, "T": 0.5, "a": 1.5, "b": 3.0, "error": 0.1, "n_agents": 5}
+    (folder / "fit.json").write_text(json.dumps({"level": "city", "params": {"PIT": entry}}))
+    return _folder_config(folder), folder / "runs.sqlite"
+
+
+def _folder_config(folder):
+    config = folder / "sweep.toml"
+    config.write_text(f'name = "moved"\nscenarios = ["{PIT.name}"]\nplanners = ["log-replay"]\nagents = ["idm"]\n'
+                      f'params = ["file:{folder / "fit.json"}"]\ntimeout_s = 60\n[grid]\ns0 = [1.0]\n')
+    return load_config(config)
+
+
+def test_a_store_moved_with_its_inputs_finds_every_finished_job(tmp_path):
+    config, db = _moved_copy(tmp_path, "first")
+    assert run_sweep(config, db, workers=1, progress=False)["done"] == 1
+    first_scenario = config.jobs()[0].scenario
+    shutil.copytree(tmp_path / "first", tmp_path / "elsewhere")
+    shutil.rmtree(tmp_path / "first")  # nothing of the first place is left to read
+    moved, moved_db = _folder_config(tmp_path / "elsewhere"), tmp_path / "elsewhere" / "runs.sqlite"
+    assert moved.jobs()[0].scenario != first_scenario  # the same job under another path
+    counts = run_sweep(moved, moved_db, workers=1, progress=False)
+    assert counts["done"] == 0 and counts["skipped"] == 1
+    # and the content still counts: another fit in the moved folder is another job
+    fit = tmp_path / "elsewhere" / "fit.json"
+    fit.write_text(fit.read_text().replace('"T": 0.5', '"T": 0.9'))
+    assert run_sweep(_folder_config(tmp_path / "elsewhere"), moved_db, workers=1, progress=False)["done"] == 1
+
+
+def test_schema_2_rows_get_their_jobs_keys_and_duplicates_keep_the_done_one(tmp_path):
+    config, db = _moved_copy(tmp_path, "here")
+    run_sweep(config, db, workers=1, progress=False)
+    job = config.jobs()[0]
+    con = sqlite3.connect(db)
+    row = dict(zip(COLUMNS, con.execute(f"SELECT {', '.join(COLUMNS)} FROM jobs").fetchone(), strict=True))
+    # as a schema-2 store held it: keyed with paths; beside it a failed row of the same job under another folder
+    con.execute("UPDATE jobs SET job = 'path-keyed-done'")
+    here = str((tmp_path / "here").resolve())
+    other = {**row, "job": "path-keyed-failed", "status": "failed", "finished_at": row["finished_at"] + 1,
+             "config": row["config"].replace(here, "/elsewhere" + here),
+             "inputs": json.dumps([["/elsewhere" + path, digest] for path, digest in json.loads(row["inputs"])])}
+    assert other["config"] != row["config"]
+    con.execute(f"INSERT INTO jobs ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})",
+                [other[c] for c in COLUMNS])
+    con.execute("PRAGMA user_version = 2")
+    con.commit()
+    con.close()
+    ResultStore(db).close()
+    rows = read_rows(db)
+    assert [(r["job"], r["status"], r["finished_at"]) for r in rows] == [(job.key, "done", row["finished_at"])]
+    assert run_sweep(config, db, workers=1, progress=False)["done"] == 0
 
 
 def test_schema_1_is_migrated_and_a_newer_schema_refused(tmp_path):

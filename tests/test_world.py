@@ -258,7 +258,8 @@ def test_sweep_configs_choose_worlds_and_keep_the_keys_of_older_jobs(tmp_path):
     plain = next(job for job in jobs if job.config.planner == "pdm-closed")
     before = {"planner": "pdm-closed", "agents": "idm", "params": "truth", "seed": 0, "corrected_metrics": False,
               "overrides": [], "override_mode": "absolute"}  # a job's config as stores wrote it before worlds
-    doc = json.dumps({"config": before, "inputs": [digest for _, digest in plain.inputs]}, sort_keys=True)
+    doc = json.dumps({"scenario": folder.name, "config": before, "inputs": [digest for _, digest in plain.inputs]},
+                     sort_keys=True)
     assert plain.key == hashlib.sha256(doc.encode()).hexdigest()[:20]  # no path in it (schema 3)
     assert oracle.key == load_config(config).jobs()[jobs.index(oracle)].key
 

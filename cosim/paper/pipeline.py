@@ -168,10 +168,12 @@ _DIGESTS: dict[str, str] = {}  # folder -> content hash, once per process
 
 
 def log_digests(logs: list[Log]) -> list[tuple[str, str]]:
+    """(log id, content hash) of each log: a step's key names its logs by what they are, not where they lie, so an
+    experiment folder copied or moved elsewhere keeps its fits and models."""
     for log in logs:
         if log.folder not in _DIGESTS:
             _DIGESTS[log.folder] = content_hash(log.folder)
-    return [(log.folder, _DIGESTS[log.folder]) for log in logs]
+    return [(log.id, _DIGESTS[log.folder]) for log in logs]
 
 
 def _fits(logs: list[Log], out: Path, workers: int, progress: bool) -> dict[str, Path]:

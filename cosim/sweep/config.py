@@ -1,9 +1,12 @@
 """Sweep configuration (TOML) and its expansion into jobs.
 
 A job is one closed-loop run: one scenario folder under one :class:`~cosim.core.RunConfig` (planner,
-agent mode, parameter source, overrides, seed). Its hash, over the scenario folder's path, the run configuration
-and the content of every input file (the scenario's files, a fit file the parameter source reads), is its
-identity in the results store: a rerun finds what is already done, and a changed input is a new job.
+agent mode, parameter source, overrides, seed). Its hash, over the run configuration and the content of every input
+file (the scenario's files, a fit file the parameter source reads, a model a world reads) and the scenario
+folder's name, is its identity in the results store: a rerun finds what is already done, and a changed input is a
+new job. No path enters the hash (a configuration value naming an input file or folder counts by that content), so
+a store and the files it was made from can be copied or moved together, to another folder or machine, and still
+find every finished job.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import json
 import math
 import sys
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from pathlib import Path
 
 from cosim.agents.sources import OVERRIDE_MODES, parse_source
@@ -60,6 +64,8 @@ T = [0.5, 1.0]
 
 #: The run-configuration fields every job key has held since the first sweep store.
 BASE_FIELDS = ("planner", "agents", "params", "seed", "corrected_metrics", "overrides", "override_mode")
+#: The fields whose value may name an input file or folder (``file:PATH`` parameters, fits, clusters, a model).
+FILE_FIELDS = ("params", "fits", "clusters", "model")
 
 
 @dataclass(frozen=True)
@@ -68,15 +74,40 @@ class Job:
     config: RunConfig
     inputs: tuple[tuple[str, str], ...] = ()  # (path, content hash) of every input file, the scenario's first
 
-    @property
+    @cached_property
     def key(self) -> str:
-        """Stable identity: a hash of the scenario path, the run configuration and the inputs' content (the
-        configuration's fields at their defaults left out, so that a field added later keeps the keys of the jobs
-        that do not use it)."""
-        defaults = asdict(RunConfig())
-        config = {k: v for k, v in asdict(self.config).items() if k in BASE_FIELDS or v != defaults[k]}
-        doc = json.dumps({"scenario": self.scenario, "config": config, "inputs": self.inputs}, sort_keys=True)
-        return hashlib.sha256(doc.encode()).hexdigest()[:20]
+        """Stable identity: :func:`job_key` of the scenario folder's name, the run configuration and the inputs."""
+        return job_key(Path(self.scenario).name, asdict(self.config), self.inputs)
+
+
+def job_key(folder_name: str, config: dict, inputs) -> str:
+    """A hash of the scenario folder's name (two copies of a scenario under other names stay two jobs), a run
+    configuration (RunConfig fields; those at their defaults left out, so that a field added later keeps the keys
+    of the jobs that do not use it) and the inputs' content hashes, ``inputs`` being (resolved path, content hash)
+    pairs, the scenario's first. A configuration value that names an input, or a folder holding inputs
+    (``file:PATH``, a fits file, a model directory), enters as ``<input>``: its content is already in the hash, and
+    the key stays the same wherever the files lie."""
+    defaults = asdict(RunConfig())
+    paths = [Path(path) for path, _ in inputs]
+    kept = {}
+    for name, value in config.items():
+        if name in BASE_FIELDS or (name in defaults and value != defaults[name]):
+            kept[name] = _without_input_path(value, paths) if name in FILE_FIELDS and value else value
+    doc = json.dumps({"scenario": folder_name, "config": kept, "inputs": [digest for _, digest in inputs]},
+                     sort_keys=True)
+    return hashlib.sha256(doc.encode()).hexdigest()[:20]
+
+
+def _without_input_path(value: str, inputs: list[Path]) -> str:
+    """``value``, or ``NAME:ARGUMENT``'s argument, as ``<input>`` where it is an input's path or a folder of one
+    (a shipped checkpoint's name is kept as it is: it names no path)."""
+    name, colon, argument = value.partition(":")
+    for text, prefix in ((value, ""), *([(argument, f"{name}:")] if colon else [])):
+        if text and not text.startswith("shipped:") and name != "shipped":
+            path = Path(text).resolve()
+            if any(path == p or path in p.parents for p in inputs):
+                return f"{prefix}<input>"
+    return value
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,9 @@ from cosim.core.run import RunResult
 from cosim.errors import CosimError
 from cosim.sweep.config import Job
 
-#: 1: the first store (no claims, no inputs); 2: claims, input hashes, the version in PRAGMA user_version.
-SCHEMA_VERSION = 2
+#: 1: the first store (no claims, no inputs); 2: claims, input hashes, the version in PRAGMA user_version;
+#: 3: job keys without paths (:func:`cosim.sweep.config.job_key`), older rows re-keyed from their config and inputs.
+SCHEMA_VERSION = 3
 METRICS = ("no_ego_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
            "ego_is_making_progress", "ego_progress_along_expert_route", "time_to_collision_within_bound",
            "speed_limit_compliance", "ego_is_comfortable", "score")
@@ -90,6 +91,8 @@ class ResultStore:
             if exists and version < 2:  # schema 1: add the claim and input columns (its job keys had no inputs)
                 for column in _ADDED_IN_2:
                     con.execute(f"ALTER TABLE jobs ADD COLUMN {column} {_TYPES.get(column, 'TEXT')}")
+            if exists and version < 3:
+                _rekey(con)
             elif not exists:
                 columns = ", ".join(f"{c} {_TYPES.get(c, 'TEXT')}" + (" PRIMARY KEY" if c == "job" else "")
                                     for c in COLUMNS)
@@ -183,6 +186,28 @@ class ResultStore:
 
     def close(self) -> None:
         self.con.close()
+
+
+def _rekey(con: sqlite3.Connection) -> None:
+    """Schema 2 -> 3: every row with recorded inputs gets the key its job has now (the same configuration and
+    inputs, no paths). Rows that become one job (the same inputs under two paths) keep one: a done one, the newest.
+    Rows of schema 1 have no inputs; their jobs' keys changed with schema 2 already, so no job finds them."""
+    from cosim.sweep.config import job_key
+
+    best: dict[str, tuple] = {}
+    for job, config, inputs, status, finished in con.execute(
+            "SELECT job, config, inputs, status, finished_at FROM jobs WHERE inputs IS NOT NULL"):
+        doc = json.loads(config)
+        key = job_key(Path(doc.pop("scenario", "")).name, doc, [tuple(pair) for pair in json.loads(inputs)])
+        rank = (status == "done", finished or 0.0)
+        if key not in best or rank > best[key][0]:
+            best[key] = (rank, job)
+    keep = {job: key for key, (_, job) in best.items()}
+    for (job,) in con.execute("SELECT job FROM jobs WHERE inputs IS NOT NULL").fetchall():
+        if job not in keep:
+            con.execute("DELETE FROM jobs WHERE job = ?", (job,))
+    for job, key in keep.items():
+        con.execute("UPDATE jobs SET job = ? WHERE job = ?", (key, job))
 
 
 def _config_json(job: Job) -> str:
