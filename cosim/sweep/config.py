@@ -102,11 +102,12 @@ def _without_input_path(value: str, inputs: list[Path]) -> str:
     """``value``, or ``NAME:ARGUMENT``'s argument, as ``<input>`` where it is an input's path or a folder of one
     (a shipped checkpoint's name is kept as it is: it names no path)."""
     name, colon, argument = value.partition(":")
+    if value.startswith("shipped:") or argument.startswith("shipped:"):
+        return value
     for text, prefix in ((value, ""), *([(argument, f"{name}:")] if colon else [])):
-        if text and not text.startswith("shipped:") and name != "shipped":
-            path = Path(text).resolve()
-            if any(path == p or path in p.parents for p in inputs):
-                return f"{prefix}<input>"
+        path = Path(text).resolve() if text else None
+        if path is not None and any(path == p or path in p.parents for p in inputs):
+            return f"{prefix}<input>"
     return value
 
 

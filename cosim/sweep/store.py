@@ -29,7 +29,7 @@ from pathlib import Path
 
 from cosim.core.run import RunResult
 from cosim.errors import CosimError
-from cosim.sweep.config import Job
+from cosim.sweep.config import Job, job_key
 
 #: 1: the first store (no claims, no inputs); 2: claims, input hashes, the version in PRAGMA user_version;
 #: 3: job keys without paths (:func:`cosim.sweep.config.job_key`), older rows re-keyed from their config and inputs.
@@ -192,8 +192,6 @@ def _rekey(con: sqlite3.Connection) -> None:
     """Schema 2 -> 3: every row with recorded inputs gets the key its job has now (the same configuration and
     inputs, no paths). Rows that become one job (the same inputs under two paths) keep one: a done one, the newest.
     Rows of schema 1 have no inputs; their jobs' keys changed with schema 2 already, so no job finds them."""
-    from cosim.sweep.config import job_key
-
     best: dict[str, tuple] = {}
     for job, config, inputs, status, finished in con.execute(
             "SELECT job, config, inputs, status, finished_at FROM jobs WHERE inputs IS NOT NULL"):
