@@ -270,6 +270,25 @@ def test_setups_that_cannot_exist_for_a_city_are_left_out_with_a_note(tmp_path):
         held_out_cities(ExperimentPlan("t", tmp_path / "x.toml", models=ModelPlan(train=True, hold_out=("B",))), logs)
 
 
+def test_each_mode_drives_the_agents_it_names(tmp_path):
+    """NR replays the log; R drives SUMO's IDM agents with the logs' own parameters (the truth where every test log
+    has one, else each log's fit); R-default with nuPlan's defaults, as nuPlan's own R-CLS."""
+    from cosim.paper.pipeline import Log, grid
+    from cosim.paper.plan import ExperimentPlan, ModelPlan
+
+    city_fits = tmp_path / "city.json"
+    city_fits.write_text(json.dumps({"level": "city", "params": {"A": {"v0": 10.0}}}))
+    plan = ExperimentPlan("t", tmp_path / "x.toml", models=ModelPlan(train=True, hold_out=()),
+                          setups=("pdm-closed",), modes=("NR", "R", "R-default"), k_sweep=())
+    for truth, own in ((True, "truth"), (False, f"file:{tmp_path / 'log.json'}")):
+        logs = [Log(f"a-{split}", f"f/{split}", "A", split, "", True, truth) for split in ("train", "test")]
+        fits = {"city": city_fits, "log": tmp_path / "log.json"}
+        setups, _ = grid(plan, logs, fits, {}, {"city": "m/c", "log": "m/l"}, tmp_path / "k.json", [])
+        agents = {s.mode: (s.sweep.agents, s.sweep.params) for s in setups if s.part == "main"}
+        assert agents == {"NR": (("log",), ("default",)), "R": (("idm",), (own,)),
+                          "R-default": (("idm",), ("default",))}
+
+
 def test_k_sweep_heads_score_a_log_head_trained_per_k_on_val(tmp_path):
     """With k_sweep_heads the K sweep scores log-net on the val logs with the head trained for each K (the log
     head itself for the config's K), beside the log-oracle-cluster world of each K's clusters."""
