@@ -229,7 +229,7 @@ def test_training_leaves_out_logs_shorter_than_the_history(tmp_path):
     leaves it out with a note naming it, the full-length log stays."""
     import dataclasses
 
-    from cosim.paper.pipeline import Log, _with_history
+    from cosim.paper.pipeline import Log, with_history
     from cosim.scenario import load, save
 
     full = load(STYLES / "BOS" / "BOS-merge-00")
@@ -238,7 +238,7 @@ def test_training_leaves_out_logs_shorter_than_the_history(tmp_path):
     save(short, tmp_path / "short")
     logs = [Log(full.id, str(STYLES / "BOS" / "BOS-merge-00"), "BOS", "train", "merge", True, True),
             Log("BOS-short", str(tmp_path / "short"), "BOS", "train", "merge", True, True)]
-    kept, notes = _with_history(logs)
+    kept, notes = with_history(logs)
     assert [log.id for log in kept] == [full.id]
     assert len(notes) == 1 and "1 of 2 training logs" in notes[0] and "BOS-short" in notes[0]
 

@@ -81,26 +81,19 @@ def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, 
     return float(np.mean(hits_pred)), float(np.mean(hits_fit))
 
 
-def with_anchors(folders: list[Path]) -> tuple[list[Path], list[Path]]:
-    """(the folders whose scenario has at least one BehaviorNet anchor, the others)."""
-    from cosim.learning.samples import SampleSettings, anchor_steps
-    from cosim.scenario import load
-
-    settings = SampleSettings()
-    has = [bool(anchor_steps(load(f), settings)[1]) for f in folders]
-    return [f for f, h in zip(folders, has, strict=True) if h], [f for f, h in zip(folders, has, strict=True) if not h]
-
-
 def real_report(experiment: Path, work: Path, epochs: int, skip_ade: bool) -> int:
     """The module docstring's real-data report, from a cosim experiment folder."""
-    logs = json.loads((experiment / "logs.json").read_text())["logs"]
-    train, short_train = with_anchors([Path(r["folder"]) for r in logs if r["split"] == "train"])
-    test, short_test = with_anchors([Path(r["folder"]) for r in logs if r["split"] == "test"])
-    city_of = {r["id"]: r["city"] for r in logs}
-    count = {split: sorted({city_of[f.name] for f in folders}) for split, folders in (("train", train), ("test", test))}
-    print(f"experiment {experiment}: {len(train)} training logs with an anchor ({len(short_train)} too short), "
-          f"{len(test)} test logs ({len(short_test)} too short); cities in training {count['train']}, in test "
-          f"{count['test']}", flush=True)
+    from cosim.paper.pipeline import Log, with_history
+
+    logs = [Log(**row) for row in json.loads((experiment / "logs.json").read_text())["logs"]]
+    train_logs, notes = with_history([log for log in logs if log.split == "train"])
+    test_logs, _ = with_history([log for log in logs if log.split == "test"])
+    train, test = [Path(log.folder) for log in train_logs], [Path(log.folder) for log in test_logs]
+    city_of = {log.id: log.city for log in logs}
+    print(f"experiment {experiment}: {len(train)} training and {len(test)} test logs with an anchor (of "
+          f"{sum(log.split == 'test' for log in logs)} test logs); cities in training "
+          f"{sorted({log.city for log in train_logs})}, in test {sorted({log.city for log in test_logs})}", *notes,
+          sep="\n", flush=True)
     fits = {}
     for split, folders in (("train", train), ("test", test)):
         fits[split] = work / f"real-{split}-agent.json"

@@ -254,7 +254,7 @@ def model_clusters(model: str, log_fit: Path, out: Path) -> Path:
                                                           "fit": content_hash(log_fit)}, make)
 
 
-def _with_history(logs: list[Log]) -> tuple[list[Log], list[str]]:
+def with_history(logs: list[Log]) -> tuple[list[Log], list[str]]:
     """(the logs with at least one BehaviorNet anchor, notes on those without): a log shorter than the 2 s of
     history and without a logged History (e.g. a short NGSIM window) has no training sample at all; it still
     counts for the fits and the closed loop, only training leaves it out."""
@@ -281,7 +281,7 @@ def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], cluster
 
     if not plan.models.train:
         return {"city": plan.models.city, "log": plan.models.log}, []
-    train_logs, notes = _with_history([log for log in logs if log.split == "train"])
+    train_logs, notes = with_history([log for log in logs if log.split == "train"])
     for note in notes:
         _say(note)
     if len(train_logs) < 2:
