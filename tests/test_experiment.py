@@ -216,6 +216,30 @@ def test_splits_keep_a_group_together_and_every_city_tested(tmp_path):
     assert sorted((log.id, log.split) for log in again) == sorted((log.id, log.split) for log in out)
 
 
+def test_splits_keep_a_recordings_windows_together_and_other_cities_unmoved(tmp_path):
+    """nuPlan-like windows (ids are tokens; metadata.log names the recording): a recording's windows share a split
+    whatever the regex says; adding a city leaves the other cities' splits as they were."""
+    from cosim.paper.pipeline import Log, assign_splits
+    from cosim.paper.plan import DataPlan, ExperimentPlan
+
+    windows = [Log(f"{rec:02d}{win:02d}token", "f", "us-pa-pittsburgh-hazelwood", "", "", False, False,
+                   recording=f"2021.08.24.veh-{rec}") for rec in range(5) for win in range(6)]
+    others = [Log(f"scene-{i}", "f", "boston", "", "", False, False) for i in range(10)]
+    plan = ExperimentPlan("t", tmp_path / "x.toml", data=DataPlan(scenarios=("x",), split=(0.4, 0.2, 0.4),
+                                                                 split_group=r"^([0-9]{2})"))
+    out = assign_splits(plan, windows + others)
+    split_of: dict[str, set[str]] = {}
+    for log in out:
+        if log.recording:
+            split_of.setdefault(log.recording, set()).add(log.split)
+    assert all(len(s) == 1 for s in split_of.values()) and len(split_of) == 5
+    assert sorted(next(iter(s)) for s in split_of.values()) == ["test", "test", "train", "train", "val"]
+    boston = {log.id: log.split for log in out if log.city == "boston"}
+    alone = {log.id: log.split for log in assign_splits(plan, others)}
+    more = [Log(f"a-{i}", "f", "austin", "", "", False, False) for i in range(7)]  # sorts before boston
+    assert boston == alone == {log.id: log.split for log in assign_splits(plan, more + others) if log.city == "boston"}
+
+
 def _first_steps(tracks, steps: int):
     """The tracks' first ``steps`` steps."""
     import dataclasses

@@ -23,6 +23,7 @@ import json
 import platform
 import re
 import shlex
+import zlib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -72,6 +73,7 @@ class Log:
     has_truth: bool  # ground-truth parameters of every agent (synthetic logs; also one without background traffic)
     truth_log: dict | None = None  # the log's true parameters (v0, s0, T, a, b) where known
     truth_city: dict | None = None  # its city's (synthetic cities: one profile per city)
+    recording: str = ""  # the recorded log a window was cut from, where the importer names it (nuPlan: metadata.log)
 
 
 def _logs(plan: ExperimentPlan, out: Path, workers: int, progress: bool) -> list[Log]:
@@ -103,8 +105,8 @@ def _logs(plan: ExperimentPlan, out: Path, workers: int, progress: bool) -> list
     def make(path: Path) -> None:
         _write_json(path, {"logs": [asdict(log) for log in _split_logs(plan, folders)]})
 
-    cached_step(path, {"inputs": inputs, "split": plan.data.split, "group": plan.data.split_group, "seed": plan.seed},
-                make)
+    cached_step(path, {"inputs": inputs, "split": plan.data.split, "group": plan.data.split_group, "seed": plan.seed,
+                       "splitter": "recordings, a generator per city"}, make)
     logs = [Log(**row) for row in json.loads(path.read_text())["logs"]]
     ids = [log.id for log in logs]
     if len(set(ids)) != len(ids):
@@ -123,23 +125,30 @@ def _split_logs(plan: ExperimentPlan, folders: dict[str, list[Path]]) -> list[Lo
             truth = scenario.metadata.get("truth", {})
             interactive = scenario.metadata.get("interactive", truth.get("interactive", False))
             rows.append(Log(scenario.id, str(folder), scenario.city, split, str(scenario.metadata.get("layout", "")),
-                            bool(interactive), truth.get("agents") is not None, truth.get("log"), truth.get("city")))
+                            bool(interactive), truth.get("agents") is not None, truth.get("log"), truth.get("city"),
+                            str(scenario.metadata.get("log", ""))))
     return assign_splits(plan, rows) if "" in folders else rows
 
 
 def assign_splits(plan: ExperimentPlan, rows: list[Log]) -> list[Log]:
-    """Train / val / test per city by the config's fractions, over logs or over the groups ``split_group`` makes
-    (a seeded permutation; every city keeps a test log)."""
-    rng = np.random.default_rng(plan.seed)  # per city, seeded: train / val / test by log (or by group of logs)
+    """Train / val / test per city by the config's fractions, over groups of logs that must share a split (a seeded
+    permutation; every city keeps a test group).
+
+    A log's group is its recording where the importer names one (the windows of one nuPlan log share vehicles and
+    seconds of driving), else the first group of the ``split_group`` regex on its id (NGSIM's windows), else the log
+    itself. Each city draws from its own generator (the seed and the city's name), so adding a dataset with new
+    cities leaves the other cities' splits as they were."""
     train_f, val_f, _ = plan.data.split
     pattern = re.compile(plan.data.split_group) if plan.data.split_group else None
     out = []
     for city in sorted({r.city for r in rows}):
         groups: dict[str, list[Log]] = {}
         for r in sorted((r for r in rows if r.city == city), key=lambda r: r.id):
-            match = pattern.match(r.id) if pattern else None
-            groups.setdefault(match.group(1) if match and match.groups() else r.id, []).append(r)
+            match = pattern.match(r.id) if pattern and not r.recording else None
+            key = r.recording or (match.group(1) if match and match.groups() else r.id)
+            groups.setdefault(key, []).append(r)
         keys = sorted(groups)
+        rng = np.random.default_rng([plan.seed, zlib.crc32(city.encode())])
         order = [keys[i] for i in rng.permutation(len(keys))]
         n_train, n_val = round(train_f * len(order)), round(val_f * len(order))
         n_val = max(0, min(n_val, len(order) - 1 - n_train))  # every city keeps a test group

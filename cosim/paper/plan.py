@@ -111,14 +111,16 @@ REAL_EXAMPLE = """\
 #   cosim convert ../shared/data/commonroad_ngsim --format commonroad --out scen/ngsim
 #   cosim convert ../shared/data/argoverse2 --out scen/av2
 #   cosim convert ../shared/data/nuscenes_mini_scenarionet --format scenarionet --out scen/nusc
+#   cosim convert ../shared/data/nuplan_db --format nuplan --infer-map --out scen/nuplan
 #   cosim experiment --example real > real.toml && cosim experiment real.toml --out exp-real
 name = "paper-real"
 seed = 0
 
 [data]
-scenarios = ["scen/ngsim", "scen/av2", "scen/nusc"]
+scenarios = ["scen/ngsim", "scen/av2", "scen/nusc", "scen/nuplan"]
 split = [0.4, 0.2, 0.4]
 # NGSIM's files are overlapping windows of a few recordings (they share vehicles): one recording, one split
+# (nuPlan's windows need no regex: the importer names their log, and one log's windows always share a split)
 split_group = '^(USA_[A-Za-z0-9]+-[0-9]+)_'
 
 [clusters]
