@@ -323,6 +323,38 @@ def test_behaviornet_worlds_refresh_every_second_and_the_ensemble_weighs_the_top
     assert (rows >= lo - 1e-3).all() and (rows <= hi + 1e-3).all()  # inside the fitting grid's ranges
 
 
+def test_an_agent_off_its_lane_centre_keeps_its_offset_and_the_ego_brakes_for_it():
+    """A slower car 1.45 m off its lane's centre towards the ego's lane (its box reaches 0.5 m into the ego's path;
+    still matched to its own lane, 1.55 m from the ego's): SUMO keeps a vehicle's lateral position until it
+    changes lanes, so the world keeps it there (y = 1.45 on every step, not its centerline's 0) and the chosen
+    plan stays behind it (the car drives at its v0 of 8 m/s: free road, constant speed)."""
+    graph = straight_road(2, 1000.0, width=3.0, speed=15.0)
+    driver = _driver({"car": (8.0, 2.0, 1.2, 1.5, 2.0)}, graph, ("L1",))
+    plan = driver.plan(_obs([100.0, 3.0, 0.0, 15.0], [("car", 114.0, 1.45, 0.0, 8.0, 4.5, 1.8)]))
+    reactive, roll = driver.last_rollout
+    _, y, _ = agent_poses(reactive, roll)
+    assert np.allclose(y, 1.45, atol=1e-9)
+    time = np.arange(len(plan.states)) * plan.dt
+    car_rear = 114.0 + 8.0 * time - 4.5 / 2
+    ego_front = plan.states[:, 0] + GEOMETRY.length / 2
+    assert (ego_front < car_rear).all(), float((ego_front - car_rear).max())
+
+
+def test_an_agent_does_not_brake_for_an_ego_crossing_its_lane():
+    """The ego stands across a crossing lane (its front bumper 0.4 m from that lane's centerline, heading 90 degrees
+    off it): SUMO puts the ego on its own lane, so the crossing car does not see it as a leader and drives on
+    (SUMO's car 2677 did so on USA_Lanker-2_8_T-1 and the ego hit it); the world keeps it at its 8 m/s, its v0."""
+    from cosim.core import Lane, LaneGraph
+
+    graph = LaneGraph((Lane("H", np.array([[-100.0, 0.0], [100.0, 0.0]]), 3.2, 15.0),
+                       Lane("V", np.array([[20.0, -100.0], [20.0, 100.0]]), 3.2, 15.0)))
+    ego_x = 20.0 - 0.4 - GEOMETRY.length / 2
+    driver = _driver({"car": (8.0, 2.0, 1.2, 1.5, 2.0)}, graph, ("H",))
+    driver.plan(_obs([ego_x, 0.0, 0.0, 0.0], [("car", 20.0, -12.0, math.pi / 2, 8.0, 4.5, 1.8)]))
+    _, roll = driver.last_rollout
+    assert np.allclose(roll.agent_v, 8.0, atol=1e-9)
+
+
 def test_an_agent_near_its_lanes_end_drives_on_into_the_next_lane():
     """A path reaches well past the end of the agent's first lane wherever on it the agent is (a car 10 m before
     the end of a 500-m lane drives on at its speed, it does not stop at the lane's end)."""

@@ -2,18 +2,18 @@
 proposal of the ego and to each other.
 
 PDM-Closed scores its proposals against a world on rails (every agent at constant velocity). Here each vehicle the
-planner sees is matched to a lane (position and heading), follows that lane and then, at every fork, the straightest
-successor (continued straight on past the map's end), and drives SUMO's IDM (desired speed min(v0, the lane's limit),
-exponent 4, s* = s0 + max(0, v T + v dv / (2 sqrt(a b))), braking capped at SUMO's emergency deceleration, speeds never
-negative, positions advanced with the new speed) with its own parameters. Its leader is the nearest of: another
-rolled-out vehicle ahead on the lanes both share; the ego once its front bumper is in the vehicle's lane and its
-rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their lane: an ego that moves in
-beside or overlapping a vehicle is not braked for, so the scorer sees the collision, and one that moves in with
-its rear less than :data:`CUT_IN_MARGIN_M` ahead of the vehicle's front is unsafe); an agent kept at constant
-velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its path
-(a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of
-the line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have
-to change lanes). Vehicles do not change lanes in the rollout.
+planner sees is matched to a lane (position and heading), keeps its lateral offset from it (as SUMO does), follows that
+lane and then, at every fork, the straightest successor (continued straight on past the map's end), and drives SUMO's
+IDM (desired speed min(v0, the lane's limit), exponent 4, s* = s0 + max(0, v T + v dv / (2 sqrt(a b))), braking capped
+at SUMO's emergency deceleration, speeds never negative, positions advanced with the new speed) with its own parameters.
+Its leader is the nearest of: another rolled-out vehicle ahead on the lanes both share; the ego once its front bumper is
+in the vehicle's lane and its rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their
+lane: an ego that moves in beside or overlapping a vehicle is not braked for, so the scorer sees the collision, and one
+that moves in with its rear less than :data:`CUT_IN_MARGIN_M` ahead of the vehicle's front is unsafe); an agent kept at
+constant velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its
+path (a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of the
+line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have to
+change lanes). Vehicles do not change lanes in the rollout.
 
 The ego's IDM unrolling of each proposal (PDM's own, behind the nearest agent in the proposal's corridor) and the
 agents' rollouts advance together, step by step, each seeing the other's previous state (``coupled``); or the ego's
@@ -161,7 +161,11 @@ class Reactive:
     """The agents the world model rolls out (R of the forecast's N rows).
 
     rows (R,) their forecast rows; paths: their LanePaths; s (R,) arc of the centre on the path, v (R,) speed;
-    params (R, 5) v0 (inf: the lane's limit), s0, T, a, b; length, width (R,); lane_width (R,).
+    params (R, 5) v0 (inf: the lane's limit), s0, T, a, b; length, width (R,); lane_width (R,); offset (R,) the
+    centre's signed lateral offset from the path now (left positive), kept over the rollout: SUMO keeps the lateral
+    position a vehicle was put at (moveToXY with keepRoute 2) until it changes lanes, and recorded drivers are
+    often a metre or more off a converted centerline (a US-101 driver 1.3 m off hers, 2.4 m from the ego beside
+    her: on the centerline she would have been 3.7 m away, and the scorer missed the collision).
     """
 
     rows: np.ndarray
@@ -172,6 +176,7 @@ class Reactive:
     length: np.ndarray
     width: np.ndarray
     lane_width: np.ndarray  # (R,) of the lane each is on now
+    offset: np.ndarray  # (R,) lateral offset from the path (m, left positive)
 
 
 def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str, ...], states: np.ndarray,
@@ -189,8 +194,25 @@ def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str,
     p = params[rows].copy()
     p[:, 0] = np.where(np.isfinite(p[:, 0]), p[:, 0], np.inf)
     lane_width = np.array([world_map.graph.lanes[int(i)].width for i in lane[keep]], dtype=float)
+    offset = np.zeros(len(rows))
+    groups: dict[int, list[int]] = {}
+    for i, lane_path in enumerate(paths):
+        groups.setdefault(id(lane_path), []).append(i)
+    for members in groups.values():  # the agents of a path at once
+        pose = paths[members[0]].path.interpolate(arc[keep][members])
+        dx, dy = states[rows[members], 0] - pose[:, 0], states[rows[members], 1] - pose[:, 1]
+        offset[members] = dy * np.cos(pose[:, 2]) - dx * np.sin(pose[:, 2])
     return Reactive(rows, paths, arc[keep], states[rows, 3].astype(np.float64), p, lengths[rows].astype(float),
-                    widths[rows].astype(float), lane_width)
+                    widths[rows].astype(float), lane_width, offset)
+
+
+def _offset_poses(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Path poses (..., 3) moved sideways, in place, by ``offset`` (broadcast against pose[..., 0], left
+    positive)."""
+    if np.any(offset):
+        pose[..., 0] -= offset * np.sin(pose[..., 2])
+        pose[..., 1] += offset * np.cos(pose[..., 2])
+    return pose
 
 
 @dataclass(frozen=True)
@@ -264,7 +286,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
                    reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
                    t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
-                   t["acv_v"], t["e2a_arc"], t["e2a_lat"], t["e2a_rel"], t["e_start"],
+                   t["acv_v"], t["e2a_arc"], t["e2a_lat"], t["e2a_rel"], t["e2a_on"], t["e_start"],
                    t["a2e_arc"], t["a2e_lat"], t["a2e_rel"], t["a_start"], agent_consts, t["shared"])
     return Rollout(*out, t["shared"])
 
@@ -298,6 +320,15 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     e2a_lat = lat.reshape(len(ordered), n_paths, m_e)[path_id].transpose(1, 0, 2).copy()
     e2a_rel = (front_heading.reshape(n_paths, m_e)[None] - head.reshape(len(ordered), n_paths, m_e))[path_id]
     e2a_rel = e2a_rel.transpose(1, 0, 2).copy()
+    # the lane SUMO puts the ego on is the one its front matches (distance and heading, as moveToXY maps it), not
+    # any lane within half a width of it: on overlapping lanes (a junction's approaches, 1.5 m apart on Lankershim)
+    # and across a crossing lane an agent does not brake for the ego; NaN where the front matches no lane
+    matched, _ = world_map.match(np.column_stack([front_xy, front_heading, np.zeros(len(front_xy))]))
+    on = np.zeros((len(ordered), len(matched)))
+    for u, lp in enumerate(ordered):
+        on[u] = np.isin(matched, [lane for lane in lp.lanes if lane >= 0])
+    on[:, matched < 0] = np.nan
+    e2a_on = on.reshape(len(ordered), n_paths, m_e)[path_id].transpose(1, 0, 2).copy()  # (P, R, M)
     # every agent's centre along its path, projected on every proposal path
     reach_a = speed * (steps + 5) * dt + 10.0 if r_count else 0.0
     m_a = math.ceil(reach_a / TABLE_STEP_M) + 2
@@ -307,7 +338,7 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     a_h = np.zeros((r_count, m_a))
     for u, lp in enumerate(ordered):  # the agents of a path at once
         rows = np.flatnonzero(path_id == u)
-        pose = lp.path.interpolate(a_samples[rows])
+        pose = _offset_poses(lp.path.interpolate(a_samples[rows]), reactive.offset[rows, None])
         a_xy[rows], a_h[rows] = pose[..., :2], pose[..., 2]
     ex, ey, earc, efirst = _stack(ego.paths)
     arc2, lat2, head2 = _project(a_xy[..., 0].ravel(), a_xy[..., 1].ravel(), ex, ey, earc, efirst, 15.0)
@@ -335,6 +366,7 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     return {"lane_start": lane_start, "lane_limit": lane_limit, "lane_n": lane_n, "stop_arc": stop_arc,
             "path_id": path_id, "shares": shares, "relation": relation, "acv_arc": acv_arc, "acv_along": acv_along,
             "acv_corr": acv_corr, "acv_v": acv_v, "e2a_arc": e2a_arc, "e2a_lat": e2a_lat, "e2a_rel": e2a_rel,
+            "e2a_on": e2a_on,
             "e_start": e_start, "a2e_arc": a2e_arc, "a2e_lat": a2e_lat, "a2e_rel": a2e_rel, "a_start": a_start,
             "shared": shared}
 
@@ -361,9 +393,9 @@ def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, ma
 
 def agent_poses(reactive: Reactive, roll: Rollout, which: np.ndarray | None = None,
                 steps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x, y, yaw (J, A, S) of the box centres of the reactive agents ``which`` (A indices into the R, default all)
-    along their paths at the rollout's steps ``steps`` (S, default all): the agents of a path at once, those no
-    proposal influences once for every proposal."""
+    """x, y, yaw (J, A, S) of the box centres of the reactive agents ``which`` (A indices into the R, default all) along
+    their paths (at their lateral offsets) at the rollout's steps ``steps`` (S, default all): the agents of a path at
+    once, those no proposal influences once for every proposal."""
     which = np.arange(len(reactive.rows)) if which is None else np.asarray(which, dtype=np.int64)
     j_count, _, k_count = roll.agent_s.shape
     steps = np.arange(k_count) if steps is None else np.asarray(steps, dtype=np.int64)
@@ -374,7 +406,7 @@ def agent_poses(reactive: Reactive, roll: Rollout, which: np.ndarray | None = No
     for (_, shared), cols in groups.items():
         rows = which[cols]
         arcs = roll.agent_s[:1 if shared else j_count][:, rows][..., steps]
-        pose = reactive.paths[rows[0]].path.interpolate(arcs)
+        pose = _offset_poses(reactive.paths[rows[0]].path.interpolate(arcs), reactive.offset[rows][None, :, None])
         x[:, cols], y[:, cols], yaw[:, cols] = pose[..., 0], pose[..., 1], pose[..., 2]
     return x, y, yaw
 
@@ -508,6 +540,15 @@ def _lookup(arc_t, lat_t, rel_t, p, i, x, start, step):
 
 
 @njit(cache=True)
+def _nearest(table, p, i, x, start, step):
+    """The table row (p, i) read at arc x, nearest sample; NaN outside."""
+    m = (x - start) / step
+    if m < 0.0 or m > table.shape[2] - 1:
+        return np.nan
+    return table[p, i, int(m + 0.5)]
+
+
+@njit(cache=True)
 def _idm_accel(v, desired, a_max, b, s0, headway, gap, lead_v, max_brake):
     """SUMO's IDM acceleration (exponent 4), braking capped at max_brake; gap inf on a free road."""
     free = 1.0 - (v / desired) ** 4 if desired > 0 else -1.0
@@ -537,7 +578,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
              cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
              lane_n,
              stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
-             e2a_arc, e2a_lat, e2a_rel, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c, shared):
+             e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c, shared):
     """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
     agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once.
 
@@ -662,7 +703,10 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                         if g < gap or (g == gap and o < lead):
                             gap, lv, lead = g, agent_v[j, k - 1, o], o
                 arc, lat, rel = _lookup(e2a_arc, e2a_lat, e2a_rel, p, i, ego_arc_prev, e_start[p], step)
-                if arc == arc and lat == lat and abs(lat) <= a_half_lane[i]:  # the ego's front is in its lane
+                on = _nearest(e2a_on, p, i, ego_arc_prev, e_start[p], step)
+                if on != on:  # the ego's front on no lane: on this one where within half its width
+                    on = 1.0 if lat == lat and abs(lat) <= a_half_lane[i] else 0.0
+                if arc == arc and lat == lat and on > 0.5:  # the ego's front is in its lane
                     g = arc - abs(math.cos(rel)) * ego_len - front_i
                     if 0.0 < g < gap:
                         gap, lv = g, ego_v_prev * math.cos(rel)
