@@ -7,7 +7,8 @@ lane and then, at every fork, the straightest successor (continued straight on p
 IDM (desired speed min(v0, the lane's limit), exponent 4, s* = s0 + max(0, v T + v dv / (2 sqrt(a b))), braking capped
 at SUMO's emergency deceleration, speeds never negative, positions advanced with the new speed) with its own parameters.
 Its leader is the nearest of: another rolled-out vehicle ahead on the lanes both share; the ego once its front bumper is
-in the vehicle's lane and its rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their
+on the vehicle's path (on a lane of it that the front matches by distance and heading, as SUMO maps the ego; not a
+lane the ego crosses) and its rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their
 lane: an ego that moves in beside or overlapping a vehicle is not braked for, so the scorer sees the collision, and one
 that moves in with its rear less than :data:`CUT_IN_MARGIN_M` ahead of the vehicle's front is unsafe); an agent kept at
 constant velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its
