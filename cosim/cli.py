@@ -128,7 +128,7 @@ def _add_run(sub) -> None:
     p.add_argument("--corrected-metrics", action="store_true",
                    help="score with nuPlan's quirks fixed (default: reproduce nuPlan exactly, for parity)")
     p.add_argument("--fcd", action="store_true",
-                   help="also write SUMO's floating-car data (fcd.xml) and a replay config for sumo-gui per scenario")
+                   help="also write floating-car data (fcd.xml, SUMO's format) and a sumo-gui replay config")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -83,9 +83,8 @@ class EnvOutcome:
 class ClosedLoopEnv:
     """``reset(scenario, config)`` / ``step(ego_state)`` over a SUMO session; see the module docstring.
 
-    bundle_dir: also write the SUMO bundle there (network.net.xml, routes.rou.xml; with ``fcd`` SUMO's floating-car
-    data and a replay config for sumo-gui). FCD is opt-in: SUMO 1.28 has crashed writing it for vehicles that
-    moveToXY put on a lane against its direction, which inferred maps produce.
+    bundle_dir: also write the SUMO bundle there (network.net.xml, routes.rou.xml; with ``fcd`` floating-car data
+    in SUMO's format and a replay config for sumo-gui). FCD is opt-in: it reads every vehicle's lane each step.
     """
 
     def __init__(self, bundle_dir: Path | None = None, fcd: bool = False) -> None:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -42,9 +44,10 @@ class SumoSession:
 
     def __init__(self, network: SumoNetwork, types_file: Path, seed: int = 0, step_length: float = 0.1,
                  fcd_path: Path | None = None) -> None:
-        """fcd_path: also write SUMO's floating-car data there (replays the run in sumo-gui)."""
+        """fcd_path: also write floating-car data there in SUMO's format (replays the run in sumo-gui)."""
         self.network = network
         self.fcd_path = fcd_path
+        self._fcd: _FcdWriter | None = None
         self.types_file = types_file
         self.seed = seed
         self.step_length = step_length
@@ -60,12 +63,12 @@ class SumoSession:
                 "--collision.check-junctions", "true", "--collision.mingap-factor", "0",
                 "--seed", str(int(self.seed)), "--no-step-log", "true", "--no-warnings", "true",
                 "--duration-log.disable", "true", "--insertion-checks", "none"]
-        if self.fcd_path is not None:
-            args += ["--fcd-output", str(self.fcd_path)]
         try:
             libsumo.start(args)
         except libsumo.TraCIException as err:
             raise CosimError(f"SUMO failed to start: {err}", self.network.net_path) from None
+        if self.fcd_path is not None:
+            self._fcd = _FcdWriter(self.fcd_path, self.step_length)
         for tls in self.network.tls_links:
             phases = libsumo.trafficlight.getAllProgramLogics(tls)[0].phases
             n = len(phases[0].state)
@@ -73,6 +76,8 @@ class SumoSession:
         return self
 
     def __exit__(self, *exc) -> None:
+        if self._fcd is not None:
+            self._fcd.close()
         self.sumo.close()
 
     # ----------------------------------------------------------------------------------------- vehicles
@@ -132,6 +137,8 @@ class SumoSession:
     # ----------------------------------------------------------------------------------------- stepping
     def step(self) -> None:
         self.sumo.simulationStep()
+        if self._fcd is not None:
+            self._fcd.write_step(self.sumo)
 
     def states(self) -> VehicleStates:
         vehicle = self.sumo.vehicle
@@ -155,3 +162,39 @@ class SumoSession:
 
     def arrived(self) -> tuple[str, ...]:
         return tuple(self.sumo.simulation.getArrivedIDList())
+
+
+class _FcdWriter:
+    """SUMO's floating-car data (fcd-export: per step every vehicle's front bumper x, y, angle, type, speed, lane
+    and position on it), written from libsumo after each step instead of by SUMO's --fcd-output.
+
+    Why not SUMO's own writer: SUMO 1.28 dereferences every vehicle's lane when writing FCD, and a vehicle that
+    moveToXY (keepRoute 2) puts beyond the network, such as a logged car a little past a dead end, has none, so
+    the whole process dies with a segmentation fault. Here such a vehicle is written without lane and pos.
+    """
+
+    def __init__(self, path: Path, step_length: float) -> None:
+        self.step_length = step_length
+        self.steps = 0
+        self.file: TextIO = open(path, "w", encoding="utf-8")  # noqa: SIM115 (closed by close())
+        self.file.write('<?xml version="1.0" encoding="UTF-8"?>\n<fcd-export xmlns:xsi="http://www.w3.org/2001/'
+                        'XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/fcd_file.xsd">\n')
+
+    def write_step(self, sumo) -> None:
+        """The vehicles after the step just simulated, stamped with that step's start time (as SUMO does)."""
+        vehicle = sumo.vehicle
+        lines = [f'    <timestep time="{self.steps * self.step_length:.2f}">']
+        for veh_id in vehicle.getIDList():
+            x, y = vehicle.getPosition(veh_id)
+            lane = vehicle.getLaneID(veh_id)
+            on_lane = f' pos="{vehicle.getLanePosition(veh_id):.2f}" lane={quoteattr(lane)}' if lane else ""
+            lines.append(f"        <vehicle id={quoteattr(veh_id)} x=\"{x:.2f}\" y=\"{y:.2f}\" "
+                         f'angle="{vehicle.getAngle(veh_id):.2f}" type={quoteattr(vehicle.getTypeID(veh_id))} '
+                         f'speed="{vehicle.getSpeed(veh_id):.2f}"{on_lane}/>')
+        lines.append("    </timestep>\n")
+        self.file.write("\n".join(lines))
+        self.steps += 1
+
+    def close(self) -> None:
+        self.file.write("</fcd-export>\n")
+        self.file.close()
