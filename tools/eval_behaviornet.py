@@ -4,7 +4,8 @@
 
 Prints, each from cosim commands a user could type (shown as they run):
 1. the shipped city head on scenarios/synthetic-cities (unseen logs): accuracy per anchor and per log, right-hand
-   cities only, the confusion matrix;
+   cities only, the confusion matrix; beside it, how well a classifier that knows every city's true IDM profile
+   names the city from the agents' motion alone (whole logs and 2-s windows);
 2. a city head trained on the driver-style split, evaluated on scenarios/synthetic-styles, beside the best accuracy
    any classifier can reach knowing each log's style and driving side (from the ground-truth mixtures);
 3. the shipped log head on scenarios/synthetic-styles: top-1 / top-3 against each log's cluster, against the
@@ -59,6 +60,17 @@ def report(work: Path, name: str, model: str, scenarios: Path | list[Path], *ext
         run(cosim("predict", model, *folders, "--out", work / "eval" / f"{name}.json", "--report", out, "--quiet",
                   *extra))
     return json.loads((out / "evaluation.json").read_text())
+
+
+def motion_reference(folder: Path) -> dict:
+    """cosim.learning.evaluate.motion_city_accuracy on a synthetic set, with its ground truth's city profiles."""
+    from cosim.core.params import PARAM_NAMES
+    from cosim.learning.evaluate import motion_city_accuracy
+    from cosim.scenario import find_scenarios, load
+
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    profiles = {c: np.array([p[k] for k in PARAM_NAMES]) for c, p in truth["cities"].items()}
+    return motion_city_accuracy([load(f) for f in find_scenarios([folder])], profiles)
 
 
 def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, float]:
@@ -153,6 +165,8 @@ def main() -> int:
 
     city = report(work, "city-shipped", "shipped:city", ROOT / "scenarios" / "synthetic-cities")
     print("\n1. shipped:city on scenarios/synthetic-cities:", json.dumps(city, indent=1))
+    print("   a classifier knowing each city's true profile, from the agents' motion:",
+          json.dumps(motion_reference(ROOT / "scenarios" / "synthetic-cities")))
 
     styles_city_fit = work / "styles-train-city.json"
     if not styles_city_fit.exists():
