@@ -170,3 +170,27 @@ def test_report_keeps_scale_and_absolute_overrides_of_one_value_apart(tmp_path):
         run_sweep(load_config(path), db, workers=1, progress=False)
     text = write_report(db, tmp_path / "rep").read_text()
     assert "| log-replay / idm:truth (absolute) |" in text and "| log-replay / idm:truth (scale) |" in text
+
+
+def test_a_planner_whose_results_moved_runs_again_and_the_others_keep_their_runs(tmp_path, monkeypatch):
+    """A change of cosim that moves a planner's results raises its RESULTS_REVISION: a store made before hands
+    back none of that planner's runs, and a run folder's finished run is not reused; other planners are untouched."""
+    from cosim.core.run import RESULTS_REVISION, RunConfig
+    from cosim.experiment.runner import finished_run, run_scenario
+
+    config = _config(tmp_path, "revision", "[1.0]")
+    db = tmp_path / "runs.sqlite"
+    assert run_sweep(load_config(config), db, workers=1, progress=False)["done"] == 1
+    assert run_sweep(load_config(config), db, workers=1, progress=False)["skipped"] == 1
+    other = _config(tmp_path, "other", "[1.0]").read_text().replace('"log-replay"', '"idm-pdm"')
+    (tmp_path / "other.toml").write_text(other)
+    other_keys = [j.key for j in load_config(tmp_path / "other.toml").jobs()]
+    run_scenario(PIT, RunConfig(), tmp_path / "folder")
+    assert finished_run(PIT, RunConfig(), tmp_path / "folder") is not None
+
+    monkeypatch.setitem(RESULTS_REVISION, "log-replay", RESULTS_REVISION.get("log-replay", 0) + 1)
+    assert run_sweep(load_config(config), db, workers=1, progress=False)["done"] == 1
+    assert [j.key for j in load_config(tmp_path / "other.toml").jobs()] == other_keys
+    assert finished_run(PIT, RunConfig(), tmp_path / "folder") is None
+    run_scenario(PIT, RunConfig(), tmp_path / "folder")
+    assert finished_run(PIT, RunConfig(), tmp_path / "folder").revision == RESULTS_REVISION["log-replay"]

@@ -9,6 +9,18 @@ from typing import Any
 
 from cosim.errors import CosimError
 
+#: Raised for a planner ("*": for every planner) by each change of cosim that moves its results (a fix of its
+#: world model, of the simulation, of a metric), so that sweep stores, experiment folders and run folders made
+#: before the change do not hand its old runs back as current ones. Keys and results hold the revision only where
+#: it is not 0, so the runs no change has touched keep their keys. adaptive-driver 1: ad8de8d (the world model keeps
+#: agents' lateral offsets and sees the ego on the lane its front matches).
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 1}
+
+
+def results_revision(planner: str) -> int:
+    """The revision of ``planner``'s results (:data:`RESULTS_REVISION`; it only grows)."""
+    return RESULTS_REVISION.get("*", 0) + RESULTS_REVISION.get(planner, 0)
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -71,6 +83,7 @@ class RunResult:
     metric_details: dict[str, Any]
     files: dict[str, str] | None = None
     warnings: tuple[str, ...] = ()
+    revision: int = 0
 
     @property
     def score(self) -> float:
@@ -86,6 +99,8 @@ class RunResult:
             doc["warnings"] = list(self.warnings)
         if self.files is not None:
             doc["files"] = self.files
+        if self.revision:
+            doc["results_revision"] = self.revision
         return doc
 
     @staticmethod
@@ -94,7 +109,7 @@ class RunResult:
             return RunResult(doc["scenario_id"], doc["dataset"], doc["city"], doc["scenario_type"],
                              RunConfig.from_dict(doc["config"]), doc["validity"], doc["timing"], doc["realism"],
                              doc["metrics"], doc["metric_details"], doc.get("files"),
-                             tuple(str(w) for w in doc.get("warnings", ())))
+                             tuple(str(w) for w in doc.get("warnings", ())), int(doc.get("results_revision", 0)))
         except KeyError as err:
             raise CosimError(f"not a run result: no {err.args[0]!r} (written by an older cosim?)", where) from None
         except (TypeError, ValueError) as err:

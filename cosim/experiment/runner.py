@@ -22,7 +22,7 @@ import numpy as np
 from cosim.agents.sources import apply_overrides, parse_source
 from cosim.core.history import SimulationHistory
 from cosim.core.params import IDMParams
-from cosim.core.run import RunConfig, RunResult
+from cosim.core.run import RunConfig, RunResult, results_revision
 from cosim.core.scenario import Scenario
 from cosim.env import ClosedLoopEnv, EnvOutcome, check_agent_mode
 from cosim.errors import CosimError
@@ -99,7 +99,7 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None, fc
     result = RunResult(scenario.id, scenario.dataset, scenario.city, scenario.scenario_type, config,
                        outcome.validity, timing,
                        realism(scenario.agents, outcome.agent_states[rows], outcome.agent_present[rows], rows),
-                       metrics, details, warnings=outcome.warnings)
+                       metrics, details, warnings=outcome.warnings, revision=results_revision(config.planner))
     return result, history
 
 
@@ -214,7 +214,7 @@ def _run_job(job: tuple[int, str, RunConfig, str, bool]) -> tuple[int, RunResult
 
 def finished_run(scenario_dir: str | Path, config: RunConfig, out_root: str | Path) -> RunResult | None:
     """The result of this scenario and config already in ``out_root`` (result.json and history.npz, same config,
-    the scenario's files unchanged since), or None."""
+    the scenario's files unchanged since, made at the planner's current results revision), or None."""
     try:
         scenario_id = json.loads((Path(scenario_dir) / "scenario.json").read_text())["id"]
     except (OSError, json.JSONDecodeError, KeyError, TypeError):
@@ -227,7 +227,8 @@ def finished_run(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
     except CosimError:
         return None
     same_input = (result.files or {}).get("scenario_hash") == content_hash(scenario_dir)
-    return result if result.config == config and same_input else None
+    current = result.revision == results_revision(config.planner)
+    return result if result.config == config and same_input and current else None
 
 
 def run_batches(batches: list[tuple[list, RunConfig, str | Path]], workers: int = 1, progress: bool = True,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from cosim.agents.sources import OVERRIDE_MODES, parse_source
 from cosim.core.params import LIMITS
-from cosim.core.run import RunConfig
+from cosim.core.run import RunConfig, results_revision
 from cosim.errors import CosimError
 from cosim.experiment.runner import check_config
 from cosim.fileio import content_hash
@@ -86,15 +86,19 @@ def job_key(folder_name: str, config: dict, inputs) -> str:
     of the jobs that do not use it) and the inputs' content hashes, ``inputs`` being (resolved path, content hash)
     pairs, the scenario's first. A configuration value that names an input, or a folder holding inputs
     (``file:PATH``, a fits file, a model directory), enters as ``<input>``: its content is already in the hash, and
-    the key stays the same wherever the files lie."""
+    the key stays the same wherever the files lie. The planner's results revision (``cosim.core.run``) enters where
+    it is not 0: a change of cosim that moves a planner's results gives its jobs new keys, so they run again."""
     defaults = asdict(RunConfig())
     paths = [Path(path) for path, _ in inputs]
     kept = {}
     for name, value in config.items():
         if name in BASE_FIELDS or (name in defaults and value != defaults[name]):
             kept[name] = _without_input_path(value, paths) if name in FILE_FIELDS and value else value
-    doc = json.dumps({"scenario": folder_name, "config": kept, "inputs": [digest for _, digest in inputs]},
-                     sort_keys=True)
+    doc = {"scenario": folder_name, "config": kept, "inputs": [digest for _, digest in inputs]}
+    revision = results_revision(str(config.get("planner", defaults["planner"])))
+    if revision:
+        doc["revision"] = revision
+    doc = json.dumps(doc, sort_keys=True)
     return hashlib.sha256(doc.encode()).hexdigest()[:20]
 
 
