@@ -148,3 +148,21 @@ def test_shipped_set_ground_truth_is_complete(truth):
         for p in agents.values():  # per-agent noise around the log's style: v0 shared, the rest within 40 %
             assert p["v0"] == pytest.approx(log["params"]["v0"])
             assert all(0.6 < p[k] / log["params"][k] < 1.67 for k in ("s0", "T", "a", "b"))
+
+
+def test_the_wave_makers_vehicles_are_listed_and_only_lead_in_fits():
+    """A stop-and-go log lists the agents its wave maker braked (SUMO's slowDown calls); a fit replays them as
+    leaders and never fits them, since scripted stops are not car following; the city world has no such agents."""
+    from cosim.behavior.idm import following_data
+    from cosim.io.synthetic import generate_log
+
+    s = generate_style_log("PIT", "stopgo", 4242, "t-stopgo")
+    listed = set(s.metadata["scripted_agents"])
+    assert listed and listed <= set(s.agents.ids)
+    data = following_data(s)
+    rows = [data.ids.index(agent) for agent in listed]
+    assert not data.identifiable()[rows].any()
+    assert np.isin(data.leader, rows).any()  # they still lead others
+    assert data.identifiable().sum() >= 5
+    assert (np.where(data.valid[rows], data.v_log[rows], np.inf).min(axis=1) < 1.0).any()  # a braked car stops
+    assert "scripted_agents" not in generate_log("PIT", "straight3", 5, "t-city").metadata

@@ -37,6 +37,8 @@ class FollowingData:
     start (N,) first valid step of each agent (it is placed there at its logged state).
     counted (N, T): the valid steps whose position error counts in a fit (None: every valid step); steps around
     the agent's own lane changes and around cut-ins ahead of it are left out (see ``lane_change_mask``).
+    scripted (N,): agents a test device drove at times (the driver-style world's wave maker stops them, its
+    ``metadata.scripted_agents``): they are leaders as logged and never fitted (None: none).
     """
 
     ids: tuple[str, ...]
@@ -53,6 +55,7 @@ class FollowingData:
     next_limit: np.ndarray | None = None  # None: no lower limit ahead (all inf)
     next_dist: np.ndarray | None = None
     counted: np.ndarray | None = None
+    scripted: np.ndarray | None = None
 
     def counted_steps(self) -> np.ndarray:
         """counted as an array, also where every valid step counts."""
@@ -70,10 +73,10 @@ class FollowingData:
 
     def identifiable(self) -> np.ndarray:
         """(N,) agents that move and follow someone (or stop for a signal) at some valid step (the others cannot
-        inform s0, T, b)."""
+        inform s0, T, b), and that no test device drove (``scripted``)."""
         moving = np.where(self.valid, self.v_log, 0.0).max(axis=1) > 0.5
         following = (((self.leader != -1) | np.isfinite(self.stops())) & self.valid).any(axis=1)
-        return moving & following
+        return moving & following & (True if self.scripted is None else ~self.scripted)
 
 
 def following_data(scenario: Scenario) -> FollowingData:
@@ -112,8 +115,11 @@ def following_data(scenario: Scenario) -> FollowingData:
     start = np.where(valid.any(axis=1), np.argmax(valid, axis=1), steps)
     ego_v = scenario.ego.speed[0] if scenario.has_ego else np.zeros(steps)
     counted = valid & ~lane_change_mask(scenario.lane_graph, index, matches, leader, gap, valid, scenario.dt)
-    return FollowingData(tuple(a.ids[r] for r in rows), s_log, speed, valid, leader, gap, ego_v, limit, start,
-                         scenario.dt, stop_gap, next_limit, next_dist, counted)
+    ids = tuple(a.ids[r] for r in rows)
+    listed = set(scenario.metadata.get("scripted_agents", ()))
+    scripted = np.array([agent in listed for agent in ids], dtype=bool) if listed else None
+    return FollowingData(ids, s_log, speed, valid, leader, gap, ego_v, limit, start, scenario.dt, stop_gap,
+                         next_limit, next_dist, counted, scripted)
 
 
 #: Seconds before and after an agent's own lane change, and before and after a cut-in ahead of it, whose position

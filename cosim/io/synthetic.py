@@ -143,7 +143,8 @@ def record_log(log: RecordedLog, vehicles: list[Vehicle], config: SyntheticConfi
     connectors = {lane.id for lane in graph.lanes if lane.is_connector}  # keyed by their first internal lane
     params = {v.id: v.params.to_dict() for v in vehicles}
     size = {v.id: (v.length, v.width) for v in vehicles}
-    frames, tl_frames = _record(net_path, vehicles, size, connectors, log.seed, config, rng, log.ego_id, log.waves)
+    frames, tl_frames, scripted = _record(net_path, vehicles, size, connectors, log.seed, config, rng, log.ego_id,
+                                          log.waves)
 
     ego_id = log.ego_id or _pick_ego(frames, rng)
     if ego_id is None:
@@ -166,6 +167,8 @@ def record_log(log: RecordedLog, vehicles: list[Vehicle], config: SyntheticConfi
         "layout": log.layout, "seed": log.seed, "noise_sigma_m": config.noise_sigma_m, "ego_source_id": ego_id,
         "truth": {**truth, "ego": params[ego_id], "agents": {v: params[v] for v in agents.ids}}, **(metadata or {}),
     }
+    if log.waves is not None:  # the agents the wave maker drove at times: test devices, not drivers to fit
+        metadata["scripted_agents"] = sorted(set(agents.ids) & scripted)
     return Scenario(log.scenario_id, "synthetic", log.city, log.scenario_type, config.dt, graph, ego, agents,
                     route=route, goal=np.array([ex[-1], ey[-1], eyaw[-1]]), traffic_lights=lights,
                     lefthand=lefthand, metadata=metadata)
@@ -215,10 +218,11 @@ def draw_vehicles(demand: list[tuple[tuple[str, ...], float]], log_params: IDMPa
 def _record(net_path: Path, vehicles: list[Vehicle], size: dict[str, tuple[float, float]], connectors: set[str],
             seed: int, config: SyntheticConfig, rng: np.random.Generator, ego_id: str | None = None,
             waves: WaveMaker | None = None
-            ) -> tuple[list[dict[str, tuple[float, float, float, float, str]]], list[dict[str, int]]]:
+            ) -> tuple[list[dict[str, tuple[float, float, float, float, str]]], list[dict[str, int]], set[str]]:
     """SUMO's IDM traffic after the warm-up: per recorded step each vehicle's box centre, yaw, speed and lane, and
-    the signal state of every connector. With a designated ``ego_id`` the recording starts once the ego is in the
-    network (SUMO may hold its insertion back until there is room) and ends early where the ego leaves it."""
+    the signal state of every connector; and the vehicles the wave maker braked. With a designated ``ego_id`` the
+    recording starts once the ego is in the network (SUMO may hold its insertion back until there is room) and ends
+    early where the ego leaves it."""
     import libsumo
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -266,7 +270,7 @@ def _record(net_path: Path, vehicles: list[Vehicle], size: dict[str, tuple[float
             tl_frames.append(tl)
     finally:
         libsumo.close()
-    return frames, tl_frames
+    return frames, tl_frames, step.scripted
 
 
 class _Stepper:
@@ -276,6 +280,7 @@ class _Stepper:
         self.waves, self.dt, self.ego_id, self.k = waves, dt, ego_id, 0
         self.stops: dict[int, list[str]] = {}  # step -> vehicles to stop there
         self.releases: dict[int, list[str]] = {}  # step -> vehicles to hand back to IDM there
+        self.scripted: set[str] = set()  # every vehicle the wave maker has braked
 
     def __call__(self) -> None:
         import libsumo
@@ -297,6 +302,7 @@ class _Stepper:
                     if ahead:
                         veh = min(ahead)[1]
                         libsumo.vehicle.slowDown(veh, 0.0, w.brake_s)
+                        self.scripted.add(veh)
                         self.stops.setdefault(self.k + round(w.brake_s / self.dt), []).append(veh)
                         self.releases.setdefault(self.k + round((w.brake_s + w.hold_s) / self.dt), []).append(veh)
         libsumo.simulationStep()
