@@ -145,3 +145,26 @@ def test_a_vehicle_past_its_log_is_cleared_for_a_logged_agent_inserted_on_it():
     row = s.agents.index
     assert not history.agent_present[row["A"], 40:].any() and history.agent_present[row["A"], 21:40].all()
     assert history.agent_present[row["C"]].all()
+
+
+def test_agents_a_test_device_drove_replay_their_log_among_idm_agents():
+    """The driver-style world's wave maker stops some cars (metadata.scripted_agents): with SUMO's IDM driving the
+    others, those replay their log, so the closed loop keeps the log's stop-and-go waves."""
+    from conftest import ROOT
+
+    from cosim.scenario import load
+
+    s = load(ROOT / "scenarios" / "synthetic-styles" / "PIT" / "PIT-stopgo-00")
+    scripted = set(s.metadata["scripted_agents"])
+    _, history = simulate(s, RunConfig(agents="idm", params="truth"))
+    ids = list(history.agent_ids)
+    worst = {}
+    for agent in ids:
+        r, h = s.agents.index[agent], ids.index(agent)
+        both = s.agents.valid[r] & history.agent_present[h]
+        if both.any():
+            worst[agent] = float(np.hypot(history.agent_states[h, both, 0] - s.agents.x[r, both],
+                                          history.agent_states[h, both, 1] - s.agents.y[r, both]).max())
+    assert scripted <= set(worst)
+    assert max(worst[a] for a in scripted) < 0.05  # placed where the log has them, step by step
+    assert max(v for a, v in worst.items() if a not in scripted) > 1.0  # the others are SUMO's drivers

@@ -11,7 +11,9 @@ the ego, lets the agent controllers retire and move their agents, inserts the ag
 at its logged state; a vehicle SUMO still drives past the end of its log that sits where one is inserted is removed
 first and counted as ``continuations_removed``), and sets the logged signal states; SUMO-driven agents are moved by
 SUMO itself and so see the others one step late, as SUMO always does. After it, every vehicle's box centre, heading
-and speed are read back and the event recorders observe the step.
+and speed are read back and the event recorders observe the step. Agents the scenario lists as
+``scripted_agents`` (a test device drove them in the log: the driver-style world's wave maker) replay their log
+in every agent mode.
 """
 
 from __future__ import annotations
@@ -107,7 +109,11 @@ class ClosedLoopEnv:
         self.routes = routes = plan_routes(scenario, network)
         agents = scenario.agents
         rows = agents.index
-        driven = sorted(a for a in routes.agents if config.agents == "idm" and agents.types[rows[a]] == "vehicle")
+        # agents a test device drove in the log (the driver-style world's wave maker) replay it in every mode: the
+        # disturbance they carry is the scenario's, not a driver's
+        scripted = set(scenario.metadata.get("scripted_agents", ()))
+        driven = sorted(a for a in routes.agents if config.agents == "idm" and agents.types[rows[a]] == "vehicle"
+                        and a not in scripted)
         self.params = apply_overrides(source.params_for(scenario, driven, 0.0), config.overrides,
                                       config.override_mode)
         self.warnings = source.notes(scenario) if driven else ()
