@@ -12,6 +12,7 @@ from test_idm import LENGTH, Road, _run
 
 from cosim.agents.sources import parse_source
 from cosim.behavior.fit import ego_min_gap, fit, following_datas, vehicle_min_gaps
+from cosim.behavior.identify import motion_city_accuracy
 from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
 from cosim.core import TL_RED, IDMParams, Lane, LaneGraph, TrafficLights
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
@@ -367,3 +368,19 @@ def test_fits_leave_out_lane_changes_cut_ins_and_lane_drops():
     queued = track_from_speeds(100.0, 3.2, np.full(steps, 2.0))
     data = following_data(scenario(drop, ego, ["queued"], [queued]))
     assert (~data.counted & data.valid)[0].all()
+
+
+def test_motion_city_accuracy_names_the_profile_that_made_each_sumo_log():
+    """Noise-free SUMO logs, one per city profile: the profile of least rollout error over a whole log is the one
+    SUMO drove it with (the rollout equals SUMO's IDM); with the profiles' names swapped, every log is misnamed."""
+    cfg = SyntheticConfig(agent_noise_sigma=0.0, log_style_sigma=0.0, noise_sigma_m=0.0, radius_m=300.0)
+    cities = ("PIT", "LAS", "BOS", "default")
+    logs = [generate_log(c, "straight3", 5, f"{c}-motion", cfg) for c in cities]
+    profiles = {c: np.array([p.v0, p.s0, p.T, p.a, p.b]) for c, p in CITY_PROFILES.items()}
+    got = motion_city_accuracy(logs, profiles)
+    assert got["logs"] == 4 and got["windows"] >= 4 * 15
+    assert got["log_accuracy"] == 1.0 and got["log_accuracy_from_windows"] == 1.0
+    assert got["right_hand_log_accuracy"] == 1.0
+    swapped = {"PIT": profiles["LAS"], "LAS": profiles["PIT"], "BOS": profiles["default"],
+               "default": profiles["BOS"], "SIN": profiles["SIN"]}
+    assert motion_city_accuracy(logs, swapped)["log_accuracy"] == 0.0

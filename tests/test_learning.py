@@ -266,25 +266,6 @@ def test_shipped_checkpoint_reproduces_its_recorded_test_predictions(head):
         assert report["log_accuracy"] == recorded["log_accuracy"] and report["confusion"] == recorded["confusion"]
 
 
-def test_motion_city_accuracy_names_the_profile_that_made_each_sumo_log():
-    """Noise-free SUMO logs, one per city profile: the profile of least rollout error over a whole log is the one
-    SUMO drove it with (the rollout equals SUMO's IDM); with the profiles' names swapped, every log is misnamed."""
-    from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
-    from cosim.learning.evaluate import motion_city_accuracy
-
-    cfg = SyntheticConfig(agent_noise_sigma=0.0, log_style_sigma=0.0, noise_sigma_m=0.0, radius_m=300.0)
-    cities = ("PIT", "LAS", "BOS", "default")
-    logs = [generate_log(c, "straight3", 5, f"{c}-motion", cfg) for c in cities]
-    profiles = {c: np.array([p.v0, p.s0, p.T, p.a, p.b]) for c, p in CITY_PROFILES.items()}
-    got = motion_city_accuracy(logs, profiles)
-    assert got["logs"] == 4 and got["windows"] >= 4 * 15
-    assert got["log_accuracy"] == 1.0 and got["log_accuracy_from_windows"] == 1.0
-    assert got["right_hand_log_accuracy"] == 1.0
-    swapped = {"PIT": profiles["LAS"], "LAS": profiles["PIT"], "BOS": profiles["default"],
-               "default": profiles["BOS"], "SIN": profiles["SIN"]}
-    assert motion_city_accuracy(logs, swapped)["log_accuracy"] == 0.0
-
-
 def test_best_city_accuracy_by_hand():
     from cosim.learning.evaluate import best_city_accuracy
 

@@ -63,9 +63,9 @@ def report(work: Path, name: str, model: str, scenarios: Path | list[Path], *ext
 
 
 def motion_reference(folder: Path) -> dict:
-    """cosim.learning.evaluate.motion_city_accuracy on a synthetic set, with its ground truth's city profiles."""
+    """cosim.behavior.identify.motion_city_accuracy on a synthetic set, with its ground truth's city profiles."""
+    from cosim.behavior.identify import motion_city_accuracy
     from cosim.core.params import PARAM_NAMES
-    from cosim.learning.evaluate import motion_city_accuracy
     from cosim.scenario import find_scenarios, load
 
     truth = json.loads((folder / "ground_truth.json").read_text())

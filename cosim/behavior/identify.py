@@ -1,0 +1,58 @@
+"""How well a log's motion identifies which of several known IDM profiles drove it: a reference for classifiers
+of behaviour (BehaviorNet's city head) that says what the motion alone can tell apart, and what it cannot."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from cosim.behavior.idm import following_data, rollout_errors
+
+
+def motion_city_accuracy(scenarios: list, profiles: dict[str, np.ndarray], window_s: float = 2.0,
+                         every_s: float = 1.0) -> dict:
+    """How often the city whose IDM profile best explains a log's motion is the log's city: a classifier that knows
+    every city's true profile (profiles: city -> (5,) v0, s0, T, a, b) and SUMO's car following, and picks the
+    profile of least Eq. 1 rollout error of the log's identifiable agents. Per log (the whole log), per window
+    (``window_s`` of motion every ``every_s``, the history BehaviorNet sees at each anchor; each window's agents start
+    at their logged state) and per log from its windows (their errors summed); also among the right-hand cities only
+    for right-hand logs (left-hand driving tells a city apart by itself). Where cities differ only in what steady
+    following barely shows (a, b), even this classifier confuses them: a reference for a city head, not a bound in the
+    strict sense (a log's own style and its agents' noise scatter around the profile)."""
+    names = list(profiles)
+    rows = np.array([profiles[c] for c in names], dtype=np.float64)
+    right = [i for i, c in enumerate(names) if not any(s.lefthand for s in scenarios if s.city == c)]
+    whole_hit, window_hit, from_windows_hit, right_hit, unidentified = [], [], [], [], 0
+    for scenario in scenarios:
+        data = following_data(scenario)
+        moving = data.identifiable()
+        if not moving.any() or scenario.city not in profiles:
+            unidentified += 1
+            continue
+        truth = names.index(scenario.city)
+        whole = rollout_errors(rows, data, moving)[:, moving].sum(axis=1)
+        width, every = round(window_s / data.dt), round(every_s / data.dt)
+        windows = []
+        counted = data.counted_steps()
+        for w0 in range(0, data.s_log.shape[1] - width + 1, every):
+            mask = np.zeros_like(counted)
+            mask[:, w0:w0 + width] = counted[:, w0:w0 + width]
+            if not mask[moving].any():
+                continue
+            part = replace(data, counted=mask, start=np.maximum(data.start, w0))
+            windows.append(rollout_errors(rows, part, moving)[:, moving].sum(axis=1))
+        whole_hit.append(int(np.argmin(whole)) == truth)
+        window_hit.extend(int(np.argmin(w)) == truth for w in windows)
+        if windows:
+            from_windows_hit.append(int(np.argmin(np.sum(windows, axis=0))) == truth)
+        if not scenario.lefthand and truth in right:
+            right_hit.append(right[int(np.argmin(whole[right]))] == truth)
+    return {"log_accuracy": _mean(whole_hit), "window_accuracy": _mean(window_hit),
+            "log_accuracy_from_windows": _mean(from_windows_hit), "right_hand_log_accuracy": _mean(right_hit),
+            "logs": len(whole_hit), "windows": len(window_hit), "right_hand_logs": len(right_hit),
+            "logs_without_identifiable_agents": unidentified}
+
+
+def _mean(hits: list[bool]) -> float | None:
+    return round(float(np.mean(hits)), 4) if hits else None
