@@ -3,6 +3,7 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import libsumo
 from builders import straight_road
@@ -48,7 +49,7 @@ def test_fcd_survives_a_vehicle_moved_past_a_dead_end(tmp_path):
     past the end of a lane that has no successor); the run must go on and write the vehicle without a lane."""
     script = textwrap.dedent(f"""
         import sys
-        sys.path.insert(0, {str(__import__("pathlib").Path(__file__).parent)!r})
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
         from pathlib import Path
         from builders import straight_road
         from test_idm import LENGTH, _plan

@@ -116,7 +116,7 @@ def following_data(scenario: Scenario) -> FollowingData:
     ego_v = scenario.ego.speed[0] if scenario.has_ego else np.zeros(steps)
     counted = valid & ~lane_change_mask(scenario.lane_graph, index, matches, leader, gap, valid, scenario.dt)
     ids = tuple(a.ids[r] for r in rows)
-    listed = set(scenario.metadata.get("scripted_agents", ()))
+    listed = scenario.scripted_agents
     scripted = np.array([agent in listed for agent in ids], dtype=bool) if listed else None
     return FollowingData(ids, s_log, speed, valid, leader, gap, ego_v, limit, start, scenario.dt, stop_gap,
                          next_limit, next_dist, counted, scripted)

@@ -161,3 +161,10 @@ class Scenario:
     @property
     def has_ego(self) -> bool:
         return self.ego.num == 1
+
+    @property
+    def scripted_agents(self) -> frozenset[str]:
+        """Agents a test device drove at times in the log (``metadata["scripted_agents"]``: the driver-style world's
+        wave maker brakes them): the closed loop replays them in every agent mode and fits use them as leaders
+        only."""
+        return frozenset(self.metadata.get("scripted_agents", ()))

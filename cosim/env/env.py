@@ -111,7 +111,7 @@ class ClosedLoopEnv:
         rows = agents.index
         # agents a test device drove in the log (the driver-style world's wave maker) replay it in every mode: the
         # disturbance they carry is the scenario's, not a driver's
-        scripted = set(scenario.metadata.get("scripted_agents", ()))
+        scripted = scenario.scripted_agents
         driven = sorted(a for a in routes.agents if config.agents == "idm" and agents.types[rows[a]] == "vehicle"
                         and a not in scripted)
         self.params = apply_overrides(source.params_for(scenario, driven, 0.0), config.overrides,
