@@ -13,6 +13,15 @@ history.npz. ``compare`` prints the set-ups whose digests differ and exits non-z
 tests/golden/closed_loop_digests.json holds such digests of five shipped scenarios, recorded before the package
 restructuring; tests/test_identical_results.py checks the current code against them. A change that is meant to
 alter results records them anew (``record --only ...``, the ids and set-ups that file lists) and says why.
+
+Bit-identical holds on one machine, not across machines: the planners' small matrix products and solves go through
+OpenBLAS, whose kernels are chosen for the CPU (``OPENBLAS_CORETYPE=Nehalem`` alone changes PDM-Closed's ego
+trajectory in the last bits), and numpy picks its ufunc loops by CPU feature too. So the golden file holds, beside
+the original record, records of the same runs for other floating-point environments, keyed by
+:func:`float_fingerprint`; ``golden`` adds this machine's (run it on code whose results are known to be unchanged,
+and say which in ``--note``).
+
+    python tools/check_identical.py golden --note "commit X, identical to the original on ..."
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "golden" / "closed_loop_digests.json"
 SHIPPED = ROOT / "scenarios" / "synthetic-cities"
 #: Every planner under log agents (NR), IDM agents with nuPlan's defaults and with the true parameters (R).
 MATRIX = tuple((planner, agents, params) for planner in ("log-replay", "idm", "idm-pdm", "pdm-closed")
@@ -74,6 +84,31 @@ def digest_run(folder: Path) -> dict[str, str]:
     return out
 
 
+def float_fingerprint() -> str:
+    """16 hex digits of SHA-256 over the bits of the operations whose last bits depend on the machine (OpenBLAS's
+    CPU-chosen kernels for small products and solves, numpy's ufunc loops chosen by CPU feature) on fixed inputs:
+    two machines with the same fingerprint give the planners the same arithmetic."""
+    rng = np.random.default_rng(20261218)
+    m = rng.standard_normal((16, 10, 10))
+    x = rng.uniform(-60.0, 60.0, 4096)
+    parts = (m @ m, m[0] @ m[1].T, np.linalg.solve(m @ m.transpose(0, 2, 1) + np.eye(10), m[..., :1]),
+             np.sin(x), np.cos(x), np.tan(x), np.arctan2(x, x[::-1]), np.exp(x / 10.0), np.log(np.abs(x) + 1e-3),
+             np.hypot(x, x[::-1]), np.sqrt(np.abs(x)))
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(np.ascontiguousarray(part).tobytes())
+    return h.hexdigest()[:16]
+
+
+def golden_runs(doc: dict, fingerprint: str) -> tuple[dict, str]:
+    """The golden runs for a floating-point environment and which record they are: this fingerprint's where the
+    file has one, else the original record."""
+    machines = doc.get("machines", {})
+    if fingerprint in machines:
+        return machines[fingerprint]["runs"], f"machine {fingerprint}"
+    return doc["runs"], "the original record"
+
+
 def _run(scenarios: list[Path], planner: str, agents: str, params: str, out: Path, workers: int) -> None:
     cmd = [sys.executable, "-m", "cosim.cli", "run", *map(str, scenarios), "--planner", planner, "--agents", agents,
            "--params", params, "--out", str(out), "--workers", str(workers), "--quiet"]
@@ -116,6 +151,24 @@ def compare(before: dict, after: dict) -> int:
     return 1 if differ else 0
 
 
+def add_golden(note: str, workers: int) -> int:
+    """Record the golden file's scenarios and set-ups here and store them under this machine's fingerprint."""
+    doc = json.loads(GOLDEN.read_text())
+    names = set(next(iter(doc["runs"].values())))
+    chosen = [p.parent for p in sorted(SHIPPED.rglob("scenario.json")) if p.parent.name in names]
+    matrix = [tuple(key.split("/")) for key in sorted(doc["runs"])]
+    fingerprint = float_fingerprint()
+    runs = record(chosen, matrix, workers)
+    doc.setdefault("machines", {})[fingerprint] = {"recorded_by": note, "runs": runs}
+    tmp = GOLDEN.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True))
+    tmp.replace(GOLDEN)
+    same = sum(runs[k][n] == doc["runs"][k][n] for k in runs for n in runs[k])
+    print(f"machine {fingerprint}: {same} of {sum(len(v) for v in runs.values())} runs as the original record "
+          f"-> {GOLDEN}", file=sys.stderr)
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -126,12 +179,17 @@ def main() -> int:
     p.add_argument("--only", default=None, metavar="ID,ID", help="only these scenario ids of the set")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, required=True)
+    p = sub.add_parser("golden", help="record the golden file's runs on this machine, under its float fingerprint")
+    p.add_argument("--note", required=True, help="the commit recorded and why its results are known to be right")
+    p.add_argument("--workers", type=int, default=2)
     p = sub.add_parser("compare", help="compare two digest files")
     p.add_argument("before", type=Path)
     p.add_argument("after", type=Path)
     args = parser.parse_args()
     if args.command == "compare":
         return compare(json.loads(args.before.read_text()), json.loads(args.after.read_text()))
+    if args.command == "golden":
+        return add_golden(args.note, args.workers)
     if args.ngsim is not None:
         with tempfile.TemporaryDirectory(prefix="cosim-ngsim-") as tmp:
             scenarios = _convert_ngsim(args.ngsim, Path(tmp) / "ngsim")
