@@ -8,9 +8,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "scenarios" / "synthetic-cities"
 sys.path.insert(0, str(Path(__file__).parent))
 
-#: The test files that take longest (minutes each on 2 cores), started first so that the two workers finish together.
-LONGEST_FIRST = ("test_readme_examples.py", "test_readme_demo.py", "test_experiment.py", "test_readme_real.py",
-                 "test_sweep.py", "test_board.py")
+#: The test files that take longest (minutes each on 2 cores), longest first, so that the two workers finish together
+#: (seconds per file on the 2-core VM, 2026-12-18: experiment 214, readme_examples 196, learning 150, readme_demo 125,
+#: sweep 102, readme_real 58, behavior 43, then board, runner and identical_results at 33 each; before, test_learning
+#: was not in this list and started among the short files: 696 s in all for 555 s of work per worker).
+LONGEST_FIRST = ("test_experiment.py", "test_readme_examples.py", "test_learning.py", "test_readme_demo.py",
+                 "test_sweep.py", "test_readme_real.py", "test_behavior.py", "test_board.py", "test_runner.py",
+                 "test_identical_results.py")
 
 
 def pytest_collection_modifyitems(session, config, items):
