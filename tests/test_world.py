@@ -163,6 +163,22 @@ def test_world_sources_read_the_scenarios_own_fit_truth_and_cluster(tmp_path):
     assert world.default[1:].tolist() == [1.0, 1.5, 1.0, 2.0]
 
 
+def test_truth_keeps_the_cars_a_test_device_drove_at_constant_velocity():
+    """The wave maker's cars (scripted_agents) replay their log in the closed loop and never yield: the truth world
+    gives them no parameters (constant velocity) and every other car its own. (With their true parameters the world
+    had one brake for the ego, which then changed lanes in front of it and was hit: SIN-stopgo-s7-00170 of the
+    seed-7 split.)"""
+    scenario = load(STYLES / "PIT" / "PIT-stopgo-00")
+    scripted = sorted(scenario.scripted_agents)
+    drivers = sorted(set(scenario.metadata["truth"]["agents"]) - set(scripted))
+    assert scripted and drivers
+    [(_, truth)] = make_world(WorldOptions("truth"), scenario).worlds(_obs([0.0, 0.0, 0.0, 0.0]))
+    assert np.isnan(truth.rows(tuple(scripted))).all()
+    for agent in drivers:
+        p = scenario.metadata["truth"]["agents"][agent]
+        assert truth.rows((agent,))[0].tolist() == [p[k] for k in ("v0", "s0", "T", "a", "b")]
+
+
 @pytest.mark.parametrize("config, message", [
     (RunConfig(planner="adaptive-driver", world="sideways"), "unknown world 'sideways'"),
     (RunConfig(planner="adaptive-driver", world="city-oracle"), "needs --fits"),

@@ -10,7 +10,9 @@ agent at constant velocity".
 * ``city-oracle``: the scenario's city entry of a ``cosim fit --level city`` file (``--fits``);
 * ``log-oracle``: the scenario's own entry of a ``--level log`` fit file, or, with ``--clusters``, the centroid of
   the cluster ``cosim cluster`` put the log in (nuPlan's defaults for a log the fit found nothing to fit in);
-* ``truth``: every agent's true parameters (synthetic logs' ``metadata["truth"]["agents"]``): the upper bound;
+* ``truth``: every agent's true behaviour (synthetic logs): its true parameters (``metadata["truth"]["agents"]``), or
+  none for the cars a test device drove (``Scenario.scripted_agents``, the wave maker's: they replay their log in
+  the closed loop, never yield to the ego, so the world keeps them at constant velocity): the upper bound;
 * ``city-net``, ``log-net``, ``agent-net``, ``ensemble``: BehaviorNet (``--model``), predicted from the observation
   at the first step and every second after; ``ensemble`` weighs the log head's top-k clusters
   (``cosim/learning/world.py``, registered by name so that planning never imports learning).
@@ -138,7 +140,9 @@ def make_world(options: WorldOptions, scenario: Scenario) -> WorldSource:
         truth = scenario.metadata.get("truth", {}).get("agents")
         if truth is None:  # an empty truth is a log without background traffic: nothing to roll out
             raise CosimError("--world truth needs ground-truth parameters (synthetic logs only)", scenario.id)
-        return FixedWorld(WorldParams(NO_PARAMS, {a: row(IDMParams.from_dict(p)) for a, p in truth.items()}))
+        scripted = scenario.scripted_agents  # not drivers: they do not react (NO_PARAMS: constant velocity)
+        return FixedWorld(WorldParams(NO_PARAMS, {a: row(IDMParams.from_dict(p)) for a, p in truth.items()
+                                                  if a not in scripted}))
     if name == "city-oracle":
         return FixedWorld(WorldParams(row(_fit_entry(options.fits, "city", scenario.city, scenario.id))))
     if name == "log-oracle":
