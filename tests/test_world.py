@@ -255,6 +255,18 @@ def test_a_lane_change_that_moves_in_just_ahead_of_a_car_is_ruled_out():
             assert not len(flagged)
 
 
+def test_a_cut_in_needs_the_margin_and_the_closing_speeds_time_to_collision():
+    """By hand: 1.5 m at equal speeds (the metre the tracked ego trails its ideal path, and half a metre more), and
+    0.95 s (nuPlan's time-to-collision bound) of a faster vehicle's closing speed on top; a slower vehicle needs only
+    the margin."""
+    from cosim.planning.world import CUT_IN_MARGIN_M, CUT_IN_TTC_S, cut_in_unsafe
+
+    assert (CUT_IN_MARGIN_M, CUT_IN_TTC_S) == (1.5, 0.95)
+    for gap, closing, unsafe in ((1.4, 0.0, True), (1.6, 0.0, False), (1.6, -5.0, False), (4.3, 3.0, True),
+                                 (4.4, 3.0, False), (0.0, -2.0, True)):
+        assert cut_in_unsafe(gap, closing, CUT_IN_MARGIN_M, CUT_IN_TTC_S) == unsafe, (gap, closing)
+
+
 def test_sweep_configs_choose_worlds_and_keep_the_keys_of_older_jobs(tmp_path):
     import hashlib
 

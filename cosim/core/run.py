@@ -14,8 +14,8 @@ from cosim.errors import CosimError
 #: before the change do not hand its old runs back as current ones. Keys and results hold the revision only where
 #: it is not 0, so the runs no change has touched keep their keys. adaptive-driver 1: ad8de8d (the world model keeps
 #: agents' lateral offsets and sees the ego on the lane its front matches); 2: the truth world keeps the cars a test
-#: device drove (scripted_agents) at constant velocity.
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 2}
+#: device drove (scripted_agents) at constant velocity; 3: the cut-in margin 1.5 m plus 0.95 s of closing speed.
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 3}
 
 
 def results_revision(planner: str) -> int:

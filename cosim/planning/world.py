@@ -10,7 +10,8 @@ Its leader is the nearest of: another rolled-out vehicle ahead on the lanes both
 on the vehicle's path (on a lane of it that the front matches by distance and heading, as SUMO maps the ego; not a
 lane the ego crosses) and its rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their
 lane: an ego that moves in beside or overlapping a vehicle is not braked for, so the scorer sees the collision, and one
-that moves in with its rear less than :data:`CUT_IN_MARGIN_M` ahead of the vehicle's front is unsafe); an agent kept at
+that moves in with its rear less than :data:`CUT_IN_MARGIN_M` (more where the vehicle is faster) ahead of the
+vehicle's front is unsafe); an agent kept at
 constant velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its
 path (a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of the
 line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have to
@@ -49,12 +50,16 @@ MATCH_DISTANCE_M = 2.5
 MATCH_HEADING_RAD = math.radians(45.0)
 #: SUMO's drivers stop for a red or yellow light only if they can at max(this, b) (m/s^2).
 STOP_DECEL = 3.0
-#: A lane change whose front bumper enters a vehicle's lane beside or ahead of it with the ego's rear less than this
-#: far ahead of the vehicle's front, within the forecast horizon, is unsafe (the planner's scorer then gives the
-#: proposal 0, as for an at-fault collision). The rollout puts the ego on the proposal's ideal path at its unrolled
-#: speed, which the tracked ego trails by about a metre two seconds on (LAS-exit-low-00); SUMO's follower brakes for
-#: a leader that appears that close only when it is too late.
-CUT_IN_MARGIN_M = 2.0
+#: A lane change whose front bumper enters a vehicle's lane beside or ahead of it with the ego's rear less than
+#: CUT_IN_MARGIN_M + CUT_IN_TTC_S x (how much faster the vehicle is) ahead of the vehicle's front, within the forecast
+#: horizon, is unsafe (the planner's scorer then gives the proposal 0, as for an at-fault collision). The rollout puts
+#: the ego on the proposal's ideal path at its unrolled speed, which the tracked ego trails by about a metre two
+#: seconds on (LAS-exit-low-00), and SUMO's follower brakes for a leader that appears only a step later: so the
+#: margin is that metre and half a metre more, and a follower that closes in needs the gap nuPlan's time-to-collision
+#: bound (0.95 s) asks at its closing speed. (A fixed 2 m ruled out merging at the main line's speed 1.9 m ahead of a
+#: car, which SUMO's follower absorbs: BOS-merge-s7-00097, where the ego then waited and ran out of ramp.)
+CUT_IN_MARGIN_M = 1.5
+CUT_IN_TTC_S = 0.95
 
 
 @dataclass(frozen=True)
@@ -280,7 +285,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     fixed_p, fixed_v = ego.fixed if ego.fixed is not None else (np.zeros((0, 0)), np.zeros((0, 0)))
     ego_consts = np.array([*idm[:8], idm[8], int(idm[9]), geometry.length, geometry.width,
                            float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
-    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M])
+    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M, CUT_IN_TTC_S])
     out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
                    float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
                    lead.arc, lead.along, lead.corridor, lead.v_along,
@@ -550,6 +555,13 @@ def _nearest(table, p, i, x, start, step):
 
 
 @njit(cache=True)
+def cut_in_unsafe(gap, closing, margin, ttc):
+    """Whether an ego that moves in with its rear ``gap`` m ahead of a vehicle's front, the vehicle ``closing`` m/s
+    faster (negative: slower), is too close: gap < margin + ttc x max(closing, 0) (CUT_IN_MARGIN_M, CUT_IN_TTC_S)."""
+    return gap < margin + ttc * max(closing, 0.0)
+
+
+@njit(cache=True)
 def _idm_accel(v, desired, a_max, b, s0, headway, gap, lead_v, max_brake):
     """SUMO's IDM acceleration (exponent 4), braking capped at max_brake; gap inf on a free road."""
     free = 1.0 - (v / desired) ** 4 if desired > 0 else -1.0
@@ -590,7 +602,8 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
     s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon, ego_len, ego_wid, reach = \
         ego_c[0], ego_c[1], ego_c[2], ego_c[3], ego_c[4], ego_c[5], ego_c[6], ego_c[7], ego_c[8], ego_c[9], \
         ego_c[10], ego_c[11], ego_c[12]
-    max_brake, stop_decel, step, cut_in_margin = agent_c[0], agent_c[1], agent_c[2], agent_c[3]
+    max_brake, stop_decel, step, cut_in_margin, cut_in_ttc = agent_c[0], agent_c[1], agent_c[2], agent_c[3], \
+        agent_c[4]
     j_count = len(path_of)
     r_count = len(s_init)
     o_count = acv_arc.shape[1]
@@ -711,7 +724,8 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                     g = arc - abs(math.cos(rel)) * ego_len - front_i
                     if 0.0 < g < gap:
                         gap, lv = g, ego_v_prev * math.cos(rel)
-                    if k > 1 and not in_lane[i] and k <= horizon and g < cut_in_margin and arc > s - a_len[i] / 2:
+                    if k > 1 and not in_lane[i] and k <= horizon and arc > s - a_len[i] / 2 and \
+                            cut_in_unsafe(g, v - ego_v_prev * math.cos(rel), cut_in_margin, cut_in_ttc):
                         close_cut_in[j] = True  # moving in beside it, or just ahead of it
                     in_lane[i] = True
                 else:
