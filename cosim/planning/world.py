@@ -11,8 +11,8 @@ on the vehicle's path (on a lane of it that the front matches by distance and he
 lane the ego crosses) and its rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their
 lane: an ego that moves in beside or overlapping a vehicle is not braked for, so the scorer sees the collision, and one
 that moves in with its rear less than :data:`CUT_IN_MARGIN_M` (more where the vehicle is faster) ahead of the
-vehicle's front is unsafe); an agent kept at
-constant velocity on the path (pedestrians, statics, vehicles on no lane); and the stop line of a red connector on its
+vehicle's front is unsafe); an agent kept at constant velocity on the path (pedestrians, statics, vehicles on no
+lane); and the stop line of a red connector on its
 path (a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of the
 line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have to
 change lanes). Vehicles do not change lanes in the rollout.
