@@ -151,18 +151,21 @@ def compare(before: dict, after: dict) -> int:
     return 1 if differ else 0
 
 
+def _folders(scenarios: Path, names: set[str]) -> list[Path]:
+    """The scenario folders of the set ``scenarios`` whose ids are in ``names``, in path order."""
+    return [p.parent for p in sorted(scenarios.rglob("scenario.json")) if p.parent.name in names]
+
+
 def add_golden(note: str, workers: int) -> int:
     """Record the golden file's scenarios and set-ups here and store them under this machine's fingerprint."""
+    from cosim.fileio import atomic_write_text
+
     doc = json.loads(GOLDEN.read_text())
-    names = set(next(iter(doc["runs"].values())))
-    chosen = [p.parent for p in sorted(SHIPPED.rglob("scenario.json")) if p.parent.name in names]
     matrix = [tuple(key.split("/")) for key in sorted(doc["runs"])]
     fingerprint = float_fingerprint()
-    runs = record(chosen, matrix, workers)
+    runs = record(_folders(SHIPPED, set(next(iter(doc["runs"].values())))), matrix, workers)
     doc.setdefault("machines", {})[fingerprint] = {"recorded_by": note, "runs": runs}
-    tmp = GOLDEN.with_suffix(".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True))
-    tmp.replace(GOLDEN)
+    atomic_write_text(GOLDEN, json.dumps(doc, indent=1, sort_keys=True))
     same = sum(runs[k][n] == doc["runs"][k][n] for k in runs for n in runs[k])
     print(f"machine {fingerprint}: {same} of {sum(len(v) for v in runs.values())} runs as the original record "
           f"-> {GOLDEN}", file=sys.stderr)
@@ -198,8 +201,7 @@ def main() -> int:
     else:
         chosen = [args.scenarios]
         if args.only:
-            names = set(args.only.split(","))
-            chosen = [p.parent for p in sorted(args.scenarios.rglob("scenario.json")) if p.parent.name in names]
+            chosen = _folders(args.scenarios, set(args.only.split(",")))
         doc = record(chosen, MATRIX, args.workers)
     args.out.write_text(json.dumps(doc, indent=1, sort_keys=True))
     print(f"{sum(len(v) for v in doc.values())} runs -> {args.out}", file=sys.stderr)
