@@ -13,7 +13,7 @@ from cosim.geometry import VehicleGeometry
 from cosim.planning import make_planner
 from cosim.planning.base import Observation, PlannerInit
 from cosim.planning.control import EgoController, TrackerParams
-from cosim.planning.pdm import PDMClosedPlanner, PDMParams, _idm_unroll, make_forecast
+from cosim.planning.pdm import PDMClosedPlanner, PDMParams, _idm_unroll, make_forecast, scored_steps
 
 GEOMETRY = VehicleGeometry.scaled(5.176, 2.297)  # nuPlan's Pacifica exactly
 
@@ -125,7 +125,8 @@ def test_scorer_picks_the_only_collision_free_proposal():
         x = 100.0 - GEOMETRY.rear_axle_to_center + np.concatenate([[0.0], np.cumsum(v[:-1] * DT)])
         sim[j, :, 0], sim[j, :, 3] = x, v
         sim[j, 1:, 4] = np.diff(v) / DT
-    scores, fault_step = planner._score(sim, forecast, forecast.occupancy(), planner.paths[0])
+    occupancy = forecast.occupancy(scored_steps(planner.params))
+    scores, fault_step = planner._score(sim, forecast, occupancy, planner.paths[0])
     assert int(np.argmax(scores)) == 9
     assert np.isfinite(fault_step[np.arange(15) != 9]).all() and not np.isfinite(fault_step[9])
     assert scores[np.arange(15) != 9].max() == 0.0
@@ -193,7 +194,8 @@ def test_scorer_weighs_progress_ttc_and_comfort_as_pdm_does():
     forecast = make_forecast(obs, obs.ego_history[-1], planner.params, set(), [], 82)
     sim = _straight_sim(speeds)
     sim[3, :, 4] = 3.0  # above nuPlan's 2.40 m/s^2 bound all along
-    scores, fault_step = planner._score(sim, forecast, forecast.occupancy(), planner.paths[0])
+    occupancy = forecast.occupancy(scored_steps(planner.params))
+    scores, fault_step = planner._score(sim, forecast, occupancy, planner.paths[0])
     assert not np.isfinite(fault_step).any()
     progress = speeds / speeds.max()
     ttc = np.ones(15)
@@ -215,7 +217,7 @@ def test_scorer_zeroes_proposals_off_the_road_or_against_traffic():
     sim = _straight_sim([5.0, 5.0, 5.0, 1.0])
     sim[1, 20:, 1] = 3.0  # left of the road: the box reaches 4.1 m, 2.5 m beyond its edge at 1.6 m
     sim[2:, :, 1] = -3.2  # in the oncoming lane all along: 20 m and 4 m travelled there
-    scores, _ = planner._score(sim, forecast, forecast.occupancy(), planner.paths[0])
+    scores, _ = planner._score(sim, forecast, forecast.occupancy(scored_steps(planner.params)), planner.paths[0])
     assert scores[0] == pytest.approx(1.0) and scores[1] == 0.0 and scores[2] == 0.0
     progress = 4.0 * 0.5 / 20.0  # raw progress x multiplier, over the best raw progress (proposal 0's 20 m)
     assert scores[3] == pytest.approx(0.5 * (5 * progress + 5 + 2) / 12)

@@ -25,6 +25,7 @@ from cosim.planning.pdm import (
     WorldPlan,
     leader_inputs,
     map_steps,
+    scored_steps,
     unroll_behind,
 )
 from cosim.planning.world import (
@@ -110,7 +111,8 @@ class AdaptiveDriver(PDMClosedPlanner):
                            f.width[cv], red_lanes, steps, speed, tables)
             scored = np.flatnonzero(reactive.rows < len(f.ids))  # the others only lead
             plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed,
-                                   _occupancy(f, reactive, roll, scored), roll.close_cut_in))
+                                   _occupancy(f, reactive, roll, scored, scored_steps(p)),
+                                   roll.close_cut_in))
             rolls.append((reactive, roll, scored))
         total = sum(plan.weight for plan in plans)
         plans = [replace(plan, weight=plan.weight / total) for plan in plans]
@@ -133,15 +135,15 @@ class AdaptiveDriver(PDMClosedPlanner):
                        world_ids=tuple(ids[r] for r in reactive.rows[scored]))
 
 
-def _occupancy(forecast, reactive: Reactive, roll: Rollout, scored: np.ndarray) -> Occupancy:
-    """The forecast's occupancy maps with its reactive agents (``scored``, indices into the R) moved to where
-    each proposal's rollout put them: (J, N, M)."""
-    base = forecast.occupancy()
+def _occupancy(forecast, reactive: Reactive, roll: Rollout, scored: np.ndarray, last_step: int) -> Occupancy:
+    """The forecast's occupancy maps up to ``last_step`` (the scorer's last) with its reactive agents (``scored``,
+    indices into the R) moved to where each proposal's rollout put them: (J, N, M)."""
+    base = forecast.occupancy(last_step)
     j_count = roll.agent_s.shape[0]
     x, y, yaw = (np.repeat(a, j_count, axis=0) for a in (base.x, base.y, base.yaw))
     speed = np.repeat(np.repeat(base.speed, x.shape[2], axis=2), j_count, axis=0)
     if len(scored):
-        steps = map_steps(forecast.x.shape[1])
+        steps = map_steps(forecast.x.shape[1])[: x.shape[2]]
         steps = steps[steps < roll.agent_s.shape[2]]  # the maps the rollout reaches (all, as PDM's steps are)
         rows, maps = reactive.rows[scored], len(steps)
         x[:, rows, :maps], y[:, rows, :maps], yaw[:, rows, :maps] = agent_poses(reactive, roll, scored, steps)

@@ -28,6 +28,9 @@ from cosim.planning.base import Observation, PlannerInit, Trajectory
 from cosim.planning.centerline import centerline, route_lanes, starting_lane
 from cosim.planning.control import TrackerParams, simulate_batch
 
+#: PDM's time-to-collision look-aheads (0.1-s steps): 0, 0.3, 0.6 and 0.9 s.
+TTC_LOOKAHEAD_STEPS = (0, 3, 6, 9)
+
 
 @dataclass(frozen=True)
 class PDMParams:
@@ -66,11 +69,18 @@ class Forecast:
     length: np.ndarray  # (N,)
     width: np.ndarray  # (N,)
 
-    def occupancy(self) -> Occupancy:
-        """The forecast as the scorer reads it: one world shared by every proposal."""
-        cols = map_steps(self.x.shape[1])
+    def occupancy(self, last_step: int) -> Occupancy:
+        """The forecast as the scorer reads it, one world shared by every proposal: the maps up to the one that
+        holds ``last_step`` (the last step the scorer reads, :func:`scored_steps`; the maps past it are never read)."""
+        cols = map_steps(self.x.shape[1])[: last_step // 2 + 1]
         return Occupancy(self.x[None, :, cols], self.y[None, :, cols], self.yaw[None, :, cols],
                          self.speed[None, :, None])
+
+
+def scored_steps(p: PDMParams) -> int:
+    """The last 0.1-s step of the forecast the scorer reads: the proposal horizon plus the time-to-collision
+    look-ahead."""
+    return p.proposal_steps + TTC_LOOKAHEAD_STEPS[-1]
 
 
 def map_steps(count: int) -> np.ndarray:
@@ -414,7 +424,8 @@ class PDMClosedPlanner:
         c = self._context(obs)
         progress, speed = unroll(c.paths, c.path_of, c.v0, c.s_start, c.v_start, c.forecast, self.geometry,
                                  self.params.output_steps, self.params)
-        return self._decide(obs, c, [WorldPlan(1.0, progress, speed, c.forecast.occupancy())])
+        occupancy = c.forecast.occupancy(scored_steps(self.params))
+        return self._decide(obs, c, [WorldPlan(1.0, progress, speed, occupancy)])
 
     def _context(self, obs: Observation) -> PlanContext:
         """Everything a plan call derives before unrolling: the rear-axle state, the paths (built once), the
@@ -603,7 +614,7 @@ class PDMClosedPlanner:
         ok = np.ones(j_count)
         if not len(forecast.ids):
             return ok
-        deltas = np.array([0, 3, 6, 9])
+        deltas = np.array(TTC_LOOKAHEAD_STEPS)
         k = np.arange(n)[:, None] + deltas[None]  # (n, 4)
         columns = occ.column(k)  # (n, 4)
         shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
