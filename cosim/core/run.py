@@ -15,12 +15,17 @@ from cosim.errors import CosimError
 #: it is not 0, so the runs no change has touched keep their keys. adaptive-driver 1: ad8de8d (the world model keeps
 #: agents' lateral offsets and sees the ego on the lane its front matches); 2: the truth world keeps the cars a test
 #: device drove (scripted_agents) at constant velocity; 3: the cut-in margin 1.5 m plus 0.95 s of closing speed.
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 3}
+#: "lane-change" counts for the runs with lane-change proposals (adaptive-driver's default, pdm-closed's
+#: ``--lane-change on``): 1: a lane change ends before the ego's lane does.
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 3, "lane-change": 1}
 
 
-def results_revision(planner: str) -> int:
-    """The revision of ``planner``'s results (:data:`RESULTS_REVISION`; it only grows)."""
-    return RESULTS_REVISION.get("*", 0) + RESULTS_REVISION.get(planner, 0)
+def results_revision(planner: str, lane_change: str = "") -> int:
+    """The revision of ``planner``'s results with ``lane_change`` (RunConfig.lane_change: "" is the planner's
+    default) (:data:`RESULTS_REVISION`; it only grows)."""
+    changes_lanes = lane_change == "on" or (planner == "adaptive-driver" and lane_change != "off")
+    return (RESULTS_REVISION.get("*", 0) + RESULTS_REVISION.get(planner, 0)
+            + (RESULTS_REVISION.get("lane-change", 0) if changes_lanes else 0))
 
 
 @dataclass(frozen=True)

@@ -99,7 +99,8 @@ def _simulate(scenario: Scenario, config: RunConfig, bundle_dir: Path | None, fc
     result = RunResult(scenario.id, scenario.dataset, scenario.city, scenario.scenario_type, config,
                        outcome.validity, timing,
                        realism(scenario.agents, outcome.agent_states[rows], outcome.agent_present[rows], rows),
-                       metrics, details, warnings=outcome.warnings, revision=results_revision(config.planner))
+                       metrics, details, warnings=outcome.warnings,
+                       revision=results_revision(config.planner, config.lane_change))
     return result, history
 
 
@@ -227,7 +228,7 @@ def finished_run(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
     except CosimError:
         return None
     same_input = (result.files or {}).get("scenario_hash") == content_hash(scenario_dir)
-    current = result.revision == results_revision(config.planner)
+    current = result.revision == results_revision(config.planner, config.lane_change)
     return result if result.config == config and same_input and current else None
 
 

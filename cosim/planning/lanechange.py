@@ -31,6 +31,11 @@ MIN_STAY_FACTOR = 0.5
 #: LQR tracker to follow without overshooting into the next lane (3 s overshot by 0.6 m at 12 m/s).
 TRANSITION_S = 4.0
 MIN_TRANSITION_M = 20.0
+#: Where the ego's lane ends or leaves the route (an acceleration lane, an exit), the transition is also no longer
+#: than the room left: it ends where the ego's front bumper reaches the lane's end (a transition past it puts the
+#: ego's box beside the lane's end, off the road, so every lane change scores 0 there and the ego stops at the end of
+#: an on-ramp: BOS-merge-s7-00157), but at least this long (m).
+MIN_ROOM_TRANSITION_M = 5.0
 OVERTAKE_MARGIN = 0.05
 
 
@@ -89,12 +94,16 @@ class LaneOptions:
         return option(me), [option(k) for k in (me - 1, me + 1) if 0 <= k < len(chain)]
 
 
-def transition_path(target: Path, rear_axle: np.ndarray, speed: float) -> Path:
+def transition_path(target: Path, rear_axle: np.ndarray, speed: float, room: float = np.inf) -> Path:
     """The target lane's centerline, starting at the ego's lateral offset from it and blending it to 0 over the
-    transition (a quintic smootherstep in arc length: no curvature jump at either end), then the centerline."""
+    transition (a quintic smootherstep in arc length: no curvature jump at either end), then the centerline.
+
+    The transition takes max(MIN_TRANSITION_M, TRANSITION_S x speed), or ``room`` (the distance the rear axle can
+    drive before the front bumper reaches the end of the ego's lane, where it ends) where that is shorter, but at
+    least MIN_ROOM_TRANSITION_M."""
     s0, d0, _ = target.project(rear_axle[:2])
     s0, d0 = float(s0), float(d0)
-    length = max(MIN_TRANSITION_M, TRANSITION_S * speed)
+    length = max(min(max(MIN_TRANSITION_M, TRANSITION_S * speed), room), MIN_ROOM_TRANSITION_M)
     s = np.arange(max(s0 - 5.0, 1e-5), min(s0 + length, target.length), 1.0)
     u = np.clip((s - s0) / length, 0.0, 1.0)
     offset = d0 * (1.0 - u ** 3 * (10 - 15 * u + 6 * u ** 2))

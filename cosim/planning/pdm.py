@@ -473,11 +473,15 @@ class PDMClosedPlanner:
         paths = list(self._offset_paths[current])
         lanes, factors = [mine.route.path] * len(paths), [mine.factor(state)] * len(paths)
         self._lane_of_path = [current] * len(paths)
+        room = np.inf  # where the ego's lane ends or leaves the route: how far the rear axle may drive before then
+        if np.isfinite(mine.route.reach):
+            to_front = self.geometry.rear_axle_to_center + self.geometry.length / 2
+            room = mine.route.reach - float(mine.route.path.project(state[:2])[0]) - to_front
         for option in neighbours:
             # a lane change under way keeps its transition (re-planned from the ego's pose each step, a smooth
             # transition would barely move it sideways); a new one starts from where the ego is
             anchored = self._lane_change[1] if self._lane_change and self._lane_change[0] == option.lane else None
-            paths.append(anchored or transition_path(option.route.path, state, float(state[3])))
+            paths.append(anchored or transition_path(option.route.path, state, float(state[3]), room))
             lanes.append(option.route.path)
             factors.append(option.factor(state) * (1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0))
             self._lane_of_path.append(option.lane)

@@ -95,7 +95,8 @@ def job_key(folder_name: str, config: dict, inputs) -> str:
         if name in BASE_FIELDS or (name in defaults and value != defaults[name]):
             kept[name] = _without_input_path(value, paths) if name in FILE_FIELDS and value else value
     doc = {"scenario": folder_name, "config": kept, "inputs": [digest for _, digest in inputs]}
-    revision = results_revision(str(config.get("planner", defaults["planner"])))
+    revision = results_revision(str(config.get("planner", defaults["planner"])),
+                                str(config.get("lane_change", defaults["lane_change"])))
     if revision:
         doc["revision"] = revision
     doc = json.dumps(doc, sort_keys=True)
