@@ -236,7 +236,8 @@ def test_a_lane_change_that_moves_in_just_ahead_of_a_car_is_ruled_out():
     """The ego on the ending lane at 12 m/s, a car in the target lane at the same speed with its front 1 m behind the
     ego's rear: the lane changes at the ego's own speed enter its lane less than CUT_IN_MARGIN_M ahead of it, and
     are scored 0 whatever the car would do (the tracked ego trails the world's ideal path); lane changes that speed
-    up enough are not, nor is staying. With the car 40 m behind, no proposal is ruled out."""
+    up enough are not, nor is staying. With the car 40 m behind, no lane change that starts now is ruled out (a slow
+    delayed one, which lets the car close in first, may be)."""
     from cosim.planning.world import CUT_IN_MARGIN_M
 
     assert CUT_IN_MARGIN_M > 1.0
@@ -252,7 +253,49 @@ def test_a_lane_change_that_moves_in_just_ahead_of_a_car_is_ruled_out():
             assert len(flagged) and (driver.last_scores[flagged] == 0).all()
             assert len(flagged) < len(roll.close_cut_in) - 15  # the fastest lane changes get clear in time
         else:
-            assert not len(flagged)
+            assert not np.isin(flagged, np.flatnonzero(driver.last_context.path_of == 3)).any()
+
+
+def _smootherstep(u):
+    u = np.clip(u, 0.0, 1.0)
+    return u ** 3 * (u * (6 * u - 15) + 10)
+
+
+@pytest.mark.parametrize("ego_x", [175.0, 100.0])
+def test_a_lane_change_ends_before_the_ending_lane_does_and_a_delayed_one_drives_on_first(ego_x):
+    """The ego's lane A ends at x = 200; the ego at 12 m/s. Near the end (x = 175) a transition of max(20 m, 4 s x
+    12 m/s) = 48 m would put its box beside A's end: it ends where the front bumper reaches x = 200 instead, and a
+    delayed lane change (24 m on first) has no room; farther back (x = 100) both are offered, the delayed one on A
+    for 24 m and then 48 m of transition. In between, the offset from M is the quintic smootherstep's."""
+    from cosim.planning.lanechange import delay_m
+
+    driver = _driver({}, _merge_road(), ("A", "M", "M2"), lane_change=True)
+    driver.plan(_obs([ego_x, 0.0, 0.0, 12.0]))
+    c = driver.last_context
+    rear_axle = ego_x - GEOMETRY.rear_axle_to_center
+    room = 200.0 - rear_axle - (GEOMETRY.rear_axle_to_center + GEOMETRY.length / 2)
+    expected = [(0.0, min(48.0, room))] if ego_x > 150 else [(0.0, 48.0), (24.0, 48.0)]
+    assert delay_m(12.0) == 24.0 and len(c.paths) == 3 + len(expected)
+    for path, (delay, length) in zip(c.paths[3:], expected, strict=True):
+        x, y = path.points[:, 0], path.points[:, 1]
+        start = rear_axle + delay
+        np.testing.assert_allclose(y, 3.5 - 3.5 * (1.0 - _smootherstep((x - start) / length)), atol=1e-9)
+        assert x.max() > 200.0 and (y[x >= start + length] == 3.5).all()  # in M once the transition is done
+
+
+def test_a_delayed_lane_change_lets_a_car_beside_the_ego_pass_and_moves_in_behind_it():
+    """The ego on the ending lane at 12 m/s, a car beside it in the target lane keeping 12 m/s (its v0): every lane
+    change that starts now enters beside it (scored 0), the slower delayed ones move in behind it, and one of them
+    is chosen (staying is worth less as the lane's end nears)."""
+    driver = _driver({"car": (12.0, 2.0, 1.5, 1.0, 2.0)}, _merge_road(), ("A", "M", "M2"), lane_change=True)
+    driver.plan(_obs([100.0, 0.0, 0.0, 12.0], [("car", 100.0, 3.5, 0.0, 12.0, 4.5, 1.8)]))
+    c, scores = driver.last_context, driver.last_scores
+    _, roll = driver.last_rollout
+    now, delayed = np.flatnonzero(c.path_of == 3), np.flatnonzero(c.path_of == 4)
+    assert (scores[now] == 0).all() and int(np.argmax(scores)) in delayed
+    best = int(np.argmax(scores))
+    rear_axle = c.paths[4].interpolate(roll.ego_progress[best, 40])[0]
+    assert rear_axle + GEOMETRY.rear_axle_to_center + GEOMETRY.length / 2 < roll.agent_s[best, 0, 40] - 2.25
 
 
 def test_a_cut_in_needs_the_margin_and_the_closing_speeds_time_to_collision():

@@ -1,6 +1,7 @@
 """Lane-change proposals (``--lane-change on``): besides PDM-Closed's 15 proposals along the current lane's
 centerline, 5 more (PDM's target speeds) along each neighbouring lane of the route, joined by a smooth lateral
-transition, so that the scorer, and with AdaptiveDriver the reactive world, decides when a gap is safe.
+transition that starts now, and 5 whose transition starts a little ahead (``delay_m``), so that the scorer, and with
+AdaptiveDriver the reactive world, decides when a gap is safe.
 
 Progress is measured along each proposal's own lane (the neighbour's centerline for a lane change). Where a lane
 beside reaches farther along the route than the ego's (the route leaves the ego's lane at an exit, or the ego's
@@ -36,6 +37,12 @@ MIN_TRANSITION_M = 20.0
 #: ego's box beside the lane's end, off the road, so every lane change scores 0 there and the ego stops at the end of
 #: an on-ramp: BOS-merge-s7-00157), but at least this long (m).
 MIN_ROOM_TRANSITION_M = 5.0
+#: Besides the lane change that starts now, one that first drives on in the ego's lane for DELAY_S of driving at the
+#: current speed (at least MIN_DELAY_M), at the same target speeds: its slower proposals let a vehicle beside the
+#: ego pass and move in behind it, which none that starts now can (on a dense on-ramp they all enter beside the same
+#: car, and the ego kept pace with the main line until the ramp ran out: OSL-merge-s2-00101).
+DELAY_S = 2.0
+MIN_DELAY_M = 10.0
 OVERTAKE_MARGIN = 0.05
 
 
@@ -94,20 +101,29 @@ class LaneOptions:
         return option(me), [option(k) for k in (me - 1, me + 1) if 0 <= k < len(chain)]
 
 
-def transition_path(target: Path, rear_axle: np.ndarray, speed: float, room: float = np.inf) -> Path:
-    """The target lane's centerline, starting at the ego's lateral offset from it and blending it to 0 over the
-    transition (a quintic smootherstep in arc length: no curvature jump at either end), then the centerline.
+def delay_m(speed: float) -> float:
+    """How far ahead of the ego a delayed lane change begins its transition (m): DELAY_S of driving at ``speed``,
+    at least MIN_DELAY_M."""
+    return max(MIN_DELAY_M, DELAY_S * speed)
 
-    The transition takes max(MIN_TRANSITION_M, TRANSITION_S x speed), or ``room`` (the distance the rear axle can
-    drive before the front bumper reaches the end of the ego's lane, where it ends) where that is shorter, but at
-    least MIN_ROOM_TRANSITION_M."""
+
+def transition_path(target: Path, rear_axle: np.ndarray, speed: float, room: float = np.inf,
+                    delay: float = 0.0) -> Path:
+    """The target lane's centerline at the ego's lateral offset from it for ``delay`` m (driving on in the ego's
+    lane), then blending the offset to 0 over the transition (a quintic smootherstep in arc length: no curvature
+    jump at either end), then the centerline.
+
+    The transition takes max(MIN_TRANSITION_M, TRANSITION_S x speed), or what ``room`` (the distance the rear axle
+    can drive before the front bumper reaches the end of the ego's lane, where it ends) leaves after the delay where
+    that is shorter, but at least MIN_ROOM_TRANSITION_M."""
     s0, d0, _ = target.project(rear_axle[:2])
     s0, d0 = float(s0), float(d0)
-    length = max(min(max(MIN_TRANSITION_M, TRANSITION_S * speed), room), MIN_ROOM_TRANSITION_M)
-    s = np.arange(max(s0 - 5.0, 1e-5), min(s0 + length, target.length), 1.0)
-    u = np.clip((s - s0) / length, 0.0, 1.0)
+    length = max(min(max(MIN_TRANSITION_M, TRANSITION_S * speed), room - delay), MIN_ROOM_TRANSITION_M)
+    start = s0 + delay
+    s = np.arange(max(s0 - 5.0, 1e-5), min(start + length, target.length), 1.0)
+    u = np.clip((s - start) / length, 0.0, 1.0)
     offset = d0 * (1.0 - u ** 3 * (10 - 15 * u + 6 * u ** 2))
     pose = target.interpolate(s)
     blended = pose[:, :2] + offset[:, None] * np.column_stack([-np.sin(pose[:, 2]), np.cos(pose[:, 2])])
-    rest = target.points[target.arc > s0 + length]
+    rest = target.points[target.arc > start + length]
     return Path.from_points(np.vstack([blended, rest]) if len(rest) else blended)

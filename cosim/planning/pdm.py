@@ -385,8 +385,9 @@ class PDMClosedPlanner:
         self.last_best: int | None = None
         self._lane_options = None
         self._offset_paths: dict[int, list[Path]] = {}
-        self._lane_of_path: list[int] = []
-        self._lane_change: tuple[int, Path] | None = None  # (target lane, transition path) while one is under way
+        self._lane_of_path: list[tuple[int, bool]] = []  # per path: its lane, and whether a delayed lane change
+        #: ((target lane, delayed), transition path) while a lane change is chosen
+        self._lane_change: tuple[tuple[int, bool], Path] | None = None
 
     # ------------------------------------------------------------------------------------------- pieces
     def _rear_axle_state(self, obs: Observation) -> np.ndarray:
@@ -458,8 +459,15 @@ class PDMClosedPlanner:
 
     def _lane_paths(self, state: np.ndarray) -> tuple[list[Path], tuple[list[Path], np.ndarray]]:
         """Lane changes on: PDM's three paths along the ego's current lane (rebuilt as the ego changes lanes) and
-        a transition path into each neighbouring route lane, with their progress lanes and score factors."""
-        from cosim.planning.lanechange import OVERTAKE_MARGIN, LaneOptions, transition_path
+        two transition paths into each neighbouring route lane (one that starts now, one a little ahead:
+        ``lanechange.delay_m``), with their progress lanes and score factors."""
+        from cosim.planning.lanechange import (
+            MIN_ROOM_TRANSITION_M,
+            OVERTAKE_MARGIN,
+            LaneOptions,
+            delay_m,
+            transition_path,
+        )
 
         p = self.params
         if self._lane_options is None:
@@ -472,19 +480,25 @@ class PDMClosedPlanner:
         self.centerline_lanes = mine.route.lanes
         paths = list(self._offset_paths[current])
         lanes, factors = [mine.route.path] * len(paths), [mine.factor(state)] * len(paths)
-        self._lane_of_path = [current] * len(paths)
+        self._lane_of_path = [(current, False)] * len(paths)
         room = np.inf  # where the ego's lane ends or leaves the route: how far the rear axle may drive before then
         if np.isfinite(mine.route.reach):
             to_front = self.geometry.rear_axle_to_center + self.geometry.length / 2
             room = mine.route.reach - float(mine.route.path.project(state[:2])[0]) - to_front
+        speed = float(state[3])
         for option in neighbours:
-            # a lane change under way keeps its transition (re-planned from the ego's pose each step, a smooth
-            # transition would barely move it sideways); a new one starts from where the ego is
-            anchored = self._lane_change[1] if self._lane_change and self._lane_change[0] == option.lane else None
-            paths.append(anchored or transition_path(option.route.path, state, float(state[3]), room))
-            lanes.append(option.route.path)
-            factors.append(option.factor(state) * (1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0))
-            self._lane_of_path.append(option.lane)
+            factor = option.factor(state) * (1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0)
+            for delay in (0.0, delay_m(speed)):  # a lane change that starts now, one that starts a little ahead
+                if delay and room - delay < MIN_ROOM_TRANSITION_M:
+                    continue
+                # a lane change under way keeps its transition (re-planned from the ego's pose each step, a smooth
+                # transition would barely move it sideways); a new one starts from where the ego is
+                key = (option.lane, delay > 0)
+                anchored = self._lane_change[1] if self._lane_change and self._lane_change[0] == key else None
+                paths.append(anchored or transition_path(option.route.path, state, speed, room, delay))
+                lanes.append(option.route.path)
+                factors.append(factor)
+                self._lane_of_path.append(key)
         return paths, (lanes, np.array(factors))
 
     def _decide(self, obs: Observation, c: PlanContext, worlds: list[WorldPlan], mode: str = "weighted"
@@ -522,8 +536,8 @@ class PDMClosedPlanner:
             return self._emergency_brake(obs)
         centers = g.rear_to_center(np.column_stack([poses[best], worlds[ref].speed[best]]))
         proposals = sim[:, :, :2].astype(np.float32)
-        if p.lane_change:  # a fixed count for the run's record: 15 + 5 per neighbouring lane, NaN where absent
-            width = len(p.lateral_offsets) * len(p.speed_fractions) + 2 * len(p.speed_fractions)
+        if p.lane_change:  # a fixed count for the run's record: 15 + 2 x 5 per neighbouring lane, NaN where absent
+            width = len(p.lateral_offsets) * len(p.speed_fractions) + 4 * len(p.speed_fractions)
             proposals = np.concatenate([proposals, np.full((width - len(proposals), *proposals.shape[1:]), np.nan,
                                                            np.float32)])
         return Trajectory(obs.time, p.dt, centers, proposals)
