@@ -6,8 +6,8 @@ on the same observations, at 10 / 50 / 100 agents.
 Runs on one core (BLAS, numba and torch threads pinned to 1). Observations are bench_planners.py's (a three-lane
 road, agents within 50 m at 6-12 m/s); each call is 0.1 s after the previous one, so the BehaviorNet worlds refresh
 their prediction on every tenth call (included in the figures: it is what the p95 shows). adaptive-driver runs with
-its default lane-change proposals (25 on this road where PDM-Closed has 15: 5 that change lanes now, 5 a little ahead) and, for the default world,
-also without. Target (issue 17): adaptive-driver's median at most 1.25x PDM-Closed's.
+its default lane-change proposals (25 on this road where PDM-Closed has 15: 5 that change lanes now, 5 a little
+ahead) and, for the default world, also without. Target (issue 17): adaptive-driver's median at most 1.25x PDM-Closed's.
 """
 
 from __future__ import annotations
