@@ -89,13 +89,20 @@ class AdaptiveDriver(PDMClosedPlanner):
                      if state == TL_RED and lane in self._lane_index}
         steps = p.output_steps
         s_start = c.s_start[c.path_of]
-        base = leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f, g, steps, p)
-        fixed = unroll_behind(base, s_start, c.v_start, c.v0, steps) if self.options.unroll == "fixed" else None
+        fixed = None
+        if self.options.unroll == "fixed":  # PDM's unrolling behind every forecast agent at constant velocity
+            fixed = unroll_behind(leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f, g, steps, p), s_start,
+                                  c.v_start, c.v0, steps)
         chosen = []
         for weight, world in worlds:
             rows = world.rows(ids)
             rows[~in_world] = np.nan
             chosen.append((weight, select_reactive(self.world_map, ids, kinds, states, lengths, widths, rows)))
+        # the coupled unrolling follows the rolled-out agents as they are rolled out: PDM's corridor leaders are
+        # needed only for the forecast agents some world keeps at constant velocity
+        everywhere = set.intersection(*(set(r.rows.tolist()) for _, r in chosen))
+        kept = np.array([n for n in range(len(f.ids)) if n not in everywhere], dtype=np.int64)
+        base = leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f.subset(kept), g, steps, p)
         # worlds of the same agents (an ensemble's) differ in parameters only: they share the rollout's geometry
         same_agents = all(np.array_equal(r.rows, chosen[0][1].rows) for _, r in chosen)
         speed = max(speed_bound(r) for _, r in chosen) if same_agents else None
@@ -103,7 +110,7 @@ class AdaptiveDriver(PDMClosedPlanner):
         plans, rolls = [], []
         for weight, reactive in chosen:
             corridor = base.corridor.copy()
-            corridor[:, reactive.rows[reactive.rows < len(f.ids)]] = False  # led from the rollout instead
+            corridor[:, np.isin(kept, reactive.rows)] = False  # led from the rollout instead
             lead = replace(base, corridor=corridor)
             ego = EgoInputs(c.paths, c.path_of, s_start, c.v_start, c.v0, lead, fixed)
             cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)

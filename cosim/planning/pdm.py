@@ -69,6 +69,11 @@ class Forecast:
     length: np.ndarray  # (N,)
     width: np.ndarray  # (N,)
 
+    def subset(self, rows: np.ndarray) -> Forecast:
+        """The forecast of the agents ``rows`` (indices, in order)."""
+        return Forecast(tuple(self.ids[i] for i in rows), tuple(self.kinds[i] for i in rows), self.x[rows],
+                        self.y[rows], self.yaw[rows], self.speed[rows], self.length[rows], self.width[rows])
+
     def occupancy(self, last_step: int) -> Occupancy:
         """The forecast as the scorer reads it, one world shared by every proposal: the maps up to the one that
         holds ``last_step`` (the last step the scorer reads, :func:`scored_steps`; the maps past it are never read)."""
@@ -524,6 +529,8 @@ class PDMClosedPlanner:
         table = np.stack([entry[2] for entry in scored])  # (W, J)
         weights = np.array([world.weight for world in worlds])
         combined = table.min(axis=0) if mode == "worst" else weights @ table
+        if p.lane_change:
+            combined = self._delayed_as_fallback(combined, c.path_of)
         self.last_scores = combined
         best = int(np.argmax(combined))
         ref = int(np.argmin(table[:, best])) if mode == "worst" else int(np.argmax(weights))
@@ -541,6 +548,18 @@ class PDMClosedPlanner:
             proposals = np.concatenate([proposals, np.full((width - len(proposals), *proposals.shape[1:]), np.nan,
                                                            np.float32)])
         return Trajectory(obs.time, p.dt, centers, proposals)
+
+    def _delayed_as_fallback(self, scores: np.ndarray, path_of: np.ndarray) -> np.ndarray:
+        """Scores (J,) with the delayed lane changes into a lane zeroed wherever one that starts now into it scores
+        above 0: a delayed lane change is the fallback for a gap that is not there yet, not a way to put off one
+        that is (offered beside it, the ego took a delayed one step after step and drove past an exit)."""
+        keys = [self._lane_of_path[i] for i in path_of]
+        out = scores.copy()
+        for lane in {lane for lane, delayed in keys if delayed}:
+            now = np.array([key == (lane, False) for key in keys])
+            if (scores[now] > 0).any():
+                out[np.array([key == (lane, True) for key in keys])] = 0.0
+        return out
 
     def _simulate(self, state: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(J, 41, 7) states of the tracker + bicycle model following each proposal from the real ego state."""
