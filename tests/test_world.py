@@ -298,6 +298,21 @@ def test_a_delayed_lane_change_lets_a_car_beside_the_ego_pass_and_moves_in_behin
     assert rear_axle + GEOMETRY.rear_axle_to_center + GEOMETRY.length / 2 < roll.agent_s[best, 0, 40] - 2.25
 
 
+def test_a_delayed_lane_change_is_only_the_fallback_for_one_that_starts_now():
+    """The same ending lane with nobody about: lane changes that start now score above 0, so every delayed one is
+    scored 0 (offered side by side, the delayed ones score higher here: the tracker follows a straight start more
+    comfortably, and the ego would put the lane change off step after step)."""
+    driver = _driver({}, _merge_road(), ("A", "M", "M2"), lane_change=True)
+    driver.plan(_obs([100.0, 0.0, 0.0, 12.0]))
+    c, scores = driver.last_context, driver.last_scores
+    now, delayed = c.path_of == 3, c.path_of == 4
+    assert delayed.sum() == 5 and scores[now].max() > 0 and (scores[delayed] == 0).all()
+    unruled = _driver({}, _merge_road(), ("A", "M", "M2"), lane_change=True)
+    unruled._delayed_as_fallback = lambda scores, path_of: scores  # without the rule
+    unruled.plan(_obs([100.0, 0.0, 0.0, 12.0]))
+    assert unruled.last_scores[delayed].max() > unruled.last_scores[now].max()
+
+
 def test_a_cut_in_needs_the_margin_and_the_closing_speeds_time_to_collision():
     """By hand: 1.5 m at equal speeds (the metre the tracked ego trails its ideal path, and half a metre more), and
     0.95 s (nuPlan's time-to-collision bound) of a faster vehicle's closing speed on top; a slower vehicle needs only
