@@ -1,7 +1,8 @@
 """Lane-change proposals (``--lane-change on``): besides PDM-Closed's 15 proposals along the current lane's
 centerline, 5 more (PDM's target speeds) along each neighbouring lane of the route, joined by a smooth lateral
-transition that starts now, and 5 whose transition starts a little ahead (``delay_m``), so that the scorer, and with
-AdaptiveDriver the reactive world, decides when a gap is safe.
+transition that starts now, and, where the route needs the lane change, 5 whose transition starts a little ahead
+(``delay_m``: the fallback for a gap that is not there yet), so that the scorer, and with AdaptiveDriver the
+reactive world, decides when a gap is safe.
 
 Progress is measured along each proposal's own lane (the neighbour's centerline for a lane change). Where a lane
 beside reaches farther along the route than the ego's (the route leaves the ego's lane at an exit, or the ego's
@@ -37,10 +38,11 @@ MIN_TRANSITION_M = 20.0
 #: ego's box beside the lane's end, off the road, so every lane change scores 0 there and the ego stops at the end of
 #: an on-ramp: BOS-merge-s7-00157), but at least this long (m).
 MIN_ROOM_TRANSITION_M = 5.0
-#: Besides the lane change that starts now, one that first drives on in the ego's lane for DELAY_S of driving at the
-#: current speed (at least MIN_DELAY_M), at the same target speeds: its slower proposals let a vehicle beside the
-#: ego pass and move in behind it, which none that starts now can (on a dense on-ramp they all enter beside the same
-#: car, and the ego kept pace with the main line until the ramp ran out: OSL-merge-s2-00101).
+#: Besides the lane change that starts now, where the route needs it, one that first drives on in the ego's lane for
+#: DELAY_S of driving at the current speed (at least MIN_DELAY_M), at the same target speeds: its slower proposals
+#: let a vehicle beside the ego pass and move in behind it, which none that starts now can (on a dense on-ramp they
+#: all enter beside the same car, and the ego kept pace with the main line until the ramp ran out:
+#: OSL-merge-s2-00101). Only the fallback: scored 0 wherever a lane change into the same lane that starts now scores.
 DELAY_S = 2.0
 MIN_DELAY_M = 10.0
 OVERTAKE_MARGIN = 0.05

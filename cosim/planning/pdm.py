@@ -493,7 +493,9 @@ class PDMClosedPlanner:
         speed = float(state[3])
         for option in neighbours:
             factor = option.factor(state) * (1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0)
-            for delay in (0.0, delay_m(speed)):  # a lane change that starts now, one that starts a little ahead
+            # a lane change that starts now and, where the route needs it, one that starts a little ahead (a gap
+            # to wait for; an overtake without one is not worth waiting for: the ego wove in stop-and-go traffic)
+            for delay in (0.0, delay_m(speed)) if option.hops < mine.hops else (0.0,):
                 if delay and room - delay < MIN_ROOM_TRANSITION_M:
                     continue
                 # a lane change under way keeps its transition (re-planned from the ego's pose each step, a smooth
