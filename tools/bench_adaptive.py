@@ -3,11 +3,13 @@ on the same observations, at 10 / 50 / 100 agents.
 
     python tools/bench_adaptive.py [--calls 60]
 
-Runs on one core (BLAS, numba and torch threads pinned to 1). Observations are bench_planners.py's (a three-lane
+Runs on one core (BLAS, numba and torch threads pinned to 1), each set-up's calls interleaved with PDM-Closed's on
+the same observations (the ratio is of the same minutes). Observations are bench_planners.py's (a three-lane
 road, agents within 50 m at 6-12 m/s); each call is 0.1 s after the previous one, so the BehaviorNet worlds refresh
 their prediction on every tenth call (included in the figures: it is what the p95 shows). adaptive-driver runs with
-its default lane-change proposals (25 on this road where PDM-Closed has 15: 5 that change lanes now, 5 a little
-ahead) and, for the default world, also without. Target (issue 17): adaptive-driver's median at most 1.25x PDM-Closed's.
+its default lane-change proposals (20 on this road where PDM-Closed has 15: the route needs no lane change, so none
+is delayed) and, for the default world, also without. Target (issue 17): adaptive-driver's median at most 1.25x
+PDM-Closed's.
 """
 
 from __future__ import annotations
@@ -18,14 +20,18 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import statistics  # noqa: E402
 import sys  # noqa: E402
+import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from bench_planners import latency  # noqa: E402
-from benchscenes import platoon_scenario  # noqa: E402
+from bench_planners import DT, observation  # noqa: E402
+from benchscenes import platoon_scenario, road  # noqa: E402
 
+from cosim.geometry import VehicleGeometry  # noqa: E402
 from cosim.planning.adaptive import AdaptiveDriver  # noqa: E402
+from cosim.planning.base import PlannerInit  # noqa: E402
 from cosim.planning.pdm import PDMClosedPlanner, PDMParams  # noqa: E402
 from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world  # noqa: E402
 
@@ -62,15 +68,33 @@ def main() -> int:
     torch.set_num_threads(1)
     print(f"machine: {os.cpu_count()} cores (benchmark pinned to one), python {sys.version.split()[0]}, "
           f"torch {torch.__version__}\n")
-    print("| planner (world) | agents | median ms | p95 ms | median / PDM-Closed's |")
-    print("|---|---|---|---|---|")
+    print("| planner (world) | agents | median ms | p95 ms | PDM-Closed's median, same calls | median / PDM-Closed's |")
+    print("|---|---|---|---|---|---|")
     for n in (10, 50, 100):
-        base, base95 = latency(PDMClosedPlanner, n, args.calls)
-        print(f"| pdm-closed | {n} | {base:.2f} | {base95:.2f} | 1.00 |")
         for name in SETUPS:
-            med, p95 = latency(factory(name, n), n, args.calls)
-            print(f"| {name} | {n} | {med:.2f} | {p95:.2f} | {med / base:.2f} |")
+            (med, p95), (base, _) = paired_latency(factory(name, n), PDMClosedPlanner, n, args.calls)
+            print(f"| {name} | {n} | {med:.2f} | {p95:.2f} | {base:.2f} | {med / base:.2f} |")
     return 0
+
+
+def paired_latency(factory, baseline, n_agents: int, calls: int) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Median and p95 (ms) of ``factory``'s and ``baseline``'s planning calls (bench_planners.latency's set-up),
+    each observation planned by both one after the other: a VM whose speed drifts over minutes (this project's
+    2-core VM did, by 2x) slows both alike, so their ratio holds where two separate runs' would not."""
+    rng = np.random.default_rng(n_agents)
+    init = PlannerInit(road(speed=15.0), ("L0",), None, DT)
+    planners = [make(init, VehicleGeometry.scaled(5.176, 2.297)) for make in (factory, baseline)]
+    first = observation(n_agents, 0, rng)
+    for planner in planners:
+        planner.plan(first)  # paths, numba kernels
+    times: list[list[float]] = [[], []]
+    for step in range(1, calls + 1):
+        obs = observation(n_agents, step, rng)
+        for planner, out in zip(planners, times, strict=True):
+            t0 = time.perf_counter()
+            planner.plan(obs)
+            out.append((time.perf_counter() - t0) * 1e3)
+    return tuple((statistics.median(t), float(np.percentile(t, 95))) for t in times)
 
 
 if __name__ == "__main__":
