@@ -301,7 +301,8 @@ def test_a_delayed_lane_change_lets_a_car_beside_the_ego_pass_and_moves_in_behin
 def test_a_delayed_lane_change_is_only_the_fallback_for_one_that_starts_now():
     """The same ending lane with nobody about: lane changes that start now score above 0, so every delayed one is
     scored 0 (offered side by side, the delayed ones score higher here: the tracker follows a straight start more
-    comfortably, and the ego would put the lane change off step after step)."""
+    comfortably, and the ego would put the lane change off step after step). Where the route needs no lane change
+    (an overtake) none is delayed."""
     driver = _driver({}, _merge_road(), ("A", "M", "M2"), lane_change=True)
     driver.plan(_obs([100.0, 0.0, 0.0, 12.0]))
     c, scores = driver.last_context, driver.last_scores
@@ -311,6 +312,9 @@ def test_a_delayed_lane_change_is_only_the_fallback_for_one_that_starts_now():
     unruled._delayed_as_fallback = lambda scores, path_of: scores  # without the rule
     unruled.plan(_obs([100.0, 0.0, 0.0, 12.0]))
     assert unruled.last_scores[delayed].max() > unruled.last_scores[now].max()
+    overtake = _driver({}, lane_change=True)  # two lanes that both go on: the route needs no lane change
+    overtake.plan(_obs([100.0, 0.0, 0.0, 12.0]))
+    assert len(overtake.last_context.paths) == 4  # three along the ego's lane, one lane change that starts now
 
 
 def test_a_cut_in_needs_the_margin_and_the_closing_speeds_time_to_collision():

@@ -464,8 +464,9 @@ class PDMClosedPlanner:
 
     def _lane_paths(self, state: np.ndarray) -> tuple[list[Path], tuple[list[Path], np.ndarray]]:
         """Lane changes on: PDM's three paths along the ego's current lane (rebuilt as the ego changes lanes) and
-        two transition paths into each neighbouring route lane (one that starts now, one a little ahead:
-        ``lanechange.delay_m``), with their progress lanes and score factors."""
+        a transition path into each neighbouring route lane that starts now and, where the route needs the lane
+        change, one that starts a little ahead (``lanechange.delay_m``), with their progress lanes and score
+        factors."""
         from cosim.planning.lanechange import (
             MIN_ROOM_TRANSITION_M,
             OVERTAKE_MARGIN,
@@ -494,7 +495,7 @@ class PDMClosedPlanner:
         for option in neighbours:
             factor = option.factor(state) * (1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0)
             # a lane change that starts now and, where the route needs it, one that starts a little ahead (a gap
-            # to wait for; an overtake without one is not worth waiting for: the ego wove in stop-and-go traffic)
+            # worth waiting for; an overtake without a gap now is not)
             for delay in (0.0, delay_m(speed)) if option.hops < mine.hops else (0.0,):
                 if delay and room - delay < MIN_ROOM_TRANSITION_M:
                     continue
