@@ -20,18 +20,14 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
 import sys  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from bench_planners import DT, observation  # noqa: E402
-from benchscenes import platoon_scenario, road  # noqa: E402
+from bench_planners import interleaved_latency  # noqa: E402
+from benchscenes import platoon_scenario  # noqa: E402
 
-from cosim.geometry import VehicleGeometry  # noqa: E402
 from cosim.planning.adaptive import AdaptiveDriver  # noqa: E402
-from cosim.planning.base import PlannerInit  # noqa: E402
 from cosim.planning.pdm import PDMClosedPlanner, PDMParams  # noqa: E402
 from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world  # noqa: E402
 
@@ -72,29 +68,9 @@ def main() -> int:
     print("|---|---|---|---|---|---|")
     for n in (10, 50, 100):
         for name in SETUPS:
-            (med, p95), (base, _) = paired_latency(factory(name, n), PDMClosedPlanner, n, args.calls)
+            (med, p95), (base, _) = interleaved_latency([factory(name, n), PDMClosedPlanner], n, args.calls)
             print(f"| {name} | {n} | {med:.2f} | {p95:.2f} | {base:.2f} | {med / base:.2f} |")
     return 0
-
-
-def paired_latency(factory, baseline, n_agents: int, calls: int) -> tuple[tuple[float, float], tuple[float, float]]:
-    """Median and p95 (ms) of ``factory``'s and ``baseline``'s planning calls (bench_planners.latency's set-up),
-    each observation planned by both one after the other: a VM whose speed drifts over minutes (this project's
-    2-core VM did, by 2x) slows both alike, so their ratio holds where two separate runs' would not."""
-    rng = np.random.default_rng(n_agents)
-    init = PlannerInit(road(speed=15.0), ("L0",), None, DT)
-    planners = [make(init, VehicleGeometry.scaled(5.176, 2.297)) for make in (factory, baseline)]
-    first = observation(n_agents, 0, rng)
-    for planner in planners:
-        planner.plan(first)  # paths, numba kernels
-    times: list[list[float]] = [[], []]
-    for step in range(1, calls + 1):
-        obs = observation(n_agents, step, rng)
-        for planner, out in zip(planners, times, strict=True):
-            t0 = time.perf_counter()
-            planner.plan(obs)
-            out.append((time.perf_counter() - t0) * 1e3)
-    return tuple((statistics.median(t), float(np.percentile(t, 95))) for t in times)
 
 
 if __name__ == "__main__":

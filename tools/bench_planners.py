@@ -50,16 +50,27 @@ def observation(n_agents: int, step: int, rng: np.random.Generator) -> Observati
 def latency(factory, n_agents: int, calls: int) -> tuple[float, float]:
     """Median and p95 (ms) of ``calls`` planning calls of ``factory(init, geometry)`` (a planner class or any
     callable like one) on fresh observations of ``n_agents`` agents, 0.1 s apart."""
+    return interleaved_latency([factory], n_agents, calls)[0]
+
+
+def interleaved_latency(factories, n_agents: int, calls: int) -> list[tuple[float, float]]:
+    """``latency`` of several planners at once, each observation planned by every one in turn: a VM whose speed
+    drifts over minutes (this project's 2-core VM did, by 2x) slows them alike, so their ratios hold where those of
+    separate runs would not."""
     rng = np.random.default_rng(n_agents)
-    planner = factory(PlannerInit(road(speed=15.0), ("L0",), None, DT), VehicleGeometry.scaled(5.176, 2.297))
-    planner.plan(observation(n_agents, 0, rng))  # paths, numba kernels
-    times = []
+    planners = [make(PlannerInit(road(speed=15.0), ("L0",), None, DT), VehicleGeometry.scaled(5.176, 2.297))
+                for make in factories]
+    first = observation(n_agents, 0, rng)
+    for planner in planners:
+        planner.plan(first)  # paths, numba kernels
+    times: list[list[float]] = [[] for _ in planners]
     for step in range(1, calls + 1):
         obs = observation(n_agents, step, rng)
-        t0 = time.perf_counter()
-        planner.plan(obs)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times), float(np.percentile(times, 95))
+        for planner, out in zip(planners, times, strict=True):
+            t0 = time.perf_counter()
+            planner.plan(obs)
+            out.append((time.perf_counter() - t0) * 1e3)
+    return [(statistics.median(t), float(np.percentile(t, 95))) for t in times]
 
 
 def closed_loop_scenario() -> Scenario:
