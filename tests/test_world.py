@@ -317,34 +317,6 @@ def test_a_delayed_lane_change_is_only_the_fallback_for_one_that_starts_now():
     assert len(overtake.last_context.paths) == 4  # three along the ego's lane, one lane change that starts now
 
 
-def test_a_lane_once_chosen_is_kept_until_another_is_clearly_better():
-    """Two lanes that both go on: three paths along the ego's lane, one lane change. By hand, with the lane change
-    chosen at the last step: it is kept where staying scores up to COMMIT_MARGIN (0.05) more, dropped where staying
-    scores more than that above it or where it scores 0; with staying chosen, the same holds the other way round."""
-    from cosim.planning.lanechange import COMMIT_MARGIN
-
-    driver = _driver({}, lane_change=True)
-    driver.plan(_obs([100.0, 0.0, 0.0, 12.0]))
-    path_of = driver.last_context.path_of
-    mine, other = driver._lane_of_path[0][0], driver._lane_of_path[3][0]
-    assert COMMIT_MARGIN == 0.05 and mine != other and driver._chosen_lane == mine
-    change = np.flatnonzero(path_of == 3)
-
-    def scores(stay: float, lane_change: float) -> np.ndarray:
-        out = np.where(path_of == 3, lane_change - 0.01, stay - 0.01)
-        out[[0, change[2]]] = stay, lane_change  # each lane's best: the first staying one, the third changing one
-        return out
-
-    driver._chosen_lane = other
-    assert driver._committed(scores(0.94, 0.90), path_of) == change[2]
-    assert driver._committed(scores(0.96, 0.90), path_of) == 0
-    assert driver._committed(scores(0.5, 0.0), path_of) == 0
-    driver._chosen_lane = mine
-    assert driver._committed(scores(0.90, 0.94), path_of) == 0
-    assert driver._committed(scores(0.90, 0.96), path_of) == change[2]
-    assert driver._committed(scores(0.0, 0.3), path_of) == change[2]
-
-
 def test_a_cut_in_needs_the_margin_and_the_closing_speeds_time_to_collision():
     """By hand: 1.5 m at equal speeds (the metre the tracked ego trails its ideal path, and half a metre more), and
     0.95 s (nuPlan's time-to-collision bound) of a faster vehicle's closing speed on top; a slower vehicle needs only

@@ -12,9 +12,7 @@ of the point where the lane's reach ends: the route's lane change wins as the la
 score (collisions, TTC, drivable area: the world model's verdict on the gap) is more than that factor of
 staying's, and staying keeps PDM's ordering of its proposals (no ties that would pick the slowest). A lane change
 the route does not need (overtaking) must beat staying by OVERTAKE_MARGIN of the score, so that the planner does
-not weave between equal lanes; and a lane once chosen (staying in it, or changing into it) is kept until a proposal
-into another lane beats its best by COMMIT_MARGIN, so that it does not abort, resume and reverse lane changes
-on score differences of a hair.
+not weave between equal lanes.
 """
 
 from __future__ import annotations
@@ -48,12 +46,6 @@ MIN_ROOM_TRANSITION_M = 5.0
 DELAY_S = 2.0
 MIN_DELAY_M = 10.0
 OVERTAKE_MARGIN = 0.05
-#: The lane chosen at the last step (the current one, or a lane change's target) stays chosen unless a proposal into
-#: another lane scores more than this above its best (or its best scores 0). Re-choosing from scratch every 0.1 s,
-#: the ego aborted a lane change where staying scored a hair more, resumed it, reversed into the lane on the other
-#: side, and, where the lane it matched flipped as its rear axle crossed the boundary, straddled two lanes of a
-#: stop-and-go road for seconds and ran into a car of the other lane it overlapped (ROM-stopgo-s2-00292).
-COMMIT_MARGIN = 0.05
 
 
 @dataclass(frozen=True)

@@ -393,7 +393,6 @@ class PDMClosedPlanner:
         self._lane_of_path: list[tuple[int, bool]] = []  # per path: its lane, and whether a delayed lane change
         #: ((target lane, delayed), transition path) while a lane change is chosen
         self._lane_change: tuple[tuple[int, bool], Path] | None = None
-        self._chosen_lane: int | None = None  # the lane the proposal chosen at the last step drives to
 
     # ------------------------------------------------------------------------------------------- pieces
     def _rear_axle_state(self, obs: Observation) -> np.ndarray:
@@ -533,12 +532,10 @@ class PDMClosedPlanner:
         table = np.stack([entry[2] for entry in scored])  # (W, J)
         weights = np.array([world.weight for world in worlds])
         combined = table.min(axis=0) if mode == "worst" else weights @ table
-        best = int(np.argmax(combined))
         if p.lane_change:
             combined = self._delayed_as_fallback(combined, c.path_of)
-            best = self._committed(combined, c.path_of)
-            self._chosen_lane = self._lane_of_path[int(c.path_of[best])][0]
         self.last_scores = combined
+        best = int(np.argmax(combined))
         ref = int(np.argmin(table[:, best])) if mode == "worst" else int(np.argmax(weights))
         poses, sim, _, fault_step = scored[ref]
         self.last_world, self.last_best = ref, best
@@ -554,20 +551,6 @@ class PDMClosedPlanner:
             proposals = np.concatenate([proposals, np.full((width - len(proposals), *proposals.shape[1:]), np.nan,
                                                            np.float32)])
         return Trajectory(obs.time, p.dt, centers, proposals)
-
-    def _committed(self, scores: np.ndarray, path_of: np.ndarray) -> int:
-        """The best proposal (J,), but the best into the lane chosen at the last step wherever it scores above 0
-        and no proposal into another lane beats it by more than ``lanechange.COMMIT_MARGIN``: a lane once chosen is
-        kept until another is clearly better (see the lanechange module)."""
-        from cosim.planning.lanechange import COMMIT_MARGIN
-
-        best = int(np.argmax(scores))
-        lanes = np.array([self._lane_of_path[i][0] for i in path_of])
-        same = np.flatnonzero(lanes == self._chosen_lane)
-        if not len(same) or lanes[best] == self._chosen_lane:
-            return best
-        kept = int(same[np.argmax(scores[same])])
-        return kept if scores[kept] > 0 and scores[best] - scores[kept] <= COMMIT_MARGIN else best
 
     def _delayed_as_fallback(self, scores: np.ndarray, path_of: np.ndarray) -> np.ndarray:
         """Scores (J,) with the delayed lane changes into a lane zeroed wherever one that starts now into it scores
