@@ -11,8 +11,11 @@ and NAME-fixed (that world with --unroll fixed).
 Every set-up runs with SUMO's IDM agents driven by their true parameters (``--agents idm --params truth``), so the
 world the planner is scored in is the one ``truth`` models. Baselines: PDM-Closed as tuplan_garage's (no lane
 changes) and PDM-Closed with the same lane-change proposals as adaptive-driver (``pdm-closed-lc``), so that a gain
-of the reactive world is told apart from one of the lane changes. Run folders are kept under --runs and reused when
-complete (delete one to rerun it). Prints Markdown tables and writes DIR/adaptive.csv.
+of the reactive world is told apart from one of the lane changes. Runs are kept under --runs/NAME, one pool of
+--workers processes for every set-up; a scenario's run there is reused where it finished with the same
+configuration at its planner's current results revision (cosim.core.run.RESULTS_REVISION), and run again
+otherwise (an interrupted evaluation resumes; a folder made with other options, or before a change of cosim that
+moves results, is not handed back as current). Prints Markdown tables and writes DIR/adaptive.csv.
 """
 
 from __future__ import annotations
@@ -24,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.core.run import RunConfig, load_run_folder
-from cosim.experiment.runner import check_config, run_many
+from cosim.core.run import RunConfig
+from cosim.experiment.runner import check_config, run_batches
 from cosim.metrics import paired_difference
 from cosim.scenario import find_scenarios, load
 
@@ -75,16 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     configs = setups(args)
     for config in configs.values():
         check_config(config)
-    results = {}
-    for name, config in configs.items():
-        out = args.runs / name
-        if not (out / "summary.json").is_file():
-            run_many(folders, config, out, workers=args.workers)
-        runs, problems = load_run_folder(out)
-        if problems:
-            print(f"{out}: {problems[0]}", file=sys.stderr)
-            return 1
-        results[name] = {r.scenario_id: r for r in runs}
+    done = run_batches([(folders, config, args.runs / name) for name, config in configs.items()],
+                       workers=args.workers, desc="evaluate", reuse=True)
+    results = {name: {r.scenario_id: r for r in runs} for name, (runs, _) in zip(configs, done, strict=True)}
     ids = sorted(set.intersection(*(set(r) for r in results.values())))
     base = results["pdm-closed"]
     groups = [("all", ids)]
