@@ -317,6 +317,34 @@ def test_a_delayed_lane_change_is_only_the_fallback_for_one_that_starts_now():
     assert len(overtake.last_context.paths) == 4  # three along the ego's lane, one lane change that starts now
 
 
+@pytest.mark.parametrize("car_y, followed", [(3.2, True), (4.2, False)])
+def test_a_car_of_the_next_lane_that_the_straddling_egos_box_overlaps_is_followed(car_y, followed):
+    """Lane changes on, two 3.2-m lanes: the ego's rear axle 1.5 m left of its lane's centre (its box, 2.3 m wide,
+    reaches 0.85 m into the left lane), a car standing 30 m ahead in the left lane. Centred in that lane (its box
+    from y = 2.3) it overlaps the ego's strip (up to y = 2.65): every proposal along the ego's lane stops behind it,
+    in PDM's unrolling behind the forecast and in the reactive world's coupled one. A metre farther left (from
+    y = 3.3) it does not, and they drive past it, as PDM-Closed's corridors alone have them do."""
+    from cosim.planning.pdm import PDMClosedPlanner, unroll
+
+    car = ("car", 130.0, car_y, 0.0, 0.0, 4.5, 1.8)
+    front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
+    rear_axle_y = 1.5
+    ego = [100.0 + GEOMETRY.rear_axle_to_center, rear_axle_y, 0.0, 8.0]
+    init = PlannerInit(straight_road(2, 1000.0, speed=15.0), ("L0",), None, DT)
+    pdm = PDMClosedPlanner(init, GEOMETRY, PDMParams(lane_change=True))
+    pdm.plan(_obs(ego, [car]))
+    c = pdm.last_context
+    progress, _ = unroll(c.paths, c.path_of, c.v0, c.s_start, c.v_start, c.forecast, GEOMETRY, 80, pdm.params,
+                         c.ego_lateral)
+    driver = _driver({"car": (0.01, 2.0, 1.5, 1.0, 2.0)}, lane_change=True)  # v0 0.01 m/s: it stays
+    driver.plan(_obs(ego, [car]))
+    staying = np.flatnonzero(c.path_of < 3)
+    # the lane's centre and PDM's offsets 1 m right and left of it; the lane change starts where the ego is
+    assert c.ego_lateral[:3] == pytest.approx([1.5, 2.5, 0.5]) and np.isnan(c.ego_lateral[3:]).all()
+    for ends in (progress[staying, -1], driver.last_rollout[1].ego_progress[staying, -1]):
+        assert ((ends + front < 130.0 - 2.25) == followed).all()
+
+
 def test_a_cut_in_needs_the_margin_and_the_closing_speeds_time_to_collision():
     """By hand: 1.5 m at equal speeds (the metre the tracked ego trails its ideal path, and half a metre more), and
     0.95 s (nuPlan's time-to-collision bound) of a faster vehicle's closing speed on top; a slower vehicle needs only

@@ -16,8 +16,10 @@ from cosim.errors import CosimError
 #: agents' lateral offsets and sees the ego on the lane its front matches); 2: the truth world keeps the cars a test
 #: device drove (scripted_agents) at constant velocity; 3: the cut-in margin 1.5 m plus 0.95 s of closing speed.
 #: "lane-change" counts for the runs with lane-change proposals (adaptive-driver's default, pdm-closed's
-#: ``--lane-change on``): 1: a lane change ends before the ego's lane does.
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 3, "lane-change": 1}
+#: ``--lane-change on``): 1: a lane change ends before the ego's lane does; (2: a lane commitment, reverted before
+#: any run was published); 3: an agent ahead that overlaps the strip the ego's box covers now leads the proposals
+#: along the ego's lane (pdm.leader_inputs).
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 3, "lane-change": 3}
 
 
 def results_revision(planner: str, lane_change: str = "") -> int:

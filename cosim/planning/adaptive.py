@@ -91,8 +91,8 @@ class AdaptiveDriver(PDMClosedPlanner):
         s_start = c.s_start[c.path_of]
         fixed = None
         if self.options.unroll == "fixed":  # PDM's unrolling behind every forecast agent at constant velocity
-            fixed = unroll_behind(leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f, g, steps, p), s_start,
-                                  c.v_start, c.v0, steps)
+            fixed = unroll_behind(leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f, g, steps, p, c.ego_lateral),
+                                  s_start, c.v_start, c.v0, steps)
         chosen = []
         for weight, world in worlds:
             rows = world.rows(ids)
@@ -102,7 +102,7 @@ class AdaptiveDriver(PDMClosedPlanner):
         # needed only for the forecast agents some world keeps at constant velocity
         everywhere = set.intersection(*(set(r.rows.tolist()) for _, r in chosen))
         kept = np.array([n for n in range(len(f.ids)) if n not in everywhere], dtype=np.int64)
-        base = leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f.subset(kept), g, steps, p)
+        base = leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f.subset(kept), g, steps, p, c.ego_lateral)
         # worlds of the same agents (an ensemble's) differ in parameters only: they share the rollout's geometry
         same_agents = all(np.array_equal(r.rows, chosen[0][1].rows) for _, r in chosen)
         speed = max(speed_bound(r) for _, r in chosen) if same_agents else None
@@ -112,7 +112,7 @@ class AdaptiveDriver(PDMClosedPlanner):
             corridor = base.corridor.copy()
             corridor[:, np.isin(kept, reactive.rows)] = False  # led from the rollout instead
             lead = replace(base, corridor=corridor)
-            ego = EgoInputs(c.paths, c.path_of, s_start, c.v_start, c.v0, lead, fixed)
+            ego = EgoInputs(c.paths, c.path_of, s_start, c.v_start, c.v0, lead, fixed, c.ego_lateral)
             cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)
             roll = rollout(self.world_map, reactive, ego, g, f.x[cv], f.y[cv], f.yaw[cv], f.speed[cv], f.length[cv],
                            f.width[cv], red_lanes, steps, speed, tables)

@@ -177,9 +177,10 @@ class LeaderInputs:
 
 
 def unroll(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.ndarray, v_start: float,
-           forecast: Forecast, geometry: VehicleGeometry, steps: int, p: PDMParams) -> tuple[np.ndarray, np.ndarray]:
+           forecast: Forecast, geometry: VehicleGeometry, steps: int, p: PDMParams,
+           ego_lateral: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """IDM unrolling of every proposal along its path behind its lead agent: progress and speed (J, steps + 1)."""
-    lead = leader_inputs(paths, path_of, v0, s_start, forecast, geometry, steps, p)
+    lead = leader_inputs(paths, path_of, v0, s_start, forecast, geometry, steps, p, ego_lateral)
     return unroll_behind(lead, s_start[path_of], v_start, v0, steps)
 
 
@@ -191,8 +192,16 @@ def unroll_behind(lead: LeaderInputs, start: np.ndarray, v_start: float, v0: np.
 
 
 def leader_inputs(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_start: np.ndarray, forecast: Forecast,
-                  geometry: VehicleGeometry, steps: int, p: PDMParams) -> LeaderInputs:
-    """Every forecast agent projected on every proposal's path at the occupancy-map times (PDM's corridor)."""
+                  geometry: VehicleGeometry, steps: int, p: PDMParams,
+                  ego_lateral: np.ndarray | None = None) -> LeaderInputs:
+    """Every forecast agent projected on every proposal's path at the occupancy-map times (PDM's corridor).
+
+    ego_lateral (P,) (lane changes on): the ego's signed lateral offset from each path along its lane (NaN for the
+    others). On those paths an agent ahead is also in the corridor where it overlaps the strip the ego covers now:
+    the tracker takes the ego to the lane's centre from where it is, so a car of the neighbouring lane that the
+    ego's box overlaps (mid lane change, or straddling two lanes) is followed until the ego has left it (on a
+    stop-and-go road the ego straddled two lanes and ran into a car of the lane beside it that no proposal's
+    corridor held: ROM-stopgo-s2-00292)."""
     j_count = len(path_of)
     front = geometry.length / 2 + geometry.rear_axle_to_center  # rear axle -> front bumper
     horizon = min(steps, forecast.x.shape[1] - 1)
@@ -208,8 +217,10 @@ def leader_inputs(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_star
         rel = fyaw - h
         along = 0.5 * (np.abs(np.cos(rel)) * forecast.length[:, None] + np.abs(np.sin(rel)) * forecast.width[:, None])
         across = 0.5 * (np.abs(np.sin(rel)) * forecast.length[:, None] + np.abs(np.cos(rel)) * forecast.width[:, None])
-        corridor = (np.abs(d) <= geometry.width / 2 + across) & (s >= s_start[i] - along) & \
-            (s <= s_start[i] + v0.max() * 8.0 + along)
+        beside = np.abs(d) <= geometry.width / 2 + across
+        if ego_lateral is not None and np.isfinite(ego_lateral[i]):
+            beside |= np.abs(d - ego_lateral[i]) <= geometry.width / 2 + across
+        corridor = beside & (s >= s_start[i] - along) & (s <= s_start[i] + v0.max() * 8.0 + along)
         proj.append((s, along, corridor, forecast.speed[:, None] * np.cos(rel)))
     lengths = np.array([path.length for path in paths])[path_of]
     moving = np.array([kind not in ("static", "red_light") for kind in forecast.kinds], dtype=bool)
@@ -343,7 +354,8 @@ class PlanContext:
     """One plan call's inputs to the unrolling: state (7,) rear-axle x, y, yaw, v, a, steering, rate; paths (P);
     the constant-velocity forecast; path_of, v0 (J,) each proposal's path and target speed; s_start (P,) the
     state's arc on each path; v_start. With lane changes, progress: each path's lane (progress is measured along
-    it) and a factor on each path's scores (P,)."""
+    it) and a factor on each path's scores (P,), and ego_lateral (P,): the rear axle's signed lateral offset from
+    each path along the ego's lane (NaN for the lane changes' transitions; see ``leader_inputs``)."""
 
     state: np.ndarray
     paths: list[Path]
@@ -353,6 +365,7 @@ class PlanContext:
     s_start: np.ndarray
     v_start: float
     progress: tuple[list[Path], np.ndarray] | None = None
+    ego_lateral: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -429,7 +442,7 @@ class PDMClosedPlanner:
     def plan(self, obs: Observation) -> Trajectory:
         c = self._context(obs)
         progress, speed = unroll(c.paths, c.path_of, c.v0, c.s_start, c.v_start, c.forecast, self.geometry,
-                                 self.params.output_steps, self.params)
+                                 self.params.output_steps, self.params, c.ego_lateral)
         occupancy = c.forecast.occupancy(scored_steps(self.params))
         return self._decide(obs, c, [WorldPlan(1.0, progress, speed, occupancy)])
 
@@ -459,8 +472,13 @@ class PDMClosedPlanner:
             extra = np.arange(len(p.lateral_offsets), len(paths))
             path_of = np.r_[path_of, np.repeat(extra, len(p.speed_fractions))]
             v0 = np.r_[v0, np.tile(v0[: len(p.speed_fractions)], len(extra))]
-        s_start = np.array([float(path.project(state[:2])[0]) for path in paths])
-        return PlanContext(state, paths, forecast, path_of, v0, s_start, float(state[3]), progress)
+        at = [path.project(state[:2]) for path in paths]
+        s_start = np.array([float(arc) for arc, _, _ in at])
+        ego_lateral = None
+        if p.lane_change:  # where the ego is across its lane's paths (the transitions start where it is)
+            ego_lateral = np.array([float(at[i][1]) if i < len(p.lateral_offsets) else np.nan
+                                    for i in range(len(paths))])
+        return PlanContext(state, paths, forecast, path_of, v0, s_start, float(state[3]), progress, ego_lateral)
 
     def _lane_paths(self, state: np.ndarray) -> tuple[list[Path], tuple[list[Path], np.ndarray]]:
         """Lane changes on: PDM's three paths along the ego's current lane (rebuilt as the ego changes lanes) and

@@ -240,7 +240,8 @@ class Rollout:
 class EgoInputs:
     """What the rollout needs of the ego: the proposal paths and which each proposal follows, its start arcs,
     speed now, IDM target speeds, and PDM's leader inputs (pdm.LeaderInputs) for the agents kept at constant
-    velocity; ``fixed`` (progress, speed) (J, K + 1) where the ego's unrolling is not coupled to the world."""
+    velocity; ``fixed`` (progress, speed) (J, K + 1) where the ego's unrolling is not coupled to the world;
+    ``lateral`` (P,) the ego's lateral offset from each path along its lane (NaN elsewhere; pdm.leader_inputs)."""
 
     paths: list[Path]
     path_of: np.ndarray
@@ -249,6 +250,7 @@ class EgoInputs:
     v0: np.ndarray  # (J,)
     lead: object  # pdm.LeaderInputs, the reactive rows' corridor cleared
     fixed: tuple[np.ndarray, np.ndarray] | None = None
+    lateral: np.ndarray | None = None  # (P,) as PlanContext.ego_lateral: the ego's strip is a corridor too
 
 
 def speed_bound(reactive: Reactive) -> float:
@@ -286,8 +288,10 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     ego_consts = np.array([*idm[:8], idm[8], int(idm[9]), geometry.length, geometry.width,
                            float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
     agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M, CUT_IN_TTC_S])
+    ego_lateral = np.full(len(ego.paths), np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
     out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
-                   float(ego.v_start), ego.v0.astype(np.float64), fixed_p, fixed_v, ego_consts, lead.lengths,
+                   float(ego.v_start), ego.v0.astype(np.float64), ego_lateral, fixed_p, fixed_v, ego_consts,
+                   lead.lengths,
                    lead.arc, lead.along, lead.corridor, lead.v_along,
                    reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
                    reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
@@ -587,7 +591,7 @@ def _sort_by(order, count, key):
 
 
 @njit(cache=True)
-def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, ego_c, lengths_e,
+def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, fixed_v, ego_c, lengths_e,
              cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
              lane_n,
              stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
@@ -651,8 +655,8 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, fixed_p, fixed_v, 
                             continue
                         along = 0.5 * (abs(math.cos(rel)) * a_len[i] + abs(math.sin(rel)) * a_wid[i])
                         across = 0.5 * (abs(math.sin(rel)) * a_len[i] + abs(math.cos(rel)) * a_wid[i])
-                        if abs(lat) <= ego_wid / 2 + across and arc >= s_start[j] - along and \
-                                arc <= s_start[j] + reach + along and arc > prev:
+                        beside = abs(lat) <= ego_wid / 2 + across or abs(lat - ego_lat[p]) <= ego_wid / 2 + across
+                        if beside and arc >= s_start[j] - along and arc <= s_start[j] + reach + along and arc > prev:
                             d = max(arc - along - (prev + front), 0.0)
                             if d < best:
                                 best = d
