@@ -15,7 +15,7 @@ from cosim.experiment.runner import RunConfig, check_config, simulate
 from cosim.geometry import VehicleGeometry
 from cosim.planning.adaptive import AdaptiveDriver
 from cosim.planning.base import Observation, PlannerInit
-from cosim.planning.pdm import PDMParams
+from cosim.planning.pdm import PDMClosedPlanner, PDMParams, unroll
 from cosim.planning.world import agent_poses
 from cosim.planning.worlds import FixedWorld, WorldOptions, WorldParams, make_world
 from cosim.scenario import load
@@ -324,8 +324,6 @@ def test_a_car_of_the_next_lane_that_the_straddling_egos_box_overlaps_is_followe
     from y = 2.3) it overlaps the ego's strip (up to y = 2.65): every proposal along the ego's lane stops behind it,
     in PDM's unrolling behind the forecast and in the reactive world's coupled one. A metre farther left (from
     y = 3.3) it does not, and they drive past it, as PDM-Closed's corridors alone have them do."""
-    from cosim.planning.pdm import PDMClosedPlanner, unroll
-
     car = ("car", 130.0, car_y, 0.0, 0.0, 4.5, 1.8)
     front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
     rear_axle_y = 1.5

@@ -291,8 +291,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     ego_lateral = np.full(len(ego.paths), np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
     out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
                    float(ego.v_start), ego.v0.astype(np.float64), ego_lateral, fixed_p, fixed_v, ego_consts,
-                   lead.lengths,
-                   lead.arc, lead.along, lead.corridor, lead.v_along,
+                   lead.lengths, lead.arc, lead.along, lead.corridor, lead.v_along,
                    reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
                    reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
                    t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
