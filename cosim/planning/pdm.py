@@ -476,8 +476,8 @@ class PDMClosedPlanner:
         s_start = np.array([float(arc) for arc, _, _ in at])
         ego_lateral = None
         if p.lane_change:  # where the ego is across its lane's paths (the transitions start where it is)
-            ego_lateral = np.array([float(at[i][1]) if i < len(p.lateral_offsets) else np.nan
-                                    for i in range(len(paths))])
+            ego_lateral = np.array([float(lateral) for _, lateral, _ in at])
+            ego_lateral[len(p.lateral_offsets):] = np.nan
         return PlanContext(state, paths, forecast, path_of, v0, s_start, float(state[3]), progress, ego_lateral)
 
     def _lane_paths(self, state: np.ndarray) -> tuple[list[Path], tuple[list[Path], np.ndarray]]:
