@@ -317,30 +317,6 @@ def test_a_delayed_lane_change_is_only_the_fallback_for_one_that_starts_now():
     assert len(overtake.last_context.paths) == 4  # three along the ego's lane, one lane change that starts now
 
 
-@pytest.mark.parametrize("a_goes_on", [False, True])
-def test_no_overtake_through_a_lane_that_ends_beside_the_road_the_route_goes_on(a_goes_on):
-    """The ego on the main lane M at 12 m/s behind a car at 3 m/s (20 m ahead), the lane A beside it empty. Where A
-    goes on as M does (A -> A2), overtaking through it is offered and chosen (the slow car costs staying its
-    progress); where A ends at x = 200 beside M, which the route goes on in, it is not offered at all: the ego
-    would have to come back at A's end, where the cars waiting to merge stand."""
-    from cosim.core import Lane, LaneGraph
-
-    road = _merge_road()
-    if a_goes_on:
-        a, m, m2 = road.lanes
-        road = LaneGraph((Lane("A", a.centerline, 3.5, 15.0, successors=("A2",), left="M"), m,
-                          Lane("M2", m2.centerline, 3.5, 15.0, predecessors=("M",), right="A2"),
-                          Lane("A2", np.array([[200.0, 0.0], [1000.0, 0.0]]), 3.5, 15.0, predecessors=("A",),
-                               left="M2")))
-    driver = _driver({"car": (3.0, 2.0, 1.5, 1.0, 2.0)}, road, ("M", "M2"), lane_change=True)
-    driver.plan(_obs([100.0, 3.5, 0.0, 12.0], [("car", 125.0, 3.5, 0.0, 3.0, 4.5, 1.8)]))
-    c = driver.last_context
-    if a_goes_on:
-        assert len(c.paths) == 4 and c.path_of[int(np.argmax(driver.last_scores))] == 3
-    else:
-        assert len(c.paths) == 3  # PDM's three paths along M only
-
-
 @pytest.mark.parametrize("car_y, followed", [(3.2, True), (4.2, False)])
 def test_a_car_of_the_next_lane_that_the_straddling_egos_box_overlaps_is_followed(car_y, followed):
     """Lane changes on, two 3.2-m lanes: the ego's rear axle 1.5 m left of its lane's centre (its box, 2.3 m wide,

@@ -18,9 +18,9 @@ from cosim.errors import CosimError
 #: "lane-change" counts for the runs with lane-change proposals (adaptive-driver's default, pdm-closed's
 #: ``--lane-change on``): 1: a lane change ends before the ego's lane does; (2: a lane commitment, reverted before
 #: any run was published); 3: an agent ahead that overlaps the strip the ego's box covers now leads the proposals
-#: along the ego's lane (pdm.leader_inputs); 4: no lane change into a lane that needs more lane changes to the
-#: route's end than the ego's own (an ending lane beside a road that goes on).
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 3, "lane-change": 4}
+#: along the ego's lane (pdm.leader_inputs); (4: no lane change away from the lanes the route goes on in, reverted
+#: before any run was published).
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 3, "lane-change": 3}
 
 
 def results_revision(planner: str, lane_change: str = "") -> int:

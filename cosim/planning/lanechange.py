@@ -12,9 +12,7 @@ of the point where the lane's reach ends: the route's lane change wins as the la
 score (collisions, TTC, drivable area: the world model's verdict on the gap) is more than that factor of
 staying's, and staying keeps PDM's ordering of its proposals (no ties that would pick the slowest). A lane change
 the route does not need (overtaking) must beat staying by OVERTAKE_MARGIN of the score, so that the planner does
-not weave between equal lanes; none is offered into a lane that needs more lane changes than the ego's own (an
-ending lane beside the road the route goes on: overtaking in it, the ego was caught at its end behind the cars
-waiting to merge and ran into one of them).
+not weave between equal lanes.
 """
 
 from __future__ import annotations

@@ -511,8 +511,6 @@ class PDMClosedPlanner:
             room = mine.route.reach - float(mine.route.path.project(state[:2])[0]) - to_front
         speed = float(state[3])
         for option in neighbours:
-            if option.hops > mine.hops:  # away from the lanes the route goes on in: it would have to come back
-                continue
             factor = option.factor(state) * (1.0 - OVERTAKE_MARGIN if option.hops >= mine.hops else 1.0)
             # a lane change that starts now and, where the route needs it, one that starts a little ahead (a gap
             # worth waiting for; an overtake without a gap now is not)
