@@ -484,3 +484,32 @@ def test_an_agent_near_its_lanes_end_drives_on_into_the_next_lane():
     reactive, roll = driver.last_rollout
     x, _, _ = agent_poses(reactive, roll)
     assert x[0, 0, 40] == pytest.approx(490.0 + 12.0 * 4.0, abs=0.5)  # free road at its desired speed
+
+
+def test_a_net_worlds_prediction_runs_on_one_torch_thread_and_restores_the_count(monkeypatch):
+    """Runs are parallel by processes: BehaviorNet's one-scene prediction inside the planner takes one torch thread
+    (torch's default, a thread per core in every process, oversubscribed two workers on 2 cores 14-fold), and the
+    process's own setting is back afterwards."""
+    import torch
+
+    import cosim.learning.world as net_world
+
+    seen = []
+    real = net_world.predict_samples
+
+    def recording(model, samples):
+        seen.append(torch.get_num_threads())
+        return real(model, samples)
+
+    monkeypatch.setattr(net_world, "predict_samples", recording)
+    scenario = load(STYLES / "PIT" / "PIT-merge-00")
+    e = scenario.ego
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        world = make_world(WorldOptions("log-net", model="shipped:log"), scenario)
+        [(weight, params)] = world.worlds(_obs([float(e.x[0, 0]), float(e.y[0, 0]), float(e.yaw[0, 0]), 10.0]))
+        assert seen == [1] and torch.get_num_threads() == 2
+        assert weight == 1.0 and np.isfinite(params.default).all()
+    finally:
+        torch.set_num_threads(before)

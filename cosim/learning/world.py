@@ -14,7 +14,10 @@ the last prediction (the paper refreshes BehaviorNet at 1 Hz too).
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
+import torch
 
 from cosim.core.scenario import Scenario
 from cosim.errors import CosimError
@@ -67,7 +70,8 @@ class NetWorld:
         sample = build_sample(self.nodes, self.model.settings, ("ego", *obs.agent_ids), ("ego", *obs.agent_kinds),
                               size, np.nan_to_num(x), np.nan_to_num(y), valid, float(obs.ego_history[-1, 2]),
                               obs.traffic_lights, self.scenario_id, self.city, obs.time)
-        record = predict_samples(self.model, [sample])[0]
+        with _one_thread():
+            record = predict_samples(self.model, [sample])[0]
         if self.name == "agent-net":
             own = {a: _row(p) for a, p in record["agents"].items()}
             return [(1.0, WorldParams(_row(record["params"]), own))]
@@ -78,6 +82,20 @@ class NetWorld:
         weights = probs[top] / probs[top].sum()
         return [(float(w), WorldParams(self.model.space.params[k].astype(float))) for w, k in zip(weights, top,
                                                                                                   strict=True)]
+
+
+@contextmanager
+def _one_thread():
+    """One intra-op torch thread for the planner's one-scene predictions. Runs are parallel by processes, one per
+    core, and torch's default (a thread per core in every process) oversubscribes the cores: with two workers and a
+    second job on 2 cores a 20-s log-net run took 52 s instead of 3.7 s, its prediction calls 1.4 s instead of
+    20 ms (p95). One scene is too small for threads to help; the thread count is restored afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def check_model(options: WorldOptions):
