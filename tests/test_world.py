@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from builders import DT, straight_road
 
+import cosim.learning.world as net_world
 from cosim.core.params import SUMO_EMERGENCY_DECEL
 from cosim.errors import CosimError
 from cosim.experiment.runner import RunConfig, check_config, simulate
@@ -488,12 +490,8 @@ def test_an_agent_near_its_lanes_end_drives_on_into_the_next_lane():
 
 def test_a_net_worlds_prediction_runs_on_one_torch_thread_and_restores_the_count(monkeypatch):
     """Runs are parallel by processes: BehaviorNet's one-scene prediction inside the planner takes one torch thread
-    (torch's default, a thread per core in every process, oversubscribed two workers on 2 cores 14-fold), and the
-    process's own setting is back afterwards."""
-    import torch
-
-    import cosim.learning.world as net_world
-
+    (torch's default, a thread per core in every process, made a run 14 times slower with two workers and a second
+    job on 2 cores), and the process's own setting is back afterwards."""
     seen = []
     real = net_world.predict_samples
 
