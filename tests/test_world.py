@@ -80,6 +80,43 @@ def test_rollout_is_sumos_idm_for_a_leader_and_its_follower():
     assert vf < 14.0 - 3.0  # it did brake for the slower leader
 
 
+def test_a_standing_vehicle_stays_standing_for_the_start_delay_and_then_drives_sumos_idm():
+    """A car standing (0 m/s) on a free lane beside the ego's and one creeping at 0.5 m/s behind it: the standing one
+    keeps its place for START_DELAY_S (1 s), then starts with the textbook IDM from standstill; the creeping one
+    drives the textbook IDM behind it from the first step."""
+    params = (11.0, 2.0, 1.2, 1.5, 2.0)
+    driver = _driver({"stands": params, "creeps": params}, straight_road(2, 1000.0, width=4.0, speed=15.0), ("L1",))
+    driver.plan(_obs([380.0, 4.0, 0.0, 5.0], [("stands", 440.0, 0.0, 0.0, 0.0, 4.0, 1.8),
+                                               ("creeps", 400.0, 0.0, 0.0, 0.5, 4.0, 1.8)]))
+    _, roll = driver.last_rollout
+    stands, creeps = (int(np.flatnonzero(roll.agent_s[0, :, 0] == x)[0]) for x in (440.0, 400.0))
+    xs, vs, xc, vc = 440.0, 0.0, 400.0, 0.5
+    for k in range(1, roll.agent_s.shape[2]):
+        new_vc = _textbook(vc, 11.0, 1.5, 2.0, 2.0, 1.2, (xs - 2.0) - (xc + 2.0), vs)
+        if k > round(1.0 / DT):
+            vs = _textbook(vs, 11.0, 1.5, 2.0, 2.0, 1.2)
+            xs += vs * DT
+        xc, vc = xc + new_vc * DT, new_vc
+        assert roll.agent_s[0, stands, k] == pytest.approx(xs, abs=1e-6)
+        assert roll.agent_s[0, creeps, k] == pytest.approx(xc, abs=1e-6)
+    assert roll.agent_s[0, stands, round(1.0 / DT)] == 440.0 < roll.agent_s[0, stands, round(1.0 / DT) + 1]
+
+
+def test_the_ego_keeps_its_gap_to_a_car_standing_ahead_in_a_free_lane():
+    """The ego at 1 m/s 1.5 m behind a car standing in its lane with nothing beyond it (as one that waits for a gap
+    in the next lane, which the world cannot know): over the first 2 s every proposal's unrolling stays at least
+    0.8 m behind where the car stands (the ego's s0 is 1 m). Planning for a car that pulls away at once, they closed
+    to 0.38 m, and the tracker's slow stop from creeping speed covered the rest (OSL-cutin-s8-00107)."""
+    driver = _driver({"waits": (13.0, 2.0, 1.0, 1.5, 2.0)})
+    front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
+    rear_of_car = 100.0 + front + 1.5
+    driver.plan(_obs([100.0 + GEOMETRY.rear_axle_to_center, 0.0, 0.0, 1.0],
+                     [("waits", rear_of_car + 2.25, 0.0, 0.0, 0.0, 4.5, 1.8)]))
+    _, roll = driver.last_rollout
+    ego_front = roll.ego_progress[:, : round(2.0 / DT) + 1] + front
+    assert (rear_of_car - ego_front).min() >= 0.8
+
+
 def test_an_agent_behind_brakes_for_the_egos_proposal():
     """A car 25 m behind the slow ego at 14 m/s: in the rollout it brakes for whichever proposal the ego drives,
     harder behind the slow proposals, and never reaches the ego; at constant velocity it would."""

@@ -15,7 +15,8 @@ vehicle's front is unsafe); an agent kept at constant velocity on the path (pede
 lane); and the stop line of a red connector on its
 path (a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of the
 line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have to
-change lanes). Vehicles do not change lanes in the rollout.
+change lanes). Vehicles do not change lanes in the rollout. A vehicle that stands now stays standing for
+:data:`START_DELAY_S` before its IDM may move it (see there).
 
 The ego's IDM unrolling of each proposal (PDM's own, behind the nearest agent in the proposal's corridor) and the
 agents' rollouts advance together, step by step, each seeing the other's previous state (``coupled``); or the ego's
@@ -60,6 +61,13 @@ STOP_DECEL = 3.0
 #: car, which SUMO's follower absorbs: BOS-merge-s7-00097, where the ego then waited and ran out of ramp.)
 CUT_IN_MARGIN_M = 1.5
 CUT_IN_TTC_S = 0.95
+#: A vehicle slower than STANDING_MPS now (SUMO's halting speed) is held standing for the first START_DELAY_S of the
+#: rollout, a driver's reaction time, before IDM may accelerate it. Without it the world had a car pull away at once
+#: that stood in a free lane waiting for a gap to change lanes (which the rollout does not model): planning for the
+#: gap it would open, the ego crept up to 0.2 m behind it and the tracker's slow stop from creeping speed ran into it
+#: (OSL-cutin-s8-00107). Each call starts the delay anew, so a car that keeps standing is kept standing.
+STANDING_MPS = 0.1
+START_DELAY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -287,7 +295,8 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     fixed_p, fixed_v = ego.fixed if ego.fixed is not None else (np.zeros((0, 0)), np.zeros((0, 0)))
     ego_consts = np.array([*idm[:8], idm[8], int(idm[9]), geometry.length, geometry.width,
                            float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
-    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M, CUT_IN_TTC_S])
+    agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M, CUT_IN_TTC_S,
+                             STANDING_MPS, START_DELAY_S])
     ego_lateral = np.full(len(ego.paths), np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
     out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
                    float(ego.v_start), ego.v0.astype(np.float64), ego_lateral, fixed_p, fixed_v, ego_consts,
@@ -605,8 +614,8 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, 
     s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon, ego_len, ego_wid, reach = \
         ego_c[0], ego_c[1], ego_c[2], ego_c[3], ego_c[4], ego_c[5], ego_c[6], ego_c[7], ego_c[8], ego_c[9], \
         ego_c[10], ego_c[11], ego_c[12]
-    max_brake, stop_decel, step, cut_in_margin, cut_in_ttc = agent_c[0], agent_c[1], agent_c[2], agent_c[3], \
-        agent_c[4]
+    max_brake, stop_decel, step, cut_in_margin, cut_in_ttc, standing, start_delay = agent_c[0], agent_c[1], \
+        agent_c[2], agent_c[3], agent_c[4], agent_c[5], agent_c[6]
     j_count = len(path_of)
     r_count = len(s_init)
     o_count = acv_arc.shape[1]
@@ -744,6 +753,8 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, 
                     if g < gap and g >= v * v / (2.0 * decel) - v * dt:
                         gap, lv = g, 0.0
                 acc = _idm_accel(v, desired, par[i, 3], par[i, 4], par[i, 1], par[i, 2], gap, lv, max_brake)
+                if v_init[i] < standing and (k - 1) * dt < start_delay - 1e-9:
+                    acc = min(acc, 0.0)
                 nv = max(0.0, v + acc * dt)
                 agent_v[j, k, i] = nv
                 agent_s[j, k, i] = s + nv * dt
