@@ -135,14 +135,15 @@ def test_an_agent_behind_brakes_for_the_egos_proposal():
 
 
 def test_the_ego_brakes_for_a_reactive_leader_as_pdm_does_for_one_on_rails():
-    """A car standing 40 m ahead that will pull away slowly (a = 0.5): the coupled unrolling follows it as it
-    is rolled out, so no proposal's front passes its rear, and the fast proposals gain on where it was at rest."""
+    """A car standing 40 m ahead that will pull away slowly (a = 0.5) once the start delay (1 s) is over: the
+    coupled unrolling follows it as it is rolled out, so no proposal's front passes its rear, and the fast proposals
+    gain on where it was at rest."""
     driver = _driver({"ahead": (15.0, 2.0, 1.2, 0.5, 2.0)})
     driver.plan(_obs([100.0, 0.0, 0.0, 10.0], [("ahead", 140.0, 0.0, 0.0, 0.0, 4.5, 1.8)]))
     _, roll = driver.last_rollout
     front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
     assert (roll.ego_progress[:5] + front < roll.agent_s[:5, 0] - 2.25).all()
-    assert roll.agent_s[4, 0, -1] == pytest.approx(140.0 + 0.5 * 0.5 * 8.0 ** 2, abs=2.0)  # a t^2 / 2 while slow
+    assert roll.agent_s[4, 0, -1] == pytest.approx(140.0 + 0.5 * 0.5 * 7.0 ** 2, abs=2.0)  # a t^2 / 2 while slow
     assert (roll.ego_progress[4, -1] + front) > 140.0 - 2.25  # past the car's initial rear: it drove on behind it
 
 
