@@ -15,13 +15,14 @@ from cosim.errors import CosimError
 #: it is not 0, so the runs no change has touched keep their keys. adaptive-driver 1: ad8de8d (the world model keeps
 #: agents' lateral offsets and sees the ego on the lane its front matches); 2: the truth world keeps the cars a test
 #: device drove (scripted_agents) at constant velocity; 3: the cut-in margin 1.5 m plus 0.95 s of closing speed; 4: a
-#: vehicle standing now stays standing for the world's start delay (world.START_DELAY_S).
+#: vehicle standing now stays standing for the world's start delay (world.START_DELAY_S); 5: the truth world drives
+#: the scripted cars with their parameters, never yielding to the ego (worlds.WorldParams.unyielding).
 #: "lane-change" counts for the runs with lane-change proposals (adaptive-driver's default, pdm-closed's
 #: ``--lane-change on``): 1: a lane change ends before the ego's lane does; (2: a lane commitment, reverted before
 #: any run was published); 3: an agent ahead that overlaps the strip the ego's box covers now leads the proposals
 #: along the ego's lane (pdm.leader_inputs); (4: no lane change away from the lanes the route goes on in, reverted
 #: before any run was published).
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 4, "lane-change": 3}
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 5, "lane-change": 3}
 
 
 def results_revision(planner: str, lane_change: str = "") -> int:
