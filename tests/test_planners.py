@@ -13,7 +13,7 @@ from cosim.geometry import VehicleGeometry
 from cosim.planning import make_planner
 from cosim.planning.base import Observation, PlannerInit
 from cosim.planning.control import EgoController, TrackerParams
-from cosim.planning.pdm import PDMClosedPlanner, PDMParams, _idm_unroll, make_forecast, scored_steps
+from cosim.planning.pdm import Occupancy, PDMClosedPlanner, PDMParams, _idm_unroll, make_forecast, scored_steps
 
 GEOMETRY = VehicleGeometry.scaled(5.176, 2.297)  # nuPlan's Pacifica exactly
 
@@ -203,6 +203,41 @@ def test_scorer_weighs_progress_ttc_and_comfort_as_pdm_does():
     comfort = np.ones(15)
     comfort[3] = 0.0
     np.testing.assert_allclose(scores, (5 * progress + 5 * ttc + 2 * comfort) / 12, atol=1e-12)
+
+
+def test_a_reactive_worlds_ttc_projects_each_agent_from_the_step_as_nuplans_metric_does():
+    """The ego at 8 m/s 8.3 m behind a car standing now that the world predicts pulling away at 5 m/s^2 (x = 2.5 t^2,
+    maps every 0.2 s). nuPlan's metric translates the car it sees at each step along its heading at its speed of that
+    step: 0.3 s on, the car has moved 0.1 m at 1 m/s, and the ego, 2.3 m closer, closes 7.2 m more in 0.9 s while the
+    car moves 0.9 m: the look-ahead meets it (TTC fails). Reading the prediction at the look-ahead instead (PDM's
+    way, right for a constant-velocity forecast) credits the car's acceleration before it happens and passes; neither
+    box ever touches the other (closest 1.1 m). Both expectations come from a 1-D calculation on the lane."""
+    planner = _pdm()
+    gap = 8.3
+    ego_front = 100.0 + GEOMETRY.length / 2
+    car_x = ego_front + gap + 2.25
+    obs = _obs([100.0, 0.0, 0.0, 8.0], [("pulls away", "vehicle", car_x, 0.0, 0.0, 0.0, 4.5, 2.0)])
+    planner.plan(obs)
+    forecast = make_forecast(obs, obs.ego_history[-1], planner.params, set(), [], 82)
+    t_maps = 0.2 * np.arange(scored_steps(planner.params) // 2 + 1)
+    x = car_x + 2.5 * t_maps ** 2
+    sim = _straight_sim([8.0])
+
+    def metric_like(from_step: bool) -> float:
+        for k in range(41):
+            for d in (0, 3, 6, 9):
+                rear = (x[k // 2] + 5.0 * t_maps[k // 2] * d * DT if from_step else x[min((k + d) // 2, len(x) - 1)])
+                if ego_front + 8.0 * (k + d) * DT >= rear - 2.25:
+                    return 0.0
+        return 1.0
+
+    assert (metric_like(True), metric_like(False)) == (0.0, 1.0)
+    for from_step in (True, False):
+        occupancy = Occupancy(x[None, None], np.zeros((1, 1, len(x))), np.zeros((1, 1, len(x))),
+                              5.0 * t_maps[None, None], ttc_from_step=from_step)
+        scores, fault_step = planner._score(sim, forecast, occupancy, planner.paths[0])
+        assert not np.isfinite(fault_step).any()
+        assert scores[0] == pytest.approx((5 + 5 * metric_like(from_step) + 2) / 12)
 
 
 def test_scorer_zeroes_proposals_off_the_road_or_against_traffic():

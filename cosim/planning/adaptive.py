@@ -157,4 +157,4 @@ def _occupancy(forecast, reactive: Reactive, roll: Rollout, scored: np.ndarray, 
         rows, maps = reactive.rows[scored], len(steps)
         x[:, rows, :maps], y[:, rows, :maps], yaw[:, rows, :maps] = agent_poses(reactive, roll, scored, steps)
         speed[:, rows, :maps] = roll.agent_v[:, scored][..., steps]
-    return Occupancy(x, y, yaw, speed)
+    return Occupancy(x, y, yaw, speed, ttc_from_step=True)

@@ -13,7 +13,7 @@ same).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -98,12 +98,18 @@ def map_steps(count: int) -> np.ndarray:
 class Occupancy:
     """Where the scorer sees the agents: x, y, yaw (W, N, M) in PDM's occupancy maps (the steps ``map_steps``
     gives, every 0.2 s), and speed (W, N, M or 1), W = 1 (one world for every proposal: PDM's constant-velocity
-    forecast) or J (each proposal's own reactive world)."""
+    forecast) or J (each proposal's own reactive world).
+
+    ttc_from_step: the time-to-collision look-aheads translate each agent from where the map puts it at the step
+    along its heading at its speed, as nuPlan's metric projects the agents it sees (a reactive world's agents: its
+    prediction at the look-ahead itself has them already braking for the ego, which the metric never credits); False:
+    they read the map at the look-ahead (PDM's own, the same for a constant-velocity forecast)."""
 
     x: np.ndarray
     y: np.ndarray
     yaw: np.ndarray
     speed: np.ndarray
+    ttc_from_step: bool = False
 
     def column(self, k: np.ndarray) -> np.ndarray:
         """Occupancy-map sampling: step k (0.1 s units) reads map k // 2, at 0.2 * (k // 2) s (the last one past
@@ -673,8 +679,20 @@ class PDMClosedPlanner:
         if not len(forecast.ids):
             return ok
         deltas = np.array(TTC_LOOKAHEAD_STEPS)
-        k = np.arange(n)[:, None] + deltas[None]  # (n, 4)
-        columns = occ.column(k)  # (n, 4)
+        if occ.ttc_from_step:  # every (step, look-ahead) its own column: the step's map, translated
+            now = occ.column(np.arange(n))  # (n,)
+            worlds, agents = np.arange(occ.x.shape[0])[:, None, None], np.arange(len(forecast.ids))[None, :, None]
+            ahead = occ.speed_of(worlds, agents, np.arange(n)[None, None]) * 0.1  # (W, N, n): m per 0.1 s ahead
+            shift = ahead[..., None] * deltas  # (W, N, n, 4)
+            yaw = np.repeat(occ.yaw[:, :, now, None], len(deltas), axis=3)
+            occ = replace(occ, x=(occ.x[:, :, now, None] + shift * np.cos(yaw)).reshape(*shift.shape[:2], -1),
+                          y=(occ.y[:, :, now, None] + shift * np.sin(yaw)).reshape(*shift.shape[:2], -1),
+                          yaw=yaw.reshape(*shift.shape[:2], -1))
+            trig = occ.trig()
+            columns = np.arange(n * len(deltas)).reshape(n, len(deltas))
+        else:
+            k = np.arange(n)[:, None] + deltas[None]  # (n, 4)
+            columns = occ.column(k)  # (n, 4)
         shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
         ex = centers[..., 0:1] + shift * np.cos(centers[..., 2:3])
         ey = centers[..., 1:2] + shift * np.sin(centers[..., 2:3])
