@@ -203,43 +203,21 @@ def test_world_sources_read_the_scenarios_own_fit_truth_and_cluster(tmp_path):
     assert world.default[1:].tolist() == [1.0, 1.5, 1.0, 2.0]
 
 
-def test_truth_drives_the_cars_a_test_device_drove_with_their_parameters_and_they_never_yield():
-    """The wave maker's cars (scripted_agents) replay their log in the closed loop, which their own IDM drove between
-    the wave maker's stops and which never yields to the ego: the truth world gives every car its own parameters and
-    marks the scripted ones as not yielding. (With them yielding, the world had one brake for the ego, which then
-    changed lanes in front of it and was hit: SIN-stopgo-s7-00170; at constant velocity, it held one that pulled away
-    from a stop at its speed of the moment, and the ego moved in beside it: ROM-stopgo-s8-00172.)"""
+def test_truth_keeps_the_cars_a_test_device_drove_at_constant_velocity():
+    """The wave maker's cars (scripted_agents) replay their log in the closed loop and never yield: the truth world
+    gives them no parameters (constant velocity) and every other car its own. (With their true parameters the world
+    had one brake for the ego, which then changed lanes in front of it and was hit: SIN-stopgo-s7-00170 of the
+    seed-7 split. With their parameters but never yielding, 2b3230d, truth lost 1.85 points on the 60 stop-and-go
+    logs of a seed-9 split: IDM has them pull away where the wave maker stops them.)"""
     scenario = load(STYLES / "PIT" / "PIT-stopgo-00")
     scripted = sorted(scenario.scripted_agents)
     drivers = sorted(set(scenario.metadata["truth"]["agents"]) - set(scripted))
     assert scripted and drivers
     [(_, truth)] = make_world(WorldOptions("truth"), scenario).worlds(_obs([0.0, 0.0, 0.0, 0.0]))
-    for agent in scripted + drivers:
+    assert np.isnan(truth.rows(tuple(scripted))).all()
+    for agent in drivers:
         p = scenario.metadata["truth"]["agents"][agent]
         assert truth.rows((agent,))[0].tolist() == [p[k] for k in ("v0", "s0", "T", "a", "b")]
-    assert not truth.yields(tuple(scripted)).any()
-    assert truth.yields(tuple(drivers)).all()
-
-
-def test_a_car_that_does_not_yield_drives_its_idm_whatever_the_ego_does():
-    """The car 25 m behind the slow ego of the test above, marked as not yielding: in every proposal's world it
-    drives the textbook free-road IDM from 14 m/s (its leader is the ego, which it ignores), so it runs into the
-    slowest proposals; the world rolls it out once for all proposals."""
-    params = (15.0, 2.0, 1.2, 1.5, 2.0)
-    world = FixedWorld(WorldParams(np.full(5, np.nan), {"behind": np.array(params)}, frozenset({"behind"})))
-    driver = AdaptiveDriver(PlannerInit(straight_road(2, 1000.0, speed=15.0), ("L0",), None, DT), GEOMETRY, world,
-                            WorldOptions("truth"), PDMParams(lane_change=False))
-    driver.plan(_obs([100.0, 0.0, 0.0, 4.0], [("behind", 75.0, 0.0, 0.0, 14.0, 4.5, 1.8)]))
-    reactive, roll = driver.last_rollout
-    assert list(reactive.rows) == [0] and roll.shared.tolist() == [True]
-    x, v = 75.0, 14.0
-    for k in range(1, roll.agent_s.shape[2]):
-        v = _textbook(v, 15.0, 1.5, 2.0, 2.0, 1.2)
-        x += v * DT
-        assert np.allclose(roll.agent_v[:, 0, k], v, atol=1e-9) and np.allclose(roll.agent_s[:, 0, k], x, atol=1e-6)
-    front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
-    ego_rear = roll.ego_progress - (front - GEOMETRY.length)
-    assert (ego_rear[0, :41] - (roll.agent_s[0, 0, :41] + 2.25)).min() < 0.0  # it reaches the slowest proposal
 
 
 @pytest.mark.parametrize("config, message", [

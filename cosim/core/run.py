@@ -15,16 +15,16 @@ from cosim.errors import CosimError
 #: it is not 0, so the runs no change has touched keep their keys. adaptive-driver 1: ad8de8d (the world model keeps
 #: agents' lateral offsets and sees the ego on the lane its front matches); 2: the truth world keeps the cars a test
 #: device drove (scripted_agents) at constant velocity; 3: the cut-in margin 1.5 m plus 0.95 s of closing speed; 4: a
-#: vehicle standing now stays standing for the world's start delay (world.START_DELAY_S); 5: the truth world drives
-#: the scripted cars with their parameters, never yielding to the ego (worlds.WorldParams.unyielding); 6: in a
-#: reactive world the scorer's time-to-collision look-aheads translate the agents from the step
-#: (pdm.Occupancy.ttc_from_step).
+#: vehicle standing now stays standing for the world's start delay (world.START_DELAY_S); 5: the truth world drove
+#: the scripted cars with their parameters, never yielding to the ego; 6: in a reactive world the scorer's
+#: time-to-collision look-aheads translate the agents from the step (pdm.Occupancy.ttc_from_step); 7: 5 reverted
+#: (on a stop-and-go validation split it cost 1.85 points: the wave maker's stops are not IDM).
 #: "lane-change" counts for the runs with lane-change proposals (adaptive-driver's default, pdm-closed's
 #: ``--lane-change on``): 1: a lane change ends before the ego's lane does; (2: a lane commitment, reverted before
 #: any run was published); 3: an agent ahead that overlaps the strip the ego's box covers now leads the proposals
 #: along the ego's lane (pdm.leader_inputs); (4: no lane change away from the lanes the route goes on in, reverted
 #: before any run was published).
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 6, "lane-change": 3}
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 7, "lane-change": 3}
 
 
 def results_revision(planner: str, lane_change: str = "") -> int:

@@ -97,16 +97,14 @@ class AdaptiveDriver(PDMClosedPlanner):
         for weight, world in worlds:
             rows = world.rows(ids)
             rows[~in_world] = np.nan
-            chosen.append((weight, select_reactive(self.world_map, ids, kinds, states, lengths, widths, rows,
-                                                   world.yields(ids))))
+            chosen.append((weight, select_reactive(self.world_map, ids, kinds, states, lengths, widths, rows)))
         # the coupled unrolling follows the rolled-out agents as they are rolled out: PDM's corridor leaders are
         # needed only for the forecast agents some world keeps at constant velocity
         everywhere = set.intersection(*(set(r.rows.tolist()) for _, r in chosen))
         kept = np.array([n for n in range(len(f.ids)) if n not in everywhere], dtype=np.int64)
         base = leader_inputs(c.paths, c.path_of, c.v0, c.s_start, f.subset(kept), g, steps, p, c.ego_lateral)
         # worlds of the same agents (an ensemble's) differ in parameters only: they share the rollout's geometry
-        same_agents = all(np.array_equal(r.rows, chosen[0][1].rows) and np.array_equal(r.yields, chosen[0][1].yields)
-                          for _, r in chosen)
+        same_agents = all(np.array_equal(r.rows, chosen[0][1].rows) for _, r in chosen)
         speed = max(speed_bound(r) for _, r in chosen) if same_agents else None
         tables = {} if same_agents else None
         plans, rolls = [], []

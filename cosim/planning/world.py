@@ -11,8 +11,7 @@ on the vehicle's path (on a lane of it that the front matches by distance and he
 lane the ego crosses) and its rear is ahead of the vehicle's front (as SUMO's followers see a vehicle moved onto their
 lane: an ego that moves in beside or overlapping a vehicle is not braked for, so the scorer sees the collision, and one
 that moves in with its rear less than :data:`CUT_IN_MARGIN_M` (more where the vehicle is faster) ahead of the
-vehicle's front is unsafe; a vehicle the world marks as not yielding never brakes for the ego, but moving in just
-ahead of it is as unsafe); an agent kept at constant velocity on the path (pedestrians, statics, vehicles on no
+vehicle's front is unsafe); an agent kept at constant velocity on the path (pedestrians, statics, vehicles on no
 lane); and the stop line of a red connector on its
 path (a standing obstacle at the line, where the vehicle can still stop at max(3 m/s^2, b); its s0 holds it short of the
 line), or the end of a lane that ends beside a road that goes on (an acceleration lane: its vehicles would have to
@@ -180,8 +179,7 @@ class Reactive:
     centre's signed lateral offset from the path now (left positive), kept over the rollout: SUMO keeps the lateral
     position a vehicle was put at (moveToXY with keepRoute 2) until it changes lanes, and recorded drivers are
     often a metre or more off a converted centerline (a US-101 driver 1.3 m off hers, 2.4 m from the ego beside
-    her: on the centerline she would have been 3.7 m away, and the scorer missed the collision). yields (R,): whether
-    it brakes for the ego ahead of it in its lane (one that does not still follows its leaders).
+    her: on the centerline she would have been 3.7 m away, and the scorer missed the collision).
     """
 
     rows: np.ndarray
@@ -193,16 +191,14 @@ class Reactive:
     width: np.ndarray
     lane_width: np.ndarray  # (R,) of the lane each is on now
     offset: np.ndarray  # (R,) lateral offset from the path (m, left positive)
-    yields: np.ndarray  # (R,) bool: brakes for the ego ahead in its lane (WorldParams.yields)
 
 
 def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str, ...], states: np.ndarray,
-                    lengths: np.ndarray, widths: np.ndarray, params: np.ndarray, yields: np.ndarray | None = None
-                    ) -> Reactive:
+                    lengths: np.ndarray, widths: np.ndarray, params: np.ndarray) -> Reactive:
     """The vehicles among the forecast agents that have parameters (finite s0) and match a lane.
 
     states (N, 4) x, y, yaw, speed now; params (N, 5) (NaN v0: the lane's limit; NaN s0: no parameters, the agent
-    stays at constant velocity); yields (N,) whether each brakes for the ego (default: all do)."""
+    stays at constant velocity)."""
     vehicle = np.array([k == "vehicle" for k in kinds], dtype=bool) & np.isfinite(params[:, 1])
     candidates = np.flatnonzero(vehicle)
     lane, arc = world_map.match(states[candidates])
@@ -220,9 +216,8 @@ def select_reactive(world_map: WorldMap, ids: tuple[str, ...], kinds: tuple[str,
         pose = paths[members[0]].path.interpolate(arc[keep][members])
         dx, dy = states[rows[members], 0] - pose[:, 0], states[rows[members], 1] - pose[:, 1]
         offset[members] = dy * np.cos(pose[:, 2]) - dx * np.sin(pose[:, 2])
-    yields = np.ones(len(ids), dtype=bool) if yields is None else np.asarray(yields, dtype=bool)
     return Reactive(rows, paths, arc[keep], states[rows, 3].astype(np.float64), p, lengths[rows].astype(float),
-                    widths[rows].astype(float), lane_width, offset, yields[rows])
+                    widths[rows].astype(float), lane_width, offset)
 
 
 def _offset_poses(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
@@ -307,8 +302,8 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    float(ego.v_start), ego.v0.astype(np.float64), ego_lateral, fixed_p, fixed_v, ego_consts,
                    lead.lengths, lead.arc, lead.along, lead.corridor, lead.v_along,
                    reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
-                   reactive.lane_width / 2, reactive.yields, t["lane_start"], t["lane_limit"], t["lane_n"],
-                   t["stop_arc"], t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
+                   reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
+                   t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
                    t["acv_v"], t["e2a_arc"], t["e2a_lat"], t["e2a_rel"], t["e2a_on"], t["e_start"],
                    t["a2e_arc"], t["a2e_lat"], t["a2e_rel"], t["a_start"], agent_consts, t["shared"])
     return Rollout(*out, t["shared"])
@@ -396,17 +391,15 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
 
 def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, may_lead: np.ndarray,
                 used_paths: np.ndarray) -> np.ndarray:
-    """(R,) the agents some proposal may influence: those that yield and that the ego's front may get into the lane
-    of and ahead of (a bound over the table: its entries, and the segments between them, that may come within half a
-    lane with an arc ahead of the agent's front now; agents never drive backwards), and every agent one of those may
-    lead
+    """(R,) the agents some proposal may influence: those the ego's front may get into the lane of and ahead of
+    (a bound over the table: its entries, and the segments between them, that may come within half a lane with an
+    arc ahead of the agent's front now; agents never drive backwards), and every agent one of those may lead
     (may_lead (R, R): agent j's path shares lanes with agent i's)."""
     arc, lat = e2a_arc[used_paths], e2a_lat[used_paths]  # (P', R, M)
     half = reactive.lane_width[None, :, None] / 2
     near = (np.minimum(np.abs(lat[..., 1:]), np.abs(lat[..., :-1])) <= half) | (lat[..., 1:] * lat[..., :-1] <= 0)
     ahead = np.maximum(arc[..., 1:], arc[..., :-1]) > (reactive.s + reactive.length / 2)[None, :, None]
     direct = (near & ahead & np.isfinite(lat[..., 1:]) & np.isfinite(lat[..., :-1])).any(axis=(0, 2))
-    direct &= reactive.yields
     may_lead = may_lead & ~np.eye(len(direct), dtype=bool)
     influenced = direct
     while True:  # a follower of an influenced agent is influenced
@@ -607,8 +600,7 @@ def _sort_by(order, count, key):
 
 @njit(cache=True)
 def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, fixed_v, ego_c, lengths_e,
-             cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, a_yields, lane_start,
-             lane_limit,
+             cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
              lane_n,
              stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
              e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c, shared):
@@ -742,7 +734,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, 
                     on = 1.0 if lat == lat and abs(lat) <= a_half_lane[i] else 0.0
                 if arc == arc and lat == lat and on > 0.5:  # the ego's front is in its lane
                     g = arc - abs(math.cos(rel)) * ego_len - front_i
-                    if 0.0 < g < gap and a_yields[i]:
+                    if 0.0 < g < gap:
                         gap, lv = g, ego_v_prev * math.cos(rel)
                     if k > 1 and not in_lane[i] and k <= horizon and arc > s - a_len[i] / 2 and \
                             cut_in_unsafe(g, v - ego_v_prev * math.cos(rel), cut_in_margin, cut_in_ttc):

@@ -10,11 +10,11 @@ agent at constant velocity".
 * ``city-oracle``: the scenario's city entry of a ``cosim fit --level city`` file (``--fits``);
 * ``log-oracle``: the scenario's own entry of a ``--level log`` fit file, or, with ``--clusters``, the centroid of
   the cluster ``cosim cluster`` put the log in (nuPlan's defaults for a log the fit found nothing to fit in);
-* ``truth``: every agent's true behaviour (synthetic logs): its true parameters (``metadata["truth"]["agents"]``);
-  the cars a test device drove (``Scenario.scripted_agents``, the wave maker's) replay their log in the closed loop,
-  which their own IDM made between the wave maker's stops but which never yields to the ego: the world drives them
-  with their parameters behind their leaders and never has them brake for the ego (``WorldParams.unyielding``):
-  the upper bound;
+* ``truth``: every agent's true behaviour (synthetic logs): its true parameters (``metadata["truth"]["agents"]``), or
+  none for the cars a test device drove (``Scenario.scripted_agents``, the wave maker's: they replay their log in
+  the closed loop, never yield to the ego, so the world keeps them at constant velocity; driving them with their
+  IDM instead, never yielding, lost 1.85 points on 60 stop-and-go logs: the wave maker stops them where IDM has them
+  pull away): the upper bound;
 * ``city-net``, ``log-net``, ``agent-net``, ``ensemble``: BehaviorNet (``--model``), predicted from the observation
   at the first step and every second after; ``ensemble`` weighs the log head's top-k clusters
   (``cosim/learning/world.py``, registered by name so that planning never imports learning).
@@ -65,23 +65,16 @@ class WorldOptions:
 
 @dataclass(frozen=True)
 class WorldParams:
-    """One world's parameters: default (5,) for agents without their own row, per_agent id -> (5,), and the agents
-    that drive their IDM behind their leaders but never yield to the ego (``unyielding``: the truth world's
-    scripted cars, which replay their log in the closed loop)."""
+    """One world's parameters: default (5,) for agents without their own row, per_agent id -> (5,)."""
 
     default: np.ndarray
     per_agent: dict[str, np.ndarray] = field(default_factory=dict)
-    unyielding: frozenset[str] = frozenset()
 
     def rows(self, ids: tuple[str, ...]) -> np.ndarray:
         """(N, 5) rows of ``ids``."""
         if not ids:
             return np.zeros((0, 5))
         return np.stack([self.per_agent.get(a, self.default) for a in ids])
-
-    def yields(self, ids: tuple[str, ...]) -> np.ndarray:
-        """(N,) whether each of ``ids`` yields to the ego (brakes for it once it is ahead in its lane)."""
-        return np.array([a not in self.unyielding for a in ids], dtype=bool)
 
 
 class WorldSource(Protocol):
@@ -149,8 +142,9 @@ def make_world(options: WorldOptions, scenario: Scenario) -> WorldSource:
         truth = scenario.metadata.get("truth", {}).get("agents")
         if truth is None:  # an empty truth is a log without background traffic: nothing to roll out
             raise CosimError("--world truth needs ground-truth parameters (synthetic logs only)", scenario.id)
-        return FixedWorld(WorldParams(NO_PARAMS, {a: row(IDMParams.from_dict(p)) for a, p in truth.items()},
-                                      frozenset(scenario.scripted_agents)))
+        scripted = scenario.scripted_agents  # not drivers: they do not react (NO_PARAMS: constant velocity)
+        return FixedWorld(WorldParams(NO_PARAMS, {a: row(IDMParams.from_dict(p)) for a, p in truth.items()
+                                                  if a not in scripted}))
     if name == "city-oracle":
         return FixedWorld(WorldParams(row(_fit_entry(options.fits, "city", scenario.city, scenario.id))))
     if name == "log-oracle":
