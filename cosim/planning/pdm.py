@@ -13,7 +13,7 @@ same).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -300,26 +300,35 @@ def idm_step(prev, v, v0, lead_progress, lead_v, lead_rear, s0, headway, a_max, 
 
 def _pair_hits(geometry: VehicleGeometry, pairs: np.ndarray, steps: np.ndarray, ex: np.ndarray, ey: np.ndarray,
                eyaw: np.ndarray, occ: Occupancy, trig: tuple[np.ndarray, np.ndarray], columns: np.ndarray,
-               length: np.ndarray, width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               length: np.ndarray, width: np.ndarray, lookahead: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """The first ego-box vs agent-box overlap (touching included), in step k and then look-ahead d, of every
     proposal j and agent a: k, d (J, N), -1 where none; among the pairs (J, N) and steps (J, n) allowed. Ego boxes
     ex, ey (J, n, D) with yaw eyaw (J, n); agent boxes where ``occ`` puts them in map columns[k, d] (n, D) of its
-    (W, N, M) arrays (trig: the cos and sin of its yaws), W = 1 (one world) or J; sizes (N,).
+    (W, N, M) arrays (trig: the cos and sin of its yaws), W = 1 (one world) or J; sizes (N,). lookahead (D,):
+    0.1-s steps each agent box is translated by along its heading at its map speed (None: not translated).
 
     A numba loop over the pairs instead of dense masks: only centres within reach of each other (the sum of half
     diagonals) get the exact separating-axis test, in the same arithmetic as ``geometry.boxes.obb_intersect``.
     The agents' boxes are read in place (no (W, N, n, D) copies).
     """
     reach = 0.5 * math.hypot(geometry.length, geometry.width) + 0.5 * np.hypot(length, width)
+    if lookahead is None:
+        advance, lookahead = np.zeros((1, 1, 1)), np.zeros(ex.shape[2])
+    else:
+        advance = occ.speed * 0.1  # m per 0.1 s of look-ahead
     return _hits(np.ascontiguousarray(pairs), np.ascontiguousarray(steps), ex, ey, np.cos(eyaw), np.sin(eyaw),
                  occ.x, occ.y, trig[0], trig[1], np.ascontiguousarray(columns, dtype=np.int64), reach * reach,
-                 np.multiply(length, 0.5), np.multiply(width, 0.5), geometry.length * 0.5, geometry.width * 0.5)
+                 np.multiply(length, 0.5), np.multiply(width, 0.5), geometry.length * 0.5, geometry.width * 0.5,
+                 np.ascontiguousarray(advance, dtype=np.float64), np.asarray(lookahead, dtype=np.float64))
 
 
 @njit(cache=True)
-def _hits(pairs, steps, ex, ey, ec, es, ax, ay, ac, asn, columns, reach2, hb_l, hb_w, ha_l, ha_w):
+def _hits(pairs, steps, ex, ey, ec, es, ax, ay, ac, asn, columns, reach2, hb_l, hb_w, ha_l, ha_w, advance,
+          lookahead):
     j_count, n, depth = ex.shape
     w_count, a_count = ax.shape[0], ax.shape[1]
+    v_world, v_last = advance.shape[0] > 1, advance.shape[2] - 1
     first_k = np.full((j_count, a_count), -1, dtype=np.int64)
     first_d = np.full((j_count, a_count), -1, dtype=np.int64)
     for j in range(j_count):
@@ -333,13 +342,17 @@ def _hits(pairs, steps, ex, ey, ec, es, ax, ay, ac, asn, columns, reach2, hb_l, 
                 ca, sa = ec[j, k], es[j, k]
                 for d in range(depth):
                     f = columns[k, d]
-                    dx = ex[j, k, d] - ax[w, a, f]
-                    dy = ey[j, k, d] - ay[w, a, f]
+                    cb, sb = ac[w, a, f], asn[w, a, f]
+                    px, py = ax[w, a, f], ay[w, a, f]
+                    if lookahead[d] != 0.0:
+                        shift = advance[w if v_world else 0, a, min(f, v_last)] * lookahead[d]
+                        px, py = px + shift * cb, py + shift * sb
+                    dx = ex[j, k, d] - px
+                    dy = ey[j, k, d] - py
                     if not dx * dx + dy * dy <= reach2[a]:
                         continue
-                    cb, sb = ac[w, a, f], asn[w, a, f]
-                    tx = ax[w, a, f] - ex[j, k, d]
-                    ty = ay[w, a, f] - ey[j, k, d]
+                    tx = px - ex[j, k, d]
+                    ty = py - ey[j, k, d]
                     d_ll = abs(ca * cb + sa * sb)
                     d_lw = abs(-ca * sb + sa * cb)
                     if abs(tx * ca + ty * sa) > ha_l + hb_l[a] * d_ll + hb_w[a] * d_lw:
@@ -679,34 +692,30 @@ class PDMClosedPlanner:
         if not len(forecast.ids):
             return ok
         deltas = np.array(TTC_LOOKAHEAD_STEPS)
-        if occ.ttc_from_step:  # every (step, look-ahead) its own column: the step's map, translated
-            now = occ.column(np.arange(n))  # (n,)
-            worlds, agents = np.arange(occ.x.shape[0])[:, None, None], np.arange(len(forecast.ids))[None, :, None]
-            ahead = occ.speed_of(worlds, agents, np.arange(n)[None, None]) * 0.1  # (W, N, n): m per 0.1 s ahead
-            shift = ahead[..., None] * deltas  # (W, N, n, 4)
-            yaw = np.repeat(occ.yaw[:, :, now, None], len(deltas), axis=3)
-            occ = replace(occ, x=(occ.x[:, :, now, None] + shift * np.cos(yaw)).reshape(*shift.shape[:2], -1),
-                          y=(occ.y[:, :, now, None] + shift * np.sin(yaw)).reshape(*shift.shape[:2], -1),
-                          yaw=yaw.reshape(*shift.shape[:2], -1))
-            trig = occ.trig()
-            columns = np.arange(n * len(deltas)).reshape(n, len(deltas))
+        if occ.ttc_from_step:  # the step's map, translated by each look-ahead
+            columns = np.repeat(occ.column(np.arange(n))[:, None], len(deltas), axis=1)  # (n, 4)
+            lookahead = deltas
         else:
-            k = np.arange(n)[:, None] + deltas[None]  # (n, 4)
-            columns = occ.column(k)  # (n, 4)
+            columns = occ.column(np.arange(n)[:, None] + deltas[None])  # (n, 4)
+            lookahead = None
         shift = sim[..., 3:4] * deltas[None, None] * 0.1  # (J, n, 4)
         ex = centers[..., 0:1] + shift * np.cos(centers[..., 2:3])
         ey = centers[..., 1:2] + shift * np.sin(centers[..., 2:3])
         # per proposal and agent only the first hit (in time, then look-ahead) matters: a hit that does not count
         # puts the agent on the proposal's ignore list for the rest of the horizon
         first_k, first_d = _pair_hits(g, real[None] & ~ignored, sim[..., 3] >= 0.005, ex, ey, centers[..., 2], occ,
-                                      trig, columns, forecast.length, forecast.width)
+                                      trig, columns, forecast.length, forecast.width, lookahead)
         jj, aa = np.nonzero(first_k >= 0)
         if not len(jj):
             return ok
         kk, dd = first_k[jj, aa], first_d[jj, aa]
         ww = occ.world_of(jj)
         col = columns[kk, dd]
-        vec_x, vec_y = occ.x[ww, aa, col] - sim[jj, kk, 0], occ.y[ww, aa, col] - sim[jj, kk, 1]
+        ax, ay = occ.x[ww, aa, col], occ.y[ww, aa, col]
+        if lookahead is not None:  # where the hit's box was: translated, as in _hits
+            shift = occ.speed_of(ww, aa, kk) * 0.1 * lookahead[dd]
+            ax, ay = ax + shift * trig[0][ww, aa, col], ay + shift * trig[1][ww, aa, col]
+        vec_x, vec_y = ax - sim[jj, kk, 0], ay - sim[jj, kk, 1]
         ang = np.abs((np.arctan2(vec_y, vec_x) - sim[jj, kk, 2] + np.pi) % (2 * np.pi) - np.pi)
         counts = (ang < math.radians(30)) | (relaxed[jj, kk] & (ang <= math.radians(150)))
         ok[jj[counts]] = 0.0
