@@ -105,6 +105,30 @@ def test_lefthand_network():
             assert _hausdorff(net.getLane(network.source_to_sumo[lane.id][0]).getShape(), lane.centerline) < 0.01
 
 
+def test_a_left_hand_layout_mirrors_a_connections_own_shape_too(tmp_path):
+    """A fork whose connector into the branch has a hand-given shape (inside a junction drawn for it): built for
+    left-hand traffic, every lane, that connector included, is the right-hand one mirrored in the x axis."""
+    bend = [[96.0, -1.6], [110.0, -2.0], [120.0, -3.2], [130.0, -5.0]]
+    (tmp_path / "fork.nod.xml").write_text(
+        '<nodes><node id="a" x="0" y="0"/><node id="j" x="100" y="0" shape="96,0.5 130,0.5 130,-9 96,-9"/>'
+        '<node id="b" x="300" y="0"/><node id="c" x="300" y="-60"/></nodes>')
+    (tmp_path / "fork.edg.xml").write_text(
+        '<edges><edge id="in" from="a" to="j" numLanes="1"/><edge id="on" from="j" to="b" numLanes="1"/>'
+        '<edge id="off" from="j" to="c" numLanes="1" shape="130,-4.4 300,-58.4"/></edges>')
+    (tmp_path / "fork.con.xml").write_text(
+        '<connections><connection from="in" to="on" fromLane="0" toLane="0"/><connection from="in" to="off" '
+        f'fromLane="0" toLane="0" shape="{" ".join(f"{x},{y}" for x, y in bend)}"/></connections>')
+    right = sumolib.net.readNet(str(build_layout("fork", False, tmp_path)), withInternal=True)
+    left = sumolib.net.readNet(str(build_layout("fork", True, tmp_path)), withInternal=True)
+    into_branch = next(c.getViaLaneID() for c in right.getLane("in_0").getOutgoing()
+                       if c.getToLane().getID() == "off_0")
+    np.testing.assert_allclose(right.getLane(into_branch).getShape(), bend, atol=1e-3)
+    for edge in right.getEdges(withInternal=True):
+        for lane in edge.getLanes():
+            mirrored = np.array(left.getLane(lane.getID()).getShape()) * [1.0, -1.0]
+            np.testing.assert_allclose(mirrored, lane.getShape(), atol=1e-3)
+
+
 def test_conversion_is_cached(fresh_cache):
     graph = straight_road(3)
     first = convert(graph)

@@ -50,7 +50,7 @@ def build_layout(name: str, lefthand: bool = False, source_dir: Path | None = No
     parts = {kind: src / f"{name}.{kind}.xml" for kind in ("nod", "edg", "con", "tll")}
     if not parts["nod"].is_file() or not parts["edg"].is_file():
         raise CosimError(f"unknown layout {name!r} (expected one of {', '.join(LAYOUTS)})", src)
-    texts = {k: (_mirrored_xml(p) if lefthand and k in ("nod", "edg") else p.read_bytes())
+    texts = {k: (_mirrored_xml(p) if lefthand and k in ("nod", "edg", "con") else p.read_bytes())
              for k, p in parts.items() if p.is_file()}
     flags = [*LAYOUT_FLAGS, "--lefthand", "true" if lefthand else "false"]
     digest = hashlib.sha256(b"\0".join([*texts.values(), " ".join(flags).encode()])).hexdigest()[:20]
