@@ -1,6 +1,6 @@
 """Rebuild the shipped BehaviorNet checkpoints (cosim/learning/checkpoints/<head>/) from generated training sets.
 
-    python tools/make_checkpoints.py city            # about 15 min on 2 cores
+    python tools/make_checkpoints.py city            # trains for about an hour on 2 cores (model.json: its seconds)
     python tools/make_checkpoints.py log agent --work /tmp/ckpt
 
 Each head is trained on a generated split it is never evaluated on, with the cosim commands a user would type
@@ -34,6 +34,11 @@ def cosim(*args) -> list:
     return [PYTHON, "-m", "cosim.cli", *args]
 
 
+#: The epochs each shipped checkpoint was trained for (a cap: training stops early on its val loss), so that
+#: ``python tools/make_checkpoints.py HEAD`` rebuilds what its model.json records.
+SHIPPED_EPOCHS = {"city": 20, "log": 25, "agent": 12}
+
+
 def city(work: Path, epochs: int) -> None:
     data = work / "cities-train-big"
     if not (data / "ground_truth.json").exists():
@@ -45,7 +50,7 @@ def city(work: Path, epochs: int) -> None:
         run(cosim("fit", small, "--level", "city", "--out", fits, "--workers", "2"))
     run(cosim("train", data, "--head", "city", "--fits", fits, "--out", CHECKPOINTS / "city", "--epochs", epochs,
               "--train-every-s", "4", "--quiet"))
-    record_test(CHECKPOINTS / "city", ROOT / "scenarios" / "synthetic-cities")
+    record_test(CHECKPOINTS / "city", ROOT / "scenarios" / "synthetic-cities", epochs)
 
 
 def styles_split(work: Path) -> tuple[Path, Path, Path]:
@@ -77,7 +82,7 @@ def log(work: Path, epochs: int) -> None:
     data, log_fits, clusters = styles_split(work)
     run(cosim("train", data, "--head", "log", "--fits", log_fits, "--clusters", clusters, "--out",
               CHECKPOINTS / "log", "--epochs", epochs, "--quiet"))
-    record_test(CHECKPOINTS / "log", ROOT / "scenarios" / "synthetic-styles", fits=shipped_fits(work, "log"),
+    record_test(CHECKPOINTS / "log", ROOT / "scenarios" / "synthetic-styles", epochs, fits=shipped_fits(work, "log"),
                 city_fits=shipped_fits(work, "city"))
 
 
@@ -85,15 +90,18 @@ def agent(work: Path, epochs: int) -> None:
     data, _, _ = styles_split(work)
     run(cosim("train", data, "--head", "agent", "--fits", work / "styles-train-agent.json", "--out",
               CHECKPOINTS / "agent", "--epochs", epochs, "--quiet"))
-    record_test(CHECKPOINTS / "agent", ROOT / "scenarios" / "synthetic-styles", fits=shipped_fits(work, "agent"))
+    record_test(CHECKPOINTS / "agent", ROOT / "scenarios" / "synthetic-styles", epochs,
+                fits=shipped_fits(work, "agent"))
 
 
-def record_test(model: Path, shipped: Path, fits: Path | None = None, city_fits: Path | None = None) -> None:
+def record_test(model: Path, shipped: Path, epochs: int, fits: Path | None = None, city_fits: Path | None = None
+                ) -> None:
     """Evaluate ``model`` on a shipped set it never saw and keep the figures in its model.json."""
     from cosim.learning.evaluate import evaluate_model
 
     doc = json.loads((model / "model.json").read_text())
-    doc["training"]["rebuild"] = f"python tools/make_checkpoints.py {model.name}  # from a checkout, 2 cores"
+    flag = "" if epochs == SHIPPED_EPOCHS[model.name] else f" --epochs {epochs}"
+    doc["training"]["rebuild"] = f"python tools/make_checkpoints.py {model.name}{flag}  # from a checkout, 2 cores"
     doc["metrics"]["test"] = {"scenarios": str(shipped.relative_to(ROOT)),
                               **evaluate_model(model, [shipped], fits, city_fits)}
     (model / "model.json").write_text(json.dumps(doc, indent=1))
@@ -105,12 +113,13 @@ def main() -> int:
     parser.add_argument("heads", nargs="+", choices=("city", "log", "agent"))
     parser.add_argument("--work", type=Path, default=Path("/tmp/cosim-checkpoints"),
                         help="where the generated training sets and fits go (reused when present)")
-    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--epochs", type=int, help="epochs for every head named (default: each shipped checkpoint's, "
+                        f"{', '.join(f'{h} {n}' for h, n in SHIPPED_EPOCHS.items())})")
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     for head in args.heads:
         started = time.perf_counter()
-        {"city": city, "log": log, "agent": agent}[head](args.work, args.epochs)
+        {"city": city, "log": log, "agent": agent}[head](args.work, args.epochs or SHIPPED_EPOCHS[head])
         print(f"{head}: {time.perf_counter() - started:.0f} s", flush=True)
     return 0
 
