@@ -3,7 +3,7 @@
      bound for the exit must change lanes twice through the traffic (the driver-style world's lane-change layout). -->
 <nodes>
     <node id="x_in" x="0.0" y="0.0" type="priority"/>
-    <node id="x_split" x="600.0" y="0.0" type="priority"/>
+    <node id="x_split" x="600.0" y="0.0" type="priority" shape="596,0.5 642,0.5 642,-14.5 596,-14.5"/>
     <node id="x_out" x="1000.0" y="0.0" type="priority"/>
-    <node id="x_off" x="850.0" y="-110.0" type="priority"/>
+    <node id="x_off" x="850.0" y="-122.05" type="priority"/>
 </nodes>

@@ -101,7 +101,7 @@ def test_each_interactive_layout_shows_its_defining_event(city):
         start, end = _nearest_lane(s, ex[0], ey[0]), _nearest_lane(s, ex[-1], ey[-1])
         if layout == "exit-medium":  # from the inner lane (x1_2) off at the exit: two lane changes
             assert start == "x1_2" and end == "xoff_0", (city, start, end)
-            assert sign * ey[-1] < -15
+            assert sign * ey[-1] < -12  # its box clear of the main line, whose outer lane's edge is at y = -9.6
         elif layout == "merge":  # from the ramp onto the main line
             lanes = {_nearest_lane(s, x, y) for x, y in zip(ex[::5], ey[::5], strict=True)}
             assert start == "qr_0" and lanes & {"q2_1", "q2_2", "q3_0", "q3_1"}, lanes

@@ -12,7 +12,7 @@ Layouts (STYLE_LAYOUTS), all at 50 km/h so that every style's v0 lies inside the
 free flow (``street``, ``intersection``, ``signal``), where the ego is a vehicle present throughout, and
 interactive ones, where the ego is a SUMO vehicle of the log's style with a route that needs interaction (its route
 and timing are the expert's, so log replay is the expert): ``exit-low|medium|high`` (two lane changes to an exit
-through light to heavy traffic), ``merge`` (from an on-ramp with an 80-m acceleration lane into a dense main
+through light to heavy traffic), ``merge`` (from an on-ramp with a 72-m acceleration lane into a dense main
 line), ``cutin`` (the ego's neighbour lane ends and its drivers merge late, near its end, ahead of the ego),
 ``stopgo`` (dense traffic before a three-to-one narrowing, where a wave maker stops the leading car of every lane
 every 7 s: stop-and-go waves), ``queue`` (a signal with queues).
