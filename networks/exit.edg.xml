@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- The ramp (xoff) leaves the outer lane tangentially: its lane's centre runs on from the outer lane's centre on a
-     150-m arc to a heading of -0.5 rad (sampled every 3 m), then straight; no kink a tracker or a driver would feel. -->
+     150-m arc to a heading of -0.5 rad (sampled every 2 m), then straight; no kink a tracker or a driver would feel. -->
 <edges>
     <edge id="x1" from="x_in" to="x_split" numLanes="3" speed="13.89"/>
     <edge id="x2" from="x_split" to="x_out" numLanes="3" speed="13.89"/>
