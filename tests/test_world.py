@@ -324,6 +324,33 @@ def test_a_lane_change_ends_before_the_ending_lane_does_and_a_delayed_one_drives
         assert x.max() > 200.0 and (y[x >= start + length] == 3.5).all()  # in M once the transition is done
 
 
+@pytest.mark.parametrize("lane_change", [True, False])
+def test_with_lane_changes_the_front_bumper_stops_short_of_the_ending_lanes_end(lane_change):
+    """The ego at 5 m/s on lane A, 20 m before its end (x = 200), nobody about. PDM stands a leader at the path's
+    end with half the ego's length as rear length, and the gap runs from the rear axle: over 8 s its unrolling
+    along A stops with the front bumper s0 - rear_axle_to_center past the end (PDM-Closed keeps that, for parity).
+    With lane changes, where the ego may have to wait at an acceleration lane's end for a gap, the front bumper
+    stops s0 (1 m) short of it, on the road; in AdaptiveDriver's coupled rollout too (a car far behind in M makes
+    the world reactive)."""
+    s0, to_front = PDMParams().s0, GEOMETRY.rear_axle_to_center + GEOMETRY.length / 2
+    expected = 200.0 - s0 if lane_change else 200.0 - s0 + GEOMETRY.rear_axle_to_center
+    obs = _obs([180.0, 0.0, 0.0, 5.0], [("car", 20.0, 3.5, 0.0, 5.0, 4.5, 1.8)])
+    pdm = PDMClosedPlanner(PlannerInit(_merge_road(), ("A", "M", "M2"), None, DT), GEOMETRY,
+                           PDMParams(lane_change=lane_change))
+    pdm.plan(obs)
+    c = pdm.last_context
+    progress, _ = unroll(c.paths, c.path_of, c.v0, c.s_start, c.v_start, c.forecast, GEOMETRY, 80, pdm.params,
+                         c.ego_lateral)
+    along_a = c.path_of == 0
+    front = progress[along_a, -1] + to_front  # IDM closes on s0 from above: the slowest target is still creeping
+    assert (front <= expected + 1e-6).all() and (front[1:] >= expected - 0.1).all() and front[0] >= expected - 0.3
+    if lane_change:
+        driver = _driver({"car": (5.0, 2.0, 1.5, 1.0, 2.0)}, _merge_road(), ("A", "M", "M2"), lane_change=True)
+        driver.plan(obs)
+        _, roll = driver.last_rollout
+        assert (roll.ego_progress[driver.last_context.path_of == 0, -1] + to_front <= 200.0 - 0.95).all()
+
+
 def test_a_delayed_lane_change_lets_a_car_beside_the_ego_pass_and_moves_in_behind_it():
     """The ego on the ending lane at 12 m/s, a car beside it in the target lane keeping 12 m/s (its v0): every lane
     change that starts now enters beside it (scored 0), the slower delayed ones move in behind it, and one of them

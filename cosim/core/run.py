@@ -23,8 +23,8 @@ from cosim.errors import CosimError
 #: ``--lane-change on``): 1: a lane change ends before the ego's lane does; (2: a lane commitment, reverted before
 #: any run was published); 3: an agent ahead that overlaps the strip the ego's box covers now leads the proposals
 #: along the ego's lane (pdm.leader_inputs); (4: no lane change away from the lanes the route goes on in, reverted
-#: before any run was published).
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 7, "lane-change": 3}
+#: before any run was published); 5: the path's end stops the front bumper s0 short of it (pdm.leader_inputs).
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 7, "lane-change": 5}
 
 
 def results_revision(planner: str, lane_change: str = "") -> int:

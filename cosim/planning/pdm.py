@@ -239,8 +239,13 @@ def leader_inputs(paths: list[Path], path_of: np.ndarray, v0: np.ndarray, s_star
     else:
         arc = along = v_along = np.zeros((j_count, 0, f_count))
         corridor = np.zeros((j_count, 0, f_count), dtype=bool)
-    idm = np.array([p.s0, p.headway, p.accel, p.decel, p.exponent, p.dt, front, geometry.length / 2,
-                    p.leader_every, horizon])
+    # the path's end stands as a leader: PDM gives it half the ego's length as rear length, so with the gap taken
+    # from the rear axle the front bumper stops rear_axle_to_center - s0 past the end (harmless on PDM's long
+    # route paths); with lane changes the ego waits at the end of an acceleration lane for a gap, and there that
+    # puts its front corners off the road (SIN-merge-00): its rear length is the rear axle to the front bumper,
+    # so the front bumper stops s0 short of the end
+    end_rear = front if p.lane_change else geometry.length / 2
+    idm = np.array([p.s0, p.headway, p.accel, p.decel, p.exponent, p.dt, front, end_rear, p.leader_every, horizon])
     return LeaderInputs(arc, along, corridor, v_along, lengths, idm)
 
 
@@ -251,9 +256,9 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
     The leader is stored as PDM stores it (absolute progress, speed, rear length) and searched on every
     ``leader_every``-th step only: with PDM's 2, step 1 reads the zero-initialised entry (PDM's quirk: the gap
     clamps to s0 and the first step brakes). The leader is the nearest corridor agent ahead of the proposal; none
-    means the end of the path with half the ego's length as rear length.
+    means the end of the path, standing, with rear length ``end_rear`` (see ``leader_inputs``).
     """
-    s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon = idm
+    s0, headway, a_max, b_max, exponent, dt, front, end_rear, leader_every, horizon = idm
     j_count = arc.shape[0]
     progress = np.zeros((j_count, steps + 1))
     speed = np.zeros((j_count, steps + 1))
@@ -266,7 +271,7 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
             prev = progress[j, k - 1]
             if k % int(leader_every) == 0:
                 fi = min(k, int(horizon)) // 2  # the occupancy map of step k (maps every 0.2 s)
-                _, lead_progress, lead_v, lead_rear = corridor_leader(j, fi, prev, front, lengths[j], half_length,
+                _, lead_progress, lead_v, lead_rear = corridor_leader(j, fi, prev, front, lengths[j], end_rear,
                                                                       arc, along, corridor, v_along)
             progress[j, k], speed[j, k] = idm_step(prev, speed[j, k - 1], v0[j], lead_progress, lead_v, lead_rear,
                                                    s0, headway, a_max, b_max, exponent, root, dt)
@@ -274,11 +279,11 @@ def _idm_unroll(progress0, v_start, v0, lengths, arc, along, corridor, v_along, 
 
 
 @njit(cache=True)
-def corridor_leader(j, fi, prev, front, path_length, half_length, arc, along, corridor, v_along):
+def corridor_leader(j, fi, prev, front, path_length, end_rear, arc, along, corridor, v_along):
     """PDM's lead agent of proposal j at occupancy map fi: (gap to it, its progress, speed along the path, rear
     length); the nearest corridor agent ahead of the front bumper, else the path's end (gap inf)."""
     best = np.inf
-    lead_progress, lead_v, lead_rear = path_length, 0.0, half_length
+    lead_progress, lead_v, lead_rear = path_length, 0.0, end_rear
     for n in range(arc.shape[1]):
         if corridor[j, n, fi] and arc[j, n, fi] > prev:
             d = max(arc[j, n, fi] - along[j, n, fi] - (prev + front), 0.0)

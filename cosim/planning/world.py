@@ -611,7 +611,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, 
     kept sorted by arc step by step: from the first that may be ahead of it, until none farther can be nearer
     (the bound uses the same floating-point operations as the gap, so the leader is the one the full scan of
     every pair finds: the nearest, the lowest index among equals)."""
-    s0, headway, a_max, b_max, exponent, dt, front, half_length, leader_every, horizon, ego_len, ego_wid, reach = \
+    s0, headway, a_max, b_max, exponent, dt, front, end_rear, leader_every, horizon, ego_len, ego_wid, reach = \
         ego_c[0], ego_c[1], ego_c[2], ego_c[3], ego_c[4], ego_c[5], ego_c[6], ego_c[7], ego_c[8], ego_c[9], \
         ego_c[10], ego_c[11], ego_c[12]
     max_brake, stop_decel, step, cut_in_margin, cut_in_ttc, standing, start_delay = agent_c[0], agent_c[1], \
@@ -654,7 +654,7 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, 
                 if k % int(leader_every) == 0:  # PDM's leader search, with the reactive agents as they were at k - 1
                     fi = min(k, int(horizon)) // 2
                     best, lead_progress, lead_v, lead_rear = corridor_leader(j, fi, prev, front, lengths_e[j],
-                                                                             half_length, cv_arc, cv_along, cv_corr,
+                                                                             end_rear, cv_arc, cv_along, cv_corr,
                                                                              cv_v)
                     for i in range(r_count):
                         arc, lat, rel = _lookup(a2e_arc, a2e_lat, a2e_rel, p, i, agent_s[j, k - 1, i], a_start[i],
