@@ -328,7 +328,7 @@ def test_a_lane_change_ends_before_the_ending_lane_does_and_a_delayed_one_drives
 def test_with_lane_changes_the_front_bumper_stops_short_of_the_ending_lanes_end(lane_change):
     """The ego at 5 m/s on lane A, 20 m before its end (x = 200), nobody about. PDM stands a leader at the path's
     end with half the ego's length as rear length, and the gap runs from the rear axle: over 8 s its unrolling
-    along A stops with the front bumper s0 - rear_axle_to_center past the end (PDM-Closed keeps that, for parity).
+    along A stops with the front bumper rear_axle_to_center - s0 past the end (PDM-Closed keeps that, for parity).
     With lane changes, where the ego may have to wait at an acceleration lane's end for a gap, the front bumper
     stops s0 (1 m) short of it, on the road; in AdaptiveDriver's coupled rollout too (a car far behind in M makes
     the world reactive)."""
