@@ -11,6 +11,7 @@ import torch
 from builders import DT, straight_road
 
 import cosim.learning.world as net_world
+import cosim.planning.world as world_module
 from cosim.core.params import SUMO_EMERGENCY_DECEL
 from cosim.errors import CosimError
 from cosim.experiment.runner import RunConfig, check_config, simulate
@@ -545,6 +546,49 @@ def test_an_agent_does_not_brake_for_an_ego_crossing_its_lane():
     driver.plan(_obs([ego_x, 0.0, 0.0, 0.0], [("car", 20.0, -12.0, math.pi / 2, 8.0, 4.5, 1.8)]))
     _, roll = driver.last_rollout
     assert np.allclose(roll.agent_v, 8.0, atol=1e-9)
+
+
+def _brute_projection(qx, qy, points, margin):
+    """Every point's nearest segment of the polyline by a full scan (the first where several are nearest): arc,
+    signed lateral offset (left positive), segment heading; NaN beyond ``margin``."""
+    start, seg = points[:-1], np.diff(points, axis=0)
+    arc0 = np.r_[0.0, np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))][:-1]
+    rel = np.stack([qx, qy], axis=1)[:, None] - start[None]  # (Q, S, 2)
+    t = np.clip((rel * seg[None]).sum(axis=2) / (seg ** 2).sum(axis=1), 0.0, 1.0)
+    d2 = ((rel - t[..., None] * seg[None]) ** 2).sum(axis=2)
+    s = np.argmin(d2, axis=1)
+    rows = np.arange(len(qx))
+    cross = seg[s, 0] * rel[rows, s, 1] - seg[s, 1] * rel[rows, s, 0]
+    out = (arc0[s] + t[rows, s] * np.hypot(seg[s, 0], seg[s, 1]), np.copysign(np.sqrt(d2[rows, s]), cross),
+           np.arctan2(seg[s, 1], seg[s, 0]))
+    far = d2[rows, s] >= margin ** 2
+    return tuple(np.where(far, np.nan, x) for x in out)
+
+
+def test_the_worlds_projection_finds_the_first_nearest_segment_as_a_full_scan_does():
+    """The rollout's geometry tables project runs of points on polylines, each search starting from the previous
+    point's segment: on a hairpin whose two legs are 2 m apart (a point midway is as near to both: the first leg
+    is taken, though the point before it was nearest the second leg) and on random wiggly polylines, arc, lateral
+    offset and heading equal a full scan's."""
+    hairpin = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 2.0], [0.0, 2.0]])
+    rng = np.random.default_rng(3)
+    wiggly = [np.cumsum(np.c_[rng.uniform(0.5, 3.0, 60), rng.normal(0.0, 1.5, 60)], axis=0) for _ in range(3)]
+    lines = [hairpin, *wiggly]
+    qx = np.r_[5.0, 5.0, 5.0, 12.0, 40.0, rng.uniform(-5.0, 120.0, 400)]
+    qy = np.r_[1.9, 1.0, 0.2, 1.0, 40.0, rng.uniform(-20.0, 60.0, 400)]
+    order = np.r_[np.arange(5), 5 + np.argsort(qx[5:])]  # runs along x, as the tables' queries come
+    qx, qy = qx[order], qy[order]
+    first = np.r_[0, np.cumsum([len(line) for line in lines])]
+    arcs = [np.r_[0.0, np.cumsum(np.hypot(*np.diff(line, axis=0).T))] for line in lines]
+    stacked = np.concatenate(lines)
+    arc, lat, head = world_module._project(qx, qy, stacked[:, 0].copy(), stacked[:, 1].copy(), np.concatenate(arcs),
+                                           first.astype(np.int64), 15.0)
+    for p, line in enumerate(lines):
+        expected = _brute_projection(qx, qy, line, 15.0)
+        for got, want in zip((arc[p], lat[p], head[p]), expected, strict=True):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+    assert (arc[0, 1], lat[0, 1], head[0, 1]) == (5.0, 1.0, 0.0)  # midway in the hairpin: its first leg, left
+    assert np.isnan(arc[0, 4])  # farther than the margin from the hairpin
 
 
 def test_an_agent_near_its_lanes_end_drives_on_into_the_next_lane():

@@ -312,7 +312,8 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
                    t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
                    t["acv_v"], t["e2a_arc"], t["e2a_lat"], t["e2a_rel"], t["e2a_on"], t["e_start"],
-                   t["a2e_arc"], t["a2e_lat"], t["a2e_rel"], t["a_start"], agent_consts, t["shared"])
+                   t["a2e_arc"], t["a2e_lat"], t["a2e_cos"], t["a2e_sin"], t["a_start"], agent_consts,
+                   t["shared"])
     return Rollout(*out, t["shared"])
 
 
@@ -369,7 +370,7 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     arc2, lat2, head2 = _project(a_xy[..., 0].ravel(), a_xy[..., 1].ravel(), ex, ey, earc, efirst, 15.0)
     a2e_arc = arc2.reshape(n_paths, r_count, m_a)
     a2e_lat = lat2.reshape(n_paths, r_count, m_a)
-    a2e_rel = a_h[None] - head2.reshape(n_paths, r_count, m_a)
+    a2e_cos, a2e_sin = _cos_sin(a_h[None] - head2.reshape(n_paths, r_count, m_a))  # of the relative heading
     # pairs of agents sharing lanes, constant-velocity obstacles on each agent path, red stop lines
     shares, relation = _pairs(ordered)
     acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, len(ordered), (vx, vy, varc, first), cv_x,
@@ -392,7 +393,8 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
             "path_id": path_id, "shares": shares, "relation": relation, "acv_arc": acv_arc, "acv_along": acv_along,
             "acv_corr": acv_corr, "acv_v": acv_v, "e2a_arc": e2a_arc, "e2a_lat": e2a_lat, "e2a_rel": e2a_rel,
             "e2a_on": e2a_on,
-            "e_start": e_start, "a2e_arc": a2e_arc, "a2e_lat": a2e_lat, "a2e_rel": a2e_rel, "a_start": a_start,
+            "e_start": e_start, "a2e_arc": a2e_arc, "a2e_lat": a2e_lat, "a2e_cos": a2e_cos, "a2e_sin": a2e_sin,
+            "a_start": a_start,
             "shared": shared}
 
 
@@ -448,9 +450,10 @@ def _stack(paths: list[Path]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 @njit(cache=True)
 def _project(qx, qy, vx, vy, varc, first, margin):
     """Projection of Q points on P polylines: arc, signed lateral offset (left positive), segment heading (P, Q);
-    NaN where the polyline passes no closer than ``margin``. Segments are scanned in chunks whose bounding boxes
-    are skipped when farther than the best distance so far."""
-    chunk = 16
+    NaN where the polyline passes no closer than ``margin``; the first nearest segment where several are. Segments
+    are scanned in chunks of 4 whose bounding boxes are skipped when farther than the best distance so far, which
+    starts at the previous query's segment (the queries come in runs along a path, so it is near the nearest)."""
+    chunk = 4
     n_paths = len(first) - 1
     q_count = len(qx)
     arc = np.full((n_paths, q_count), np.nan)
@@ -461,6 +464,18 @@ def _project(qx, qy, vx, vy, varc, first, margin):
         n_seg = b - a
         if n_seg <= 0:
             continue
+        # per segment: its vector, squared length (floored), length and heading, as the scan reads them
+        seg_x = np.empty(n_seg)
+        seg_y = np.empty(n_seg)
+        seg_sq = np.empty(n_seg)
+        seg_len = np.empty(n_seg)
+        seg_h = np.empty(n_seg)
+        for s in range(n_seg):
+            sx, sy = vx[a + s + 1] - vx[a + s], vy[a + s + 1] - vy[a + s]
+            seg_x[s], seg_y[s] = sx, sy
+            seg_sq[s] = max(sx * sx + sy * sy, 1e-12)
+            seg_len[s] = math.sqrt(sx * sx + sy * sy)
+            seg_h[s] = math.atan2(sy, sx)
         n_chunk = (n_seg + chunk - 1) // chunk
         lo_x = np.empty(n_chunk)
         lo_y = np.empty(n_chunk)
@@ -473,33 +488,41 @@ def _project(qx, qy, vx, vy, varc, first, margin):
             hi_x[c] = vx[s0:s1 + 1].max()
             lo_y[c] = vy[s0:s1 + 1].min()
             hi_y[c] = vy[s0:s1 + 1].max()
+        warm = -1  # the previous query's segment: its distance bounds this one's (queries come in runs along a path)
         for q in range(q_count):
             px, py = qx[q], qy[q]
             best = margin * margin
             best_seg = -1
             best_t = 0.0
+            if warm >= 0:
+                s = warm
+                sx, sy = seg_x[s], seg_y[s]
+                t = min(max(((px - vx[a + s]) * sx + (py - vy[a + s]) * sy) / seg_sq[s], 0.0), 1.0)
+                ddx, ddy = px - vx[a + s] - t * sx, py - vy[a + s] - t * sy
+                d2 = ddx * ddx + ddy * ddy
+                if d2 < best:
+                    best, best_seg, best_t = d2, s, t
             for c in range(n_chunk):
                 dx = max(lo_x[c] - px, 0.0, px - hi_x[c])
                 dy = max(lo_y[c] - py, 0.0, py - hi_y[c])
                 if dx * dx + dy * dy > best:
                     continue
-                s0 = a + c * chunk
-                s1 = min(s0 + chunk, b)
+                s0 = c * chunk
+                s1 = min(s0 + chunk, n_seg)
                 for s in range(s0, s1):
-                    sx, sy = vx[s + 1] - vx[s], vy[s + 1] - vy[s]
-                    sq = max(sx * sx + sy * sy, 1e-12)
-                    t = min(max(((px - vx[s]) * sx + (py - vy[s]) * sy) / sq, 0.0), 1.0)
-                    ddx, ddy = px - vx[s] - t * sx, py - vy[s] - t * sy
+                    sx, sy = seg_x[s], seg_y[s]
+                    t = min(max(((px - vx[a + s]) * sx + (py - vy[a + s]) * sy) / seg_sq[s], 0.0), 1.0)
+                    ddx, ddy = px - vx[a + s] - t * sx, py - vy[a + s] - t * sy
                     d2 = ddx * ddx + ddy * ddy
-                    if d2 < best:
+                    if d2 < best or (d2 == best and s < best_seg):  # the first nearest, as a plain scan finds it
                         best, best_seg, best_t = d2, s, t
+            warm = best_seg
             if best_seg >= 0:
                 s = best_seg
-                sx, sy = vx[s + 1] - vx[s], vy[s + 1] - vy[s]
-                arc[p, q] = varc[s] + best_t * math.sqrt(sx * sx + sy * sy)
-                cross = sx * (py - vy[s]) - sy * (px - vx[s])
+                arc[p, q] = varc[a + s] + best_t * seg_len[s]
+                cross = seg_x[s] * (py - vy[a + s]) - seg_y[s] * (px - vx[a + s])
                 lat[p, q] = math.copysign(math.sqrt(best), cross)
-                head[p, q] = math.atan2(sy, sx)
+                head[p, q] = seg_h[s]
     return arc, lat, head
 
 
@@ -565,6 +588,35 @@ def _lookup(arc_t, lat_t, rel_t, p, i, x, start, step):
 
 
 @njit(cache=True)
+def _lookup_cos_sin(arc_t, lat_t, cos_t, sin_t, p, i, x, start, step):
+    """As :func:`_lookup`, with the heading's cosine and sine (tables of them) in place of the heading."""
+    m_count = arc_t.shape[2]
+    m = (x - start) / step
+    if m < 0.0 or m > m_count - 1:
+        return np.nan, np.nan, np.nan, np.nan
+    m0 = min(int(m), m_count - 2)
+    f = m - m0
+    a = arc_t[p, i, m0] * (1.0 - f) + arc_t[p, i, m0 + 1] * f
+    d = lat_t[p, i, m0] * (1.0 - f) + lat_t[p, i, m0 + 1] * f
+    near = m0 if f < 0.5 else m0 + 1
+    return a, d, cos_t[p, i, near], sin_t[p, i, near]
+
+
+@njit(cache=True)
+def _cos_sin(angles):
+    """Elementwise cosine and sine of a 3-D array, by the same functions as the rollout's own (a table of them
+    spares the rollout two of each per agent and leader search)."""
+    c = np.empty(angles.shape)
+    sn = np.empty(angles.shape)
+    for p in range(angles.shape[0]):
+        for i in range(angles.shape[1]):
+            for m in range(angles.shape[2]):
+                c[p, i, m] = math.cos(angles[p, i, m])
+                sn[p, i, m] = math.sin(angles[p, i, m])
+    return c, sn
+
+
+@njit(cache=True)
 def _nearest(table, p, i, x, start, step):
     """The table row (p, i) read at arc x, nearest sample; NaN outside."""
     m = (x - start) / step
@@ -609,7 +661,8 @@ def _sort_by(order, count, key):
 def _rollout(steps, reactive_steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, fixed_v, ego_c,
              lengths_e, cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start,
              lane_limit, lane_n, stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
-             e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_rel, a_start, agent_c, shared):
+             e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_cos, a2e_sin, a_start, agent_c,
+             shared):
     """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
     agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once. Past
     ``reactive_steps`` the agents keep their speeds.
@@ -664,19 +717,19 @@ def _rollout(steps, reactive_steps, coupled, path_of, s_start, v_start, v0_e, eg
                                                                              end_rear, cv_arc, cv_along, cv_corr,
                                                                              cv_v)
                     for i in range(r_count):
-                        arc, lat, rel = _lookup(a2e_arc, a2e_lat, a2e_rel, p, i, agent_s[j, k - 1, i], a_start[i],
-                                                step)
+                        arc, lat, c, sn = _lookup_cos_sin(a2e_arc, a2e_lat, a2e_cos, a2e_sin, p, i,
+                                                          agent_s[j, k - 1, i], a_start[i], step)
                         if arc != arc or lat != lat:
                             continue
-                        along = 0.5 * (abs(math.cos(rel)) * a_len[i] + abs(math.sin(rel)) * a_wid[i])
-                        across = 0.5 * (abs(math.sin(rel)) * a_len[i] + abs(math.cos(rel)) * a_wid[i])
+                        along = 0.5 * (abs(c) * a_len[i] + abs(sn) * a_wid[i])
+                        across = 0.5 * (abs(sn) * a_len[i] + abs(c) * a_wid[i])
                         beside = abs(lat) <= ego_wid / 2 + across or abs(lat - ego_lat[p]) <= ego_wid / 2 + across
                         if beside and arc >= s_start[j] - along and arc <= s_start[j] + reach + along and arc > prev:
                             d = max(arc - along - (prev + front), 0.0)
                             if d < best:
                                 best = d
                                 lead_progress = prev + d
-                                lead_v = agent_v[j, k - 1, i] * math.cos(rel)
+                                lead_v = agent_v[j, k - 1, i] * c
                                 lead_rear = 0.0
                 progress[j, k], speed[j, k] = idm_step(prev, speed[j, k - 1], v0_e[j], lead_progress, lead_v,
                                                        lead_rear, s0, headway, a_max, b_max, exponent, root, dt)
