@@ -57,15 +57,10 @@ def _textbook(v, desired, a, b, s0, headway, gap=math.inf, lead_v=0.0):
     return max(0.0, v + max(a * (free - interaction), -SUMO_EMERGENCY_DECEL) * DT)
 
 
-#: The steps over which the world's agents react (the scorer's 4 s); past them they keep their speeds.
-REACTIVE_STEPS = PDMParams().proposal_steps
-
-
 def test_rollout_is_sumos_idm_for_a_leader_and_its_follower():
     """Two agents on lane L0 beside the ego's lane (4 m apart: no proposal covers L0): the leader drives free
-    towards min(v0, limit), the follower IDM behind it; every step of the scored 4 s equals the textbook IDM
-    integrated as SUMO integrates it (x += v_new dt), and past them each keeps its speed (PDM's constant
-    velocity)."""
+    towards min(v0, limit), the follower IDM behind it; every step equals the textbook IDM integrated as SUMO
+    integrates it (x += v_new dt)."""
     leader_p, follower_p = (11.0, 2.0, 1.2, 1.5, 2.0), (20.0, 1.5, 0.8, 2.0, 3.0)  # follower's v0 above the limit
     driver = _driver({"lead": leader_p, "follow": follower_p}, straight_road(2, 1000.0, width=4.0, speed=15.0),
                      ("L1",))
@@ -74,11 +69,10 @@ def test_rollout_is_sumos_idm_for_a_leader_and_its_follower():
     reactive, roll = driver.last_rollout
     lead_row, follow_row = (list(reactive.rows).index(i) for i in (0, 1))
     xl, vl, xf, vf = 400.0, 6.0, 380.0, 14.0
-    assert roll.agent_s.shape[2] == 81  # the plan's 8 s
     for k in range(1, roll.agent_s.shape[2]):
         gap = (xl - 2.0) - (xf + 2.5)
-        new_vl = _textbook(vl, min(11.0, 15.0), 1.5, 2.0, 2.0, 1.2) if k <= REACTIVE_STEPS else vl
-        new_vf = _textbook(vf, min(20.0, 15.0), 2.0, 3.0, 1.5, 0.8, gap, vl) if k <= REACTIVE_STEPS else vf
+        new_vl = _textbook(vl, min(11.0, 15.0), 1.5, 2.0, 2.0, 1.2)
+        new_vf = _textbook(vf, min(20.0, 15.0), 2.0, 3.0, 1.5, 0.8, gap, vl)
         xl, vl, xf, vf = xl + new_vl * DT, new_vl, xf + new_vf * DT, new_vf
         for j in range(roll.agent_s.shape[0]):  # the ego is far behind: every proposal's world is the same
             assert roll.agent_v[j, lead_row, k] == pytest.approx(vl, abs=1e-9)
@@ -90,7 +84,7 @@ def test_rollout_is_sumos_idm_for_a_leader_and_its_follower():
 def test_a_standing_vehicle_stays_standing_for_the_start_delay_and_then_drives_sumos_idm():
     """A car standing (0 m/s) on a free lane beside the ego's and one creeping at 0.5 m/s behind it: the standing one
     keeps its place for START_DELAY_S (1 s), then starts with the textbook IDM from standstill; the creeping one
-    drives the textbook IDM behind it from the first step (both to the scored horizon, then at their speeds)."""
+    drives the textbook IDM behind it from the first step."""
     params = (11.0, 2.0, 1.2, 1.5, 2.0)
     driver = _driver({"stands": params, "creeps": params}, straight_road(2, 1000.0, width=4.0, speed=15.0), ("L1",))
     driver.plan(_obs([380.0, 4.0, 0.0, 5.0], [("stands", 440.0, 0.0, 0.0, 0.0, 4.0, 1.8),
@@ -99,10 +93,9 @@ def test_a_standing_vehicle_stays_standing_for_the_start_delay_and_then_drives_s
     stands, creeps = (int(np.flatnonzero(roll.agent_s[0, :, 0] == x)[0]) for x in (440.0, 400.0))
     xs, vs, xc, vc = 440.0, 0.0, 400.0, 0.5
     for k in range(1, roll.agent_s.shape[2]):
-        react = k <= REACTIVE_STEPS
-        new_vc = _textbook(vc, 11.0, 1.5, 2.0, 2.0, 1.2, (xs - 2.0) - (xc + 2.0), vs) if react else vc
+        new_vc = _textbook(vc, 11.0, 1.5, 2.0, 2.0, 1.2, (xs - 2.0) - (xc + 2.0), vs)
         if k > round(1.0 / DT):
-            vs = _textbook(vs, 11.0, 1.5, 2.0, 2.0, 1.2) if react else vs
+            vs = _textbook(vs, 11.0, 1.5, 2.0, 2.0, 1.2)
             xs += vs * DT
         xc, vc = xc + new_vc * DT, new_vc
         assert roll.agent_s[0, stands, k] == pytest.approx(xs, abs=1e-6)
@@ -143,16 +136,15 @@ def test_an_agent_behind_brakes_for_the_egos_proposal():
 
 
 def test_the_ego_brakes_for_a_reactive_leader_as_pdm_does_for_one_on_rails():
-    """A car standing 40 m ahead that will pull away slowly (a = 0.5) once the start delay (1 s) is over (and keep
-    its speed past the scored 4 s): the coupled unrolling follows it as it is rolled out, so no proposal's front
-    passes its rear, and the fast proposals gain on where it was at rest."""
+    """A car standing 40 m ahead that will pull away slowly (a = 0.5) once the start delay (1 s) is over: the
+    coupled unrolling follows it as it is rolled out, so no proposal's front passes its rear, and the fast proposals
+    gain on where it was at rest."""
     driver = _driver({"ahead": (15.0, 2.0, 1.2, 0.5, 2.0)})
     driver.plan(_obs([100.0, 0.0, 0.0, 10.0], [("ahead", 140.0, 0.0, 0.0, 0.0, 4.5, 1.8)]))
     _, roll = driver.last_rollout
     front = GEOMETRY.length / 2 + GEOMETRY.rear_axle_to_center
     assert (roll.ego_progress[:5] + front < roll.agent_s[:5, 0] - 2.25).all()
-    # a t^2 / 2 while slow, for the 3 s from the delay's end to the scored horizon (4 s), then 1.5 m/s for 4 s
-    assert roll.agent_s[4, 0, -1] == pytest.approx(140.0 + 0.5 * 0.5 * 3.0 ** 2 + 0.5 * 3.0 * 4.0, abs=0.5)
+    assert roll.agent_s[4, 0, -1] == pytest.approx(140.0 + 0.5 * 0.5 * 7.0 ** 2, abs=2.0)  # a t^2 / 2 while slow
     assert (roll.ego_progress[4, -1] + front) > 140.0 - 2.25  # past the car's initial rear: it drove on behind it
 
 

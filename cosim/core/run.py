@@ -18,14 +18,14 @@ from cosim.errors import CosimError
 #: vehicle standing now stays standing for the world's start delay (world.START_DELAY_S); 5: the truth world drove
 #: the scripted cars with their parameters, never yielding to the ego; 6: in a reactive world the scorer's
 #: time-to-collision look-aheads translate the agents from the step (pdm.Occupancy.ttc_from_step); 7: 5 reverted
-#: (on a stop-and-go validation split it cost 1.85 points: the wave maker's stops are not IDM); 8: the world's agents
-#: react over the scored 4 s only, then keep their speeds (world.rollout's reactive_steps).
+#: (on a stop-and-go validation split it cost 1.85 points: the wave maker's stops are not IDM); (8: the world's agents
+#: reacting over the scored 4 s only, reverted before any run was published: the results are 7's again).
 #: "lane-change" counts for the runs with lane-change proposals (adaptive-driver's default, pdm-closed's
 #: ``--lane-change on``): 1: a lane change ends before the ego's lane does; (2: a lane commitment, reverted before
 #: any run was published); 3: an agent ahead that overlaps the strip the ego's box covers now leads the proposals
 #: along the ego's lane (pdm.leader_inputs); (4: no lane change away from the lanes the route goes on in, reverted
 #: before any run was published); 5: the path's end stops the front bumper s0 short of it (pdm.leader_inputs).
-RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 8, "lane-change": 5}
+RESULTS_REVISION: dict[str, int] = {"adaptive-driver": 7, "lane-change": 5}
 
 
 def results_revision(planner: str, lane_change: str = "") -> int:

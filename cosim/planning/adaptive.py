@@ -115,7 +115,7 @@ class AdaptiveDriver(PDMClosedPlanner):
             ego = EgoInputs(c.paths, c.path_of, s_start, c.v_start, c.v0, lead, fixed, c.ego_lateral)
             cv = np.setdiff1d(np.flatnonzero(real), reactive.rows)
             roll = rollout(self.world_map, reactive, ego, g, f.x[cv], f.y[cv], f.yaw[cv], f.speed[cv], f.length[cv],
-                           f.width[cv], red_lanes, steps, speed, tables, p.proposal_steps)
+                           f.width[cv], red_lanes, steps, speed, tables)
             scored = np.flatnonzero(reactive.rows < len(f.ids))  # the others only lead
             plans.append(WorldPlan(float(weight), roll.ego_progress, roll.ego_speed,
                                    _occupancy(f, reactive, roll, scored, scored_steps(p)),

@@ -273,14 +273,8 @@ def speed_bound(reactive: Reactive) -> float:
 def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: VehicleGeometry,
             cv_x: np.ndarray, cv_y: np.ndarray, cv_yaw: np.ndarray, cv_speed: np.ndarray, cv_length: np.ndarray,
             cv_width: np.ndarray, red_lanes: set[int], steps: int, speed: float | None = None,
-            tables: dict | None = None, reactive_steps: int | None = None) -> Rollout:
+            tables: dict | None = None) -> Rollout:
     """Roll the reactive agents (and, coupled, the ego) forward ``steps`` steps for every proposal.
-
-    The agents react (IDM, to the ego and to each other) over the first ``reactive_steps`` steps (default all); past
-    them each keeps its speed along its path, as PDM's forecast keeps every agent's. AdaptiveDriver has them react
-    over the scorer's horizon (PDM's 4 s of the output's 8), which halves the agents' work: the scorer reads no
-    later step, so only the plan's tail (led by agents that no longer react) and the check of a move-in later than
-    4 s (:data:`CUT_IN_MARGIN_M`, against agents at their speeds) differ from agents that react to the end.
 
     cv_* are the agents kept at constant velocity (C of them, x, y, yaw (C, F) at 0.1-s steps, speed, length,
     width (C,)): obstacles for the reactive agents. red_lanes: lanes whose light is red now (held over the horizon,
@@ -288,7 +282,6 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     reactive agents (an ensemble's) share them through ``tables`` (a dict, filled by the first rollout), made long
     enough for ``speed`` (default: :func:`speed_bound` of these agents; give the largest over the worlds).
     """
-    reactive_steps = steps if reactive_steps is None else min(reactive_steps, steps)
     if tables is None or not tables:
         made = _tables(world_map, reactive, ego, geometry, cv_x, cv_y, cv_yaw, cv_speed, cv_length, cv_width,
                        red_lanes, steps, speed_bound(reactive) if speed is None else speed)
@@ -305,9 +298,9 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M, CUT_IN_TTC_S,
                              STANDING_MPS, START_DELAY_S])
     ego_lateral = np.full(len(ego.paths), np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
-    out = _rollout(steps, reactive_steps, ego.fixed is None, ego.path_of.astype(np.int64),
-                   ego.s_start.astype(np.float64), float(ego.v_start), ego.v0.astype(np.float64), ego_lateral,
-                   fixed_p, fixed_v, ego_consts, lead.lengths, lead.arc, lead.along, lead.corridor, lead.v_along,
+    out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
+                   float(ego.v_start), ego.v0.astype(np.float64), ego_lateral, fixed_p, fixed_v, ego_consts,
+                   lead.lengths, lead.arc, lead.along, lead.corridor, lead.v_along,
                    reactive.s.astype(np.float64), reactive.v, reactive.params, reactive.length, reactive.width,
                    reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
                    t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
@@ -658,14 +651,12 @@ def _sort_by(order, count, key):
 
 
 @njit(cache=True)
-def _rollout(steps, reactive_steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, fixed_v, ego_c,
-             lengths_e, cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start,
-             lane_limit, lane_n, stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
-             e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_cos, a2e_sin, a_start, agent_c,
-             shared):
+def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, fixed_v, ego_c, lengths_e,
+             cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
+             lane_n, stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
+             e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_cos, a2e_sin, a_start, agent_c, shared):
     """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
-    agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once. Past
-    ``reactive_steps`` the agents keep their speeds.
+    agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once.
 
     An agent's leader among the others is searched in the agents of each path that shares lanes with its own,
     kept sorted by arc step by step: from the first that may be ahead of it, until none farther can be nearer
@@ -740,13 +731,11 @@ def _rollout(steps, reactive_steps, coupled, path_of, s_start, v_start, v0_e, eg
             ego_arc_prev = progress[j, k - 1]
             ego_v_prev = speed[j, k - 1]
             fo = min(min(k - 1, int(horizon)) // 2, f2 - 1)
-            react = k <= reactive_steps  # past the scored horizon every agent keeps its speed along its path
-            if react:
-                pos = agent_s[j, k - 1]
-                _sort_by(order, count, pos)
-                for u in range(u_count):
-                    for n in range(count[u]):
-                        sorted_s[u, n] = pos[order[u, n]]
+            pos = agent_s[j, k - 1]
+            _sort_by(order, count, pos)
+            for u in range(u_count):
+                for n in range(count[u]):
+                    sorted_s[u, n] = pos[order[u, n]]
             for i in range(r_count):
                 if j > 0 and shared[i]:  # the ego cannot reach it: the same in every proposal's world
                     agent_s[j, k, i] = agent_s[0, k, i]
@@ -755,42 +744,41 @@ def _rollout(steps, reactive_steps, coupled, path_of, s_start, v_start, v0_e, eg
                 s = agent_s[j, k - 1, i]
                 v = agent_v[j, k - 1, i]
                 front_i = s + a_len[i] / 2
+                limit = lane_limit[i, 0]
+                for m in range(lane_n[i]):
+                    if lane_start[i, m] <= s:
+                        limit = lane_limit[i, m]
+                desired = min(par[i, 0], limit)
                 gap = np.inf
                 lv = 0.0
-                if react:
-                    limit = lane_limit[i, 0]
-                    for m in range(lane_n[i]):
-                        if lane_start[i, m] <= s:
-                            limit = lane_limit[i, m]
-                    desired = min(par[i, 0], limit)
-                    lead = r_count
-                    u = path_id[i]
-                    for w in range(u_count):
-                        if not shares[u, w]:
+                lead = r_count
+                u = path_id[i]
+                for w in range(u_count):
+                    if not shares[u, w]:
+                        continue
+                    off, lo, hi = relation[0, u, w], relation[1, u, w], relation[2, u, w]
+                    # from the first agent at or past max(lo, s - off) less a margin (the exact tests follow)
+                    lower = max(lo, s - off - 1e-6 * (1.0 + abs(s) + abs(off)))
+                    a, b = 0, count[w]
+                    while a < b:
+                        mid = (a + b) // 2
+                        if sorted_s[w, mid] < lower:
+                            a = mid + 1
+                        else:
+                            b = mid
+                    for n in range(a, count[w]):
+                        so = sorted_s[w, n]
+                        if so > hi:
+                            break
+                        arc = so + off
+                        if arc - longest_half[w] - front_i > gap:  # no agent farther on can be nearer
+                            break
+                        o = order[w, n]
+                        if o == i or so < lo or arc <= s:
                             continue
-                        off, lo, hi = relation[0, u, w], relation[1, u, w], relation[2, u, w]
-                        # from the first agent at or past max(lo, s - off) less a margin (the exact tests follow)
-                        lower = max(lo, s - off - 1e-6 * (1.0 + abs(s) + abs(off)))
-                        a, b = 0, count[w]
-                        while a < b:
-                            mid = (a + b) // 2
-                            if sorted_s[w, mid] < lower:
-                                a = mid + 1
-                            else:
-                                b = mid
-                        for n in range(a, count[w]):
-                            so = sorted_s[w, n]
-                            if so > hi:
-                                break
-                            arc = so + off
-                            if arc - longest_half[w] - front_i > gap:  # no agent farther on can be nearer
-                                break
-                            o = order[w, n]
-                            if o == i or so < lo or arc <= s:
-                                continue
-                            g = arc - a_len[o] / 2 - front_i
-                            if g < gap or (g == gap and o < lead):
-                                gap, lv, lead = g, agent_v[j, k - 1, o], o
+                        g = arc - a_len[o] / 2 - front_i
+                        if g < gap or (g == gap and o < lead):
+                            gap, lv, lead = g, agent_v[j, k - 1, o], o
                 arc, lat, rel = _lookup(e2a_arc, e2a_lat, e2a_rel, p, i, ego_arc_prev, e_start[p], step)
                 on = _nearest(e2a_on, p, i, ego_arc_prev, e_start[p], step)
                 if on != on:  # the ego's front on no lane: on this one where within half its width
@@ -805,22 +793,20 @@ def _rollout(steps, reactive_steps, coupled, path_of, s_start, v_start, v0_e, eg
                     in_lane[i] = True
                 else:
                     in_lane[i] = False
-                nv = v
-                if react:
-                    for c in range(o_count):
-                        if acv_corr[i, c, fo] and acv_arc[i, c, fo] > s:
-                            g = acv_arc[i, c, fo] - acv_along[i, c, fo] - front_i
-                            if g < gap:
-                                gap, lv = g, acv_v[i, c, fo]
-                    if stop_arc[i] < np.inf:
-                        g = stop_arc[i] - front_i
-                        decel = max(stop_decel, par[i, 4])
-                        if g < gap and g >= v * v / (2.0 * decel) - v * dt:
-                            gap, lv = g, 0.0
-                    acc = _idm_accel(v, desired, par[i, 3], par[i, 4], par[i, 1], par[i, 2], gap, lv, max_brake)
-                    if v_init[i] < standing and (k - 1) * dt < start_delay - 1e-9:
-                        acc = min(acc, 0.0)
-                    nv = max(0.0, v + acc * dt)
+                for c in range(o_count):
+                    if acv_corr[i, c, fo] and acv_arc[i, c, fo] > s:
+                        g = acv_arc[i, c, fo] - acv_along[i, c, fo] - front_i
+                        if g < gap:
+                            gap, lv = g, acv_v[i, c, fo]
+                if stop_arc[i] < np.inf:
+                    g = stop_arc[i] - front_i
+                    decel = max(stop_decel, par[i, 4])
+                    if g < gap and g >= v * v / (2.0 * decel) - v * dt:
+                        gap, lv = g, 0.0
+                acc = _idm_accel(v, desired, par[i, 3], par[i, 4], par[i, 1], par[i, 2], gap, lv, max_brake)
+                if v_init[i] < standing and (k - 1) * dt < start_delay - 1e-9:
+                    acc = min(acc, 0.0)
+                nv = max(0.0, v + acc * dt)
                 agent_v[j, k, i] = nv
                 agent_s[j, k, i] = s + nv * dt
     return (progress, speed, np.ascontiguousarray(agent_s.transpose(0, 2, 1)),
