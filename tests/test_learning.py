@@ -266,6 +266,16 @@ def test_shipped_checkpoint_reproduces_its_recorded_test_predictions(head):
         assert report["log_accuracy"] == recorded["log_accuracy"] and report["confusion"] == recorded["confusion"]
 
 
+def test_best_cluster_accuracy_by_hand():
+    """Training logs: style A in clusters 3, 3, 5; style B in 5 and 2 (a tie: the lower id, 2). Evaluated: A in 3
+    (hit), A in 5 (miss), B in 2 (hit), C, unseen, in 7 (the fallback 7: hit), B in 5 (miss): 3 of 5."""
+    from cosim.learning.evaluate import best_cluster_accuracy
+
+    train = [("A", 3), ("A", 3), ("A", 5), ("B", 5), ("B", 2)]
+    evaluated = [("A", 3), ("A", 5), ("B", 2), ("C", 7), ("B", 5)]
+    assert best_cluster_accuracy(train, evaluated, fallback=7) == pytest.approx(3 / 5)
+
+
 def test_best_city_accuracy_by_hand():
     from cosim.learning.evaluate import best_city_accuracy
 

@@ -9,8 +9,9 @@ Prints, each from cosim commands a user could type (shown as they run):
 2. a city head trained on the driver-style split, evaluated on scenarios/synthetic-styles, beside the best accuracy
    any classifier can reach knowing each log's style and driving side (from the ground-truth mixtures);
 3. the shipped log head on scenarios/synthetic-styles: top-1 / top-3 against each log's cluster, against the
-   majority and the nearest-city-fit baselines, and how often the predicted centroid's nearest style prototype is
-   the log's true style (next to the same for the log's own fit);
+   majority and the nearest-city-fit baselines, how often the predicted centroid's nearest style prototype is
+   the log's true style (next to the same for the log's own fit), and the top-1 of classifiers that know each
+   log's true style (and layout) and nothing else (how much of a log's cluster its style decides);
 4. the shipped agent head's MAE per parameter against the truth and against the agents' fits;
 5. leave-one-city-out: a log head trained without CITY (default OSL), and the shipped one, on CITY's logs;
 6. the world-model error: ADE of SUMO's IDM agents with the predicted parameters against the oracles, the city fit,
@@ -91,6 +92,34 @@ def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, 
         if fits.get(sid, {}).get("fitted"):
             hits_fit.append(nearest_style({k: fits[sid][k] for k in PARAM_NAMES}) == style)
     return float(np.mean(hits_pred)), float(np.mean(hits_fit))
+
+
+def cluster_bound(work: Path, model_doc: dict, log_fits: Path) -> dict[str, float]:
+    """Top-1 on the shipped style logs of classifiers that know each log's true style (and layout) and nothing
+    else, built from the training split's logs (cosim.learning.evaluate.best_cluster_accuracy); clusters are each
+    log fit's nearest centroid, the log head's labels."""
+    from cosim.learning.evaluate import _row, best_cluster_accuracy, nearest_centroid
+
+    labels = model_doc["labels"]
+    centroids = np.stack([_row(c["params"]) for c in labels["clusters"]])
+    mean, std = np.array(labels["mean"]), np.array(labels["std"])
+    counts = model_doc["training"]["class_counts"]
+    majority = int(max(counts, key=lambda k: (counts[k], -int(k))))
+
+    def clustered(truth_file: Path, fits_file: Path) -> list[tuple[dict, int]]:
+        truth = json.loads(truth_file.read_text())["logs"]
+        fits = json.loads(fits_file.read_text())["params"]
+        fitted = [(sid, e) for sid, e in fits.items() if e.get("fitted", True) and sid in truth]
+        if not fitted:
+            return []
+        nearest = nearest_centroid(np.stack([_row(e) for _, e in fitted]), centroids, mean, std)
+        return [(truth[sid], int(c)) for (sid, _), c in zip(fitted, nearest, strict=True)]
+
+    train = clustered(work / "styles-train" / "ground_truth.json", work / "styles-train-log.json")
+    shipped = clustered(STYLES / "ground_truth.json", log_fits)
+    keys = {"style": lambda g: g["style"], "style and layout": lambda g: (g["style"], g["layout"])}
+    return {name: best_cluster_accuracy([(key(g), c) for g, c in train], [(key(g), c) for g, c in shipped], majority)
+            for name, key in keys.items()}
 
 
 def real_report(experiment: Path, work: Path, epochs: int, skip_ade: bool) -> int:
@@ -183,6 +212,11 @@ def main() -> int:
     predicted, fitted = style_recovery(work, work / "eval" / "log-shipped.json", shipped_log)
     print("\n3. shipped:log on scenarios/synthetic-styles:", json.dumps(log, indent=1))
     print(f"   nearest prototype = true style: predicted centroid {predicted:.3f}, the log's own fit {fitted:.3f}")
+    from cosim.learning.predict import resolve
+
+    bound = cluster_bound(work, json.loads((resolve("shipped:log") / "model.json").read_text()), shipped_log)
+    print("   top-1 of a classifier that knows each log's true " + ", of one that knows its true ".join(
+        f"{name} and nothing else: {value:.3f}" for name, value in bound.items()))
 
     agent = report(work, "agent-shipped", "shipped:agent", STYLES, "--fits", work / "styles-shipped-agent.json")
     print("\n4. shipped:agent on scenarios/synthetic-styles:", json.dumps(agent, indent=1))

@@ -50,6 +50,22 @@ def best_city_accuracy(mixtures: dict[str, dict[str, float]], lefthand: frozense
     return total / len(mixtures)
 
 
+def best_cluster_accuracy(train: list[tuple[object, int]], evaluated: list[tuple[object, int]],
+                          fallback: int) -> float:
+    """Top-1 of a log-cluster classifier that knows each log's key (e.g. its true style and layout) and nothing
+    else: it names the cluster the training logs of that key fall in most often (the lowest id among equals; a key
+    no training log has: ``fallback``, the majority cluster). train, evaluated: (key, cluster) per log. On the
+    driver-style world it says how much of a log's cluster (its fit's nearest centroid) the style decides; the rest
+    is the log's realisation (its agents' own draws and encounters), which 2-s windows see only in part."""
+    counts: dict[object, dict[int, int]] = {}
+    for key, cluster in train:
+        counts.setdefault(key, {})
+        counts[key][cluster] = counts[key].get(cluster, 0) + 1
+    guess = {key: min(c, key=lambda k: (-c[k], k)) for key, c in counts.items()}
+    hits = [guess.get(key, fallback) == cluster for key, cluster in evaluated]
+    return float(np.mean(hits)) if hits else float("nan")
+
+
 def city_report(pred: dict, lefthand: dict[str, bool], mixtures: dict[str, dict[str, float]] | None = None) -> dict:
     names = list(pred["labels"]["cities"])
     anchors_hit, logs_hit, right_hit, right_logs = [], [], [], 0
