@@ -166,3 +166,36 @@ def test_the_wave_makers_vehicles_are_listed_and_only_lead_in_fits():
     assert data.identifiable().sum() >= 5
     assert (np.where(data.valid[rows], data.v_log[rows], np.inf).min(axis=1) < 1.0).any()  # a braked car stops
     assert "scripted_agents" not in generate_log("PIT", "straight3", 5, "t-city").metadata
+
+
+def test_the_fit_report_names_the_least_cost_prototype_of_each_style_log(tmp_path):
+    """`cosim fit --report` on the shipped signalised style logs (six cities' intersections and signals): for each
+    log, the prototype it calls least-cost is the one of least Eq. 1 cost (5-s windows, the fit's) computed here
+    from the rollouts themselves, and there, where the truth's rollout error is near zero, it is the log's true
+    style."""
+    import subprocess
+    import sys
+
+    from cosim.behavior.idm import following_data, rollout_errors
+    from cosim.core.params import PARAM_NAMES
+
+    folders = sorted(f for f in find_scenarios([ROOT / "scenarios" / "synthetic-styles"])
+                     if f.name.split("-")[1] in ("intersection", "signal"))
+    assert len(folders) == 12
+    proc = subprocess.run([sys.executable, "-m", "cosim.cli", "fit", *map(str, folders), "--level", "log", "--out",
+                           str(tmp_path / "p.json"), "--report", str(tmp_path / "rep"), "--report-k", "2", "--quiet",
+                           "--workers", "2"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    recovery = json.loads((tmp_path / "rep" / "style_recovery.json").read_text())["logs"]
+    names = list(STYLES)
+    rows = np.array([[getattr(STYLES[n].params(), k) for k in PARAM_NAMES] for n in names])
+    for folder in folders:
+        scenario = load(folder)
+        data = following_data(scenario)
+        mask = data.identifiable()
+        cost = rollout_errors(rows, data, mask, window=round(5.0 / data.dt))[:, mask].sum(axis=1)
+        entry = recovery[scenario.id]
+        assert entry["least_cost"] == names[int(np.argmin(cost))]
+        assert entry["least_cost"] == entry["true"] == scenario.metadata["truth"]["style"]
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "| interactive and signalised layouts | 12 |" in text and "| 12 (100 %) |" in text

@@ -8,7 +8,8 @@ the same observations (the ratio is of the same minutes). Observations are bench
 road, agents within 50 m at 6-12 m/s); each call is 0.1 s after the previous one, so the BehaviorNet worlds refresh
 their prediction on every tenth call (included in the figures: it is what the p95 shows). adaptive-driver runs with
 its default lane-change proposals (20 on this road where PDM-Closed has 15: the route needs no lane change, so none
-is delayed) and, for the default world, also without. Target (issue 17): adaptive-driver's median at most 1.25x
+is delayed) and, for the default world, also without; and PDM-Closed with the same lane-change proposals and no
+world, the share of the ratio that is the proposals'. Target (issue 17): adaptive-driver's median at most 1.25x
 PDM-Closed's.
 """
 
@@ -57,6 +58,10 @@ def factory(name: str, n_agents: int):
     return lambda init, geometry: AdaptiveDriver(init, geometry, world, options, PDMParams(lane_change=lane_change))
 
 
+def with_lane_changes(init, geometry) -> PDMClosedPlanner:
+    return PDMClosedPlanner(init, geometry, PDMParams(lane_change=True))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--calls", type=int, default=60, help="planning calls per figure")
@@ -67,6 +72,11 @@ def main() -> int:
     print("| planner (world) | agents | median ms | p95 ms | PDM-Closed's median, same calls | median / PDM-Closed's |")
     print("|---|---|---|---|---|---|")
     for n in (10, 50, 100):
+        # the lane-change proposals' own cost, without a world: what adaptive-driver's default adds to PDM-Closed
+        # before any rollout
+        (med, p95), (base, _) = interleaved_latency([with_lane_changes, PDMClosedPlanner], n, args.calls)
+        print(f"| pdm-closed --lane-change on (no world) | {n} | {med:.2f} | {p95:.2f} | {base:.2f} | "
+              f"{med / base:.2f} |")
         for name in SETUPS:
             (med, p95), (base, _) = interleaved_latency([factory(name, n), PDMClosedPlanner], n, args.calls)
             print(f"| {name} | {n} | {med:.2f} | {p95:.2f} | {base:.2f} | {med / base:.2f} |")

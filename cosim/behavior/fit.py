@@ -131,6 +131,15 @@ def _search(cost, grid: dict[str, tuple[float, ...]]) -> tuple[np.ndarray, float
     return center, value
 
 
+def log_cost(rows: np.ndarray, data: FollowingData, window_s: float = 0.0,
+             mask: np.ndarray | None = None) -> np.ndarray:
+    """(G,) Eq. 1's cost of each parameter row (G, 5) on one log, as a log-level fit sums it: the squared position
+    errors of its identifiable agents (``mask``, default ``data.identifiable()``), each rolled out behind its
+    replayed-or-simulated leader, restarting from the log every window_s seconds (0: one rollout)."""
+    mask = data.identifiable() if mask is None else mask
+    return rollout_errors(rows, data, mask, window=_window(data.dt, window_s))[:, mask].sum(axis=1)
+
+
 def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID, window_s: float = 0.0) -> tuple[Fit, int]:
     """One theta for all identifiable agents of ``datas`` (log or city level); also the number left out.
 
@@ -144,8 +153,7 @@ def fit_logs(datas: list[FollowingData], grid=DEFAULT_GRID, window_s: float = 0.
         return Fit(None, None, 0, 0.0), left_out
 
     def cost(points):
-        return sum(rollout_errors(points, d, m, window=_window(d.dt, window_s))[:, m].sum(axis=1)
-                   for d, m in zip(datas, masks, strict=True))
+        return sum(log_cost(points, d, window_s, m) for d, m in zip(datas, masks, strict=True))
 
     center, value = _search(cost, grid)
     follow = sum(_follow_s(d, m) for d, m in zip(datas, masks, strict=True))

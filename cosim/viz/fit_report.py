@@ -194,8 +194,11 @@ IDENTIFYING_LAYOUTS = ("intersection", "signal", "queue", "merge", "cutin", "sto
 def _style_sections(doc: dict, scenarios: list[Scenario], datas: list[FollowingData], styles: dict, out: Path,
                     stats) -> list[str]:
     """For logs with a true driver style (the style world): min gaps per style, and for log-level fits how often
-    the prototype nearest to a log's fit is its true style (the confusion of the two)."""
-    from cosim.io.styles import STYLES, nearest_style
+    the prototype nearest to a log's fit is its true style (the confusion of the two), nearest in parameters and
+    nearest by the fit's own objective (the prototype of least Eq. 1 cost on the log: the least rise of the cost
+    above the fit's minimum)."""
+    from cosim.behavior.fit import log_cost
+    from cosim.io.styles import SPEED_LIMIT, STYLES, nearest_style
 
     names = [n for n in STYLES if n in set(styles.values())]
     every = {n: np.concatenate([vehicle_min_gaps(d) for sc, d in zip(scenarios, datas, strict=True)
@@ -206,25 +209,37 @@ def _style_sections(doc: dict, scenarios: list[Scenario], datas: list[FollowingD
     if doc["level"] != "log":
         return lines
     layout = {sc.id: sc.metadata.get("layout", "") for sc in scenarios}
-    rows = [(sid, styles[sid], nearest_style(p)) for sid, p in doc["params"].items()
-            if p.get("fitted", True) and styles.get(sid)]
+    names = list(STYLES)
+    prototypes = np.array([[getattr(STYLES[n].params(SPEED_LIMIT), k) for k in PARAM_NAMES] for n in names])
+    data_of = {sc.id: d for sc, d in zip(scenarios, datas, strict=True)}
+    window_s = float(doc.get("window_s", 0.0))
+    rows = [(sid, styles[sid], nearest_style(p), names[int(np.argmin(log_cost(prototypes, data_of[sid], window_s)))])
+            for sid, p in doc["params"].items() if p.get("fitted", True) and styles.get(sid) and sid in data_of]
     lines += ["", "## Recovering each log's driver style from its fit", "",
-              "The prototype nearest to the log's fitted parameters (v0 as a factor of the limit; distances in units "
-              "of each parameter's spread over the prototypes) against the log's true style.", "",
-              "| logs | n | nearest prototype = true style |", "|---|---|---|"]
+              "The prototype nearest to the log's fit against the log's true style, nearest in two senses: in "
+              "parameters (v0 as a factor of the limit; distances in units of each parameter's spread over the "
+              "prototypes), and by the fit's own objective (the prototype of least Eq. 1 cost on the log, "
+              f"{window_s:g}-s windows as the fit: the least rise above the fit's minimum). A fit that wanders along "
+              "a direction the log barely constrains (a, b where lanes change) moves far in parameters at almost "
+              "no cost: the first misses the style where the second still finds it.", "",
+              "| logs | n | nearest prototype in parameters = true style | least-cost prototype = true style |",
+              "|---|---|---|---|"]
     for label, keep in (("interactive and signalised layouts", lambda sid: layout[sid] in IDENTIFYING_LAYOUTS),
                         ("free-flow layouts", lambda sid: layout[sid] not in IDENTIFYING_LAYOUTS),
                         ("all", lambda sid: True)):
-        picked = [(t, f) for sid, t, f in rows if keep(sid)]
+        picked = [(t, f, c) for sid, t, f, c in rows if keep(sid)]
         if picked:
-            hits = sum(t == f for t, f in picked)
-            lines.append(f"| {label} | {len(picked)} | {hits} ({100 * hits / len(picked):.0f} %) |")
-    lines += ["", "Confusion (rows: true style, columns: nearest prototype of the fit), all fitted logs:", "",
-              "| true \\ fitted | " + " | ".join(STYLES) + " |", "|---" * (len(STYLES) + 1) + "|"]
-    for true in STYLES:
-        counts = [sum(1 for _, t, f in rows if t == true and f == fitted) for fitted in STYLES]
-        if sum(counts):
-            lines.append(f"| {true} | " + " | ".join(str(c) for c in counts) + " |")
+            near, least = sum(t == f for t, f, _ in picked), sum(t == c for t, _, c in picked)
+            lines.append(f"| {label} | {len(picked)} | {near} ({100 * near / len(picked):.0f} %) | {least} "
+                         f"({100 * least / len(picked):.0f} %) |")
+    for title, column in (("nearest prototype of the fit in parameters", 2), ("least-cost prototype", 3)):
+        lines += ["", f"Confusion (rows: true style, columns: {title}), all fitted logs:", "",
+                  "| true \\ prototype | " + " | ".join(STYLES) + " |", "|---" * (len(STYLES) + 1) + "|"]
+        for true in STYLES:
+            counts = [sum(1 for row in rows if row[1] == true and row[column] == fitted) for fitted in STYLES]
+            if sum(counts):
+                lines.append(f"| {true} | " + " | ".join(str(c) for c in counts) + " |")
     atomic_write_text(out / "style_recovery.json", json.dumps(
-        {"logs": {sid: {"true": t, "nearest": f, "layout": layout[sid]} for sid, t, f in rows}}, indent=1))
+        {"logs": {sid: {"true": t, "nearest": f, "least_cost": c, "layout": layout[sid]} for sid, t, f, c in rows}},
+        indent=1))
     return lines
