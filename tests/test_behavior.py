@@ -12,7 +12,7 @@ from test_idm import LENGTH, Road, _run
 
 from cosim.agents.sources import parse_source
 from cosim.behavior.fit import ego_min_gap, fit, following_datas, vehicle_min_gaps
-from cosim.behavior.identify import motion_city_accuracy
+from cosim.behavior.identify import motion_city_accuracy, motion_label_accuracy
 from cosim.behavior.idm import FollowingData, following_data, rollout_errors, rollout_speeds
 from cosim.core import TL_RED, IDMParams, Lane, LaneGraph, TrafficLights
 from cosim.io.synthetic import CITY_PROFILES, SyntheticConfig, generate_log
@@ -372,7 +372,8 @@ def test_fits_leave_out_lane_changes_cut_ins_and_lane_drops():
 
 def test_motion_city_accuracy_names_the_profile_that_made_each_sumo_log():
     """Noise-free SUMO logs, one per city profile: the profile of least rollout error over a whole log is the one
-    SUMO drove it with (the rollout equals SUMO's IDM); with the profiles' names swapped, every log is misnamed."""
+    SUMO drove it with (the rollout equals SUMO's IDM); with the profiles' names swapped, every log is misnamed; the
+    same for labels other than the city (motion_label_accuracy)."""
     cfg = SyntheticConfig(agent_noise_sigma=0.0, log_style_sigma=0.0, noise_sigma_m=0.0, radius_m=300.0)
     cities = ("PIT", "LAS", "BOS", "default")
     logs = [generate_log(c, "straight3", 5, f"{c}-motion", cfg) for c in cities]
@@ -384,3 +385,9 @@ def test_motion_city_accuracy_names_the_profile_that_made_each_sumo_log():
     swapped = {"PIT": profiles["LAS"], "LAS": profiles["PIT"], "BOS": profiles["default"],
                "default": profiles["BOS"], "SIN": profiles["SIN"]}
     assert motion_city_accuracy(logs, swapped)["log_accuracy"] == 0.0
+    # any label with one profile each: the logs named by the profile that drove them, or by the next one's name
+    by_label = {f"driver-{c}": profiles[c] for c in cities}
+    named = motion_label_accuracy(logs, by_label, lambda s: f"driver-{s.city}")
+    assert named["log_accuracy"] == named["log_accuracy_from_windows"] == 1.0 and named["logs"] == 4
+    shifted = dict(zip(cities, cities[1:] + cities[:1], strict=True))
+    assert motion_label_accuracy(logs, by_label, lambda s: f"driver-{shifted[s.city]}")["log_accuracy"] == 0.0

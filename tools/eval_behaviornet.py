@@ -11,7 +11,8 @@ Prints, each from cosim commands a user could type (shown as they run):
 3. the shipped log head on scenarios/synthetic-styles: top-1 / top-3 against each log's cluster, against the
    majority and the nearest-city-fit baselines, how often the predicted centroid's nearest style prototype is
    the log's true style (next to the same for the log's own fit), and the top-1 of classifiers that know each
-   log's true style (and layout) and nothing else (how much of a log's cluster its style decides);
+   log's true style (and layout) and nothing else (how much of a log's cluster its style decides), and how often
+   the style prototype of least rollout error over a log, and over each 2-s window, is its true style;
 4. the shipped agent head's MAE per parameter against the truth and against the agents' fits;
 5. leave-one-city-out: a log head trained without CITY (default OSL), and the shipped one, on CITY's logs;
 6. the world-model error: ADE of SUMO's IDM agents with the predicted parameters against the oracles, the city fit,
@@ -72,6 +73,19 @@ def motion_reference(folder: Path) -> dict:
     truth = json.loads((folder / "ground_truth.json").read_text())
     profiles = {c: np.array([p[k] for k in PARAM_NAMES]) for c, p in truth["cities"].items()}
     return motion_city_accuracy([load(f) for f in find_scenarios([folder])], profiles)
+
+
+def motion_style_reference(folder: Path) -> dict:
+    """cosim.behavior.identify.motion_label_accuracy with the style prototypes as profiles on a driver-style set:
+    whether 2 s of history tell the styles apart, for a classifier that knows them."""
+    from cosim.behavior.identify import motion_label_accuracy
+    from cosim.core.params import PARAM_NAMES
+    from cosim.io.styles import STYLES
+    from cosim.scenario import find_scenarios, load
+
+    profiles = {n: np.array([getattr(style.params(), k) for k in PARAM_NAMES]) for n, style in STYLES.items()}
+    return motion_label_accuracy([load(f) for f in find_scenarios([folder])], profiles,
+                                 lambda s: s.metadata.get("truth", {}).get("style"))
 
 
 def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, float]:
@@ -217,6 +231,10 @@ def main() -> int:
     bound = cluster_bound(work, json.loads((resolve("shipped:log") / "model.json").read_text()), shipped_log)
     print("   top-1 of a classifier that knows each log's true " + ", of one that knows its true ".join(
         f"{name} and nothing else: {value:.3f}" for name, value in bound.items()))
+    styles = motion_style_reference(STYLES)
+    print(f"   the style prototype of least rollout error is the log's true style on {styles['log_accuracy']} of "
+          f"{styles['logs']} logs, on {styles['window_accuracy']} of {styles['windows']} 2-s windows (is 2 s of "
+          "history enough to tell the styles apart?)")
 
     agent = report(work, "agent-shipped", "shipped:agent", STYLES, "--fits", work / "styles-shipped-agent.json")
     print("\n4. shipped:agent on scenarios/synthetic-styles:", json.dumps(agent, indent=1))

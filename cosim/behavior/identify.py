@@ -21,16 +21,36 @@ def motion_city_accuracy(scenarios: list, profiles: dict[str, np.ndarray], windo
     following barely shows (a, b), even this classifier confuses them: a reference for a city head, not a bound in the
     strict sense (a log's own style and its agents' noise scatter around the profile)."""
     names = list(profiles)
-    rows = np.array([profiles[c] for c in names], dtype=np.float64)
     right = [i for i, c in enumerate(names) if not any(s.lefthand for s in scenarios if s.city == c)]
-    whole_hit, window_hit, from_windows_hit, right_hit, unidentified = [], [], [], [], 0
+    out, counted = _least_error_accuracy(scenarios, profiles, lambda s: s.city, window_s, every_s)
+    hits = [right[int(np.argmin(whole[right]))] == names.index(sc.city) for sc, whole in counted
+            if not sc.lefthand and names.index(sc.city) in right]
+    return {**out, "right_hand_log_accuracy": _mean(hits), "right_hand_logs": len(hits)}
+
+
+def motion_label_accuracy(scenarios: list, profiles: dict[str, np.ndarray], label_of, window_s: float = 2.0,
+                          every_s: float = 1.0) -> dict:
+    """:func:`motion_city_accuracy` for any label a log's behaviour has one profile for: ``label_of(scenario)``
+    (e.g. the driver-style world's true style, with each prototype's parameters as its profile). Per log, per
+    ``window_s`` window and per log from its windows: how often the label of least Eq. 1 rollout error is the
+    log's. Whether 2 s of history can tell the labels apart, for a classifier that knows their profiles."""
+    return _least_error_accuracy(scenarios, profiles, label_of, window_s, every_s)[0]
+
+
+def _least_error_accuracy(scenarios: list, profiles: dict[str, np.ndarray], label_of, window_s: float,
+                          every_s: float) -> tuple[dict, list]:
+    """The shared part of the two: the accuracies, and each counted log with its whole-log errors (P,)."""
+    names = list(profiles)
+    rows = np.array([profiles[c] for c in names], dtype=np.float64)
+    whole_hit, window_hit, from_windows_hit, counted_logs, unidentified = [], [], [], [], 0
     for scenario in scenarios:
         data = following_data(scenario)
         moving = data.identifiable()
-        if not moving.any() or scenario.city not in profiles:
+        label = label_of(scenario)
+        if not moving.any() or label not in profiles:
             unidentified += 1
             continue
-        truth = names.index(scenario.city)
+        truth = names.index(label)
         whole = rollout_errors(rows, data, moving)[:, moving].sum(axis=1)
         width, every = round(window_s / data.dt), round(every_s / data.dt)
         windows = []
@@ -46,12 +66,10 @@ def motion_city_accuracy(scenarios: list, profiles: dict[str, np.ndarray], windo
         window_hit.extend(int(np.argmin(w)) == truth for w in windows)
         if windows:
             from_windows_hit.append(int(np.argmin(np.sum(windows, axis=0))) == truth)
-        if not scenario.lefthand and truth in right:
-            right_hit.append(right[int(np.argmin(whole[right]))] == truth)
-    return {"log_accuracy": _mean(whole_hit), "window_accuracy": _mean(window_hit),
-            "log_accuracy_from_windows": _mean(from_windows_hit), "right_hand_log_accuracy": _mean(right_hit),
-            "logs": len(whole_hit), "windows": len(window_hit), "right_hand_logs": len(right_hit),
-            "logs_without_identifiable_agents": unidentified}
+        counted_logs.append((scenario, whole))
+    return ({"log_accuracy": _mean(whole_hit), "window_accuracy": _mean(window_hit),
+             "log_accuracy_from_windows": _mean(from_windows_hit), "logs": len(whole_hit), "windows": len(window_hit),
+             "logs_without_identifiable_agents": unidentified}, counted_logs)
 
 
 def _mean(hits: list[bool]) -> float | None:
