@@ -232,9 +232,9 @@ def main() -> int:
     print("   top-1 of a classifier that knows each log's true " + ", of one that knows its true ".join(
         f"{name} and nothing else: {value:.3f}" for name, value in bound.items()))
     styles = motion_style_reference(STYLES)
-    print(f"   the style prototype of least rollout error is the log's true style on {styles['log_accuracy']} of "
-          f"{styles['logs']} logs, on {styles['window_accuracy']} of {styles['windows']} 2-s windows (is 2 s of "
-          "history enough to tell the styles apart?)")
+    print(f"   share of the {styles['logs']} logs whose style prototype of least rollout error is their true style: "
+          f"{styles['log_accuracy']:.3f}; of the {styles['windows']} 2-s windows: {styles['window_accuracy']:.3f} "
+          "(is 2 s of history enough to tell the styles apart?)")
 
     agent = report(work, "agent-shipped", "shipped:agent", STYLES, "--fits", work / "styles-shipped-agent.json")
     print("\n4. shipped:agent on scenarios/synthetic-styles:", json.dumps(agent, indent=1))
