@@ -209,11 +209,15 @@ def _style_sections(doc: dict, scenarios: list[Scenario], datas: list[FollowingD
     if doc["level"] != "log":
         return lines
     layout = {sc.id: sc.metadata.get("layout", "") for sc in scenarios}
-    names = list(STYLES)
-    prototypes = np.array([[getattr(STYLES[n].params(SPEED_LIMIT), k) for k in PARAM_NAMES] for n in names])
+    prototype_names = list(STYLES)
+    prototypes = np.array([[getattr(STYLES[n].params(SPEED_LIMIT), k) for k in PARAM_NAMES] for n in prototype_names])
     data_of = {sc.id: d for sc, d in zip(scenarios, datas, strict=True)}
     window_s = float(doc.get("window_s", 0.0))
-    rows = [(sid, styles[sid], nearest_style(p), names[int(np.argmin(log_cost(prototypes, data_of[sid], window_s)))])
+
+    def least_cost(sid: str) -> str:
+        return prototype_names[int(np.argmin(log_cost(prototypes, data_of[sid], window_s)))]
+
+    rows = [(sid, styles[sid], nearest_style(p), least_cost(sid))
             for sid, p in doc["params"].items() if p.get("fitted", True) and styles.get(sid) and sid in data_of]
     lines += ["", "## Recovering each log's driver style from its fit", "",
               "The prototype nearest to the log's fit against the log's true style, nearest in two senses: in "
