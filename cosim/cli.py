@@ -153,7 +153,9 @@ def _add_fit(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="the PARAMS.json to write")
     p.add_argument("--report", type=Path, default=None, metavar="DIR",
                    help="also write city statistics: min-gap distributions (Fig. 1), the per-city table (Table I), "
-                        "a t-SNE of per-log parameters (log/agent fits), as DIR/report.md + PNGs")
+                        "a t-SNE of per-log parameters (log/agent fits), as DIR/report.md + PNGs; on driver-style "
+                        "logs also min gaps per true style and (log fits) how often the prototype nearest the fit "
+                        "in parameters, and the one of least Eq. 1 cost, is the true style (style_recovery.json)")
     p.add_argument("--report-k", type=int, default=16, metavar="K",
                    help="clusters in the report's t-SNE (default 16, as cosim cluster): the ones cosim cluster --k K "
                         "makes of the same fit")
