@@ -79,12 +79,10 @@ def motion_style_reference(folder: Path) -> dict:
     """cosim.behavior.identify.motion_label_accuracy with the style prototypes as profiles on a driver-style set:
     whether 2 s of history tell the styles apart, for a classifier that knows them."""
     from cosim.behavior.identify import motion_label_accuracy
-    from cosim.core.params import PARAM_NAMES
-    from cosim.io.styles import STYLES
+    from cosim.io.styles import prototype_profiles
     from cosim.scenario import find_scenarios, load
 
-    profiles = {n: np.array([getattr(style.params(), k) for k in PARAM_NAMES]) for n, style in STYLES.items()}
-    return motion_label_accuracy([load(f) for f in find_scenarios([folder])], profiles,
+    return motion_label_accuracy([load(f) for f in find_scenarios([folder])], prototype_profiles(),
                                  lambda s: s.metadata.get("truth", {}).get("style"))
 
 
@@ -112,21 +110,15 @@ def cluster_bound(work: Path, model_doc: dict, log_fits: Path) -> dict[str, floa
     """Top-1 on the shipped style logs of classifiers that know each log's true style (and layout) and nothing
     else, built from the training split's logs (cosim.learning.evaluate.best_cluster_accuracy); clusters are each
     log fit's nearest centroid, the log head's labels."""
-    from cosim.learning.evaluate import _row, best_cluster_accuracy, nearest_centroid
+    from cosim.learning.evaluate import best_cluster_accuracy, log_clusters, majority_cluster
 
-    labels = model_doc["labels"]
-    centroids = np.stack([_row(c["params"]) for c in labels["clusters"]])
-    mean, std = np.array(labels["mean"]), np.array(labels["std"])
-    counts = model_doc["training"]["class_counts"]
-    majority = int(max(counts, key=lambda k: (counts[k], -int(k))))
+    majority = majority_cluster(model_doc)
 
     def clustered(truth_file: Path, fits_file: Path) -> list[tuple[dict, int]]:
         truth = json.loads(truth_file.read_text())["logs"]
         fits = json.loads(fits_file.read_text())["params"]
         fitted = [(sid, e) for sid, e in fits.items() if e.get("fitted", True) and sid in truth]
-        if not fitted:
-            return []
-        nearest = nearest_centroid(np.stack([_row(e) for _, e in fitted]), centroids, mean, std)
+        nearest = log_clusters(model_doc["labels"], [e for _, e in fitted])
         return [(truth[sid], int(c)) for (sid, _), c in zip(fitted, nearest, strict=True)]
 
     train = clustered(work / "styles-train" / "ground_truth.json", work / "styles-train-log.json")

@@ -7,7 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from cosim.behavior.idm import following_data, rollout_errors
+from cosim.behavior.fit import log_cost
+from cosim.behavior.idm import following_data
 
 
 def motion_city_accuracy(scenarios: list, profiles: dict[str, np.ndarray], window_s: float = 2.0,
@@ -51,7 +52,7 @@ def _least_error_accuracy(scenarios: list, profiles: dict[str, np.ndarray], labe
             unidentified += 1
             continue
         truth = names.index(label)
-        whole = rollout_errors(rows, data, moving)[:, moving].sum(axis=1)
+        whole = log_cost(rows, data, mask=moving)
         width, every = round(window_s / data.dt), round(every_s / data.dt)
         windows = []
         counted = data.counted_steps()
@@ -61,7 +62,7 @@ def _least_error_accuracy(scenarios: list, profiles: dict[str, np.ndarray], labe
             if not mask[moving].any():
                 continue
             part = replace(data, counted=mask, start=np.maximum(data.start, w0))
-            windows.append(rollout_errors(rows, part, moving)[:, moving].sum(axis=1))
+            windows.append(log_cost(rows, part, mask=moving))
         whole_hit.append(int(np.argmin(whole)) == truth)
         window_hit.extend(int(np.argmin(w)) == truth for w in windows)
         if windows:

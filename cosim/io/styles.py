@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from cosim.core.params import IDMParams
+from cosim.core.params import PARAM_NAMES, IDMParams
 from cosim.core.scenario import Scenario
 from cosim.errors import CosimError
 from cosim.io.synthetic import (
@@ -350,6 +350,13 @@ def split_jobs(n_logs: int, seed: int, cities=None, layouts=None) -> list[tuple[
         city, layout = combos[k % len(combos)]
         jobs.append((city, layout, seed * 100_000 + 10 * k, f"{city}-{layout}-s{seed}-{k:05d}"))
     return jobs
+
+
+def prototype_profiles(speed_limit: float = SPEED_LIMIT) -> dict[str, np.ndarray]:
+    """Each prototype's IDM parameters as a (5,) row in PARAM_NAMES order (v0 at ``speed_limit``): the profiles
+    Eq. 1's cost and the least-error classifiers compare a log against."""
+    return {name: np.array([getattr(style.params(speed_limit), k) for k in PARAM_NAMES])
+            for name, style in STYLES.items()}
 
 
 def nearest_style(params: dict) -> str:

@@ -96,26 +96,39 @@ def nearest_centroid(rows: np.ndarray, centroids: np.ndarray, mean: np.ndarray, 
     return ((z[:, None] - c[None]) ** 2).sum(axis=2).argmin(axis=1)
 
 
-def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | None) -> dict:
-    clusters = pred["labels"]["clusters"]
-    names = [str(c["id"]) for c in clusters]
-    centroids = np.stack([_row(c["params"]) for c in clusters])
-    mean, std = np.array(pred["labels"]["mean"]), np.array(pred["labels"]["std"])
+def log_clusters(labels: dict, entries: list[dict]) -> np.ndarray:
+    """(N,) the cluster of each fit entry (a log's parameters) in a log head's label space ``labels`` (model.json's
+    or a prediction's): its nearest centroid, in the clusters' standardised space."""
+    if not entries:
+        return np.zeros(0, dtype=np.int64)
+    centroids = np.stack([_row(c["params"]) for c in labels["clusters"]])
+    return nearest_centroid(np.stack([_row(e) for e in entries]), centroids, np.array(labels["mean"]),
+                            np.array(labels["std"]))
+
+
+def majority_cluster(model_doc: dict) -> int:
+    """A log head's most frequent training cluster (the lowest id among equals)."""
     counts = model_doc["training"]["class_counts"]
-    majority = max(counts, key=lambda k: (counts[k], -int(k)))
+    return int(max(counts, key=lambda k: (counts[k], -int(k))))
+
+
+def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | None) -> dict:
+    names = [str(c["id"]) for c in pred["labels"]["clusters"]]
+    majority = str(majority_cluster(model_doc))
     city_cluster = {}
     if city_fits is not None:
-        fitted = {c: e for c, e in city_fits["params"].items() if e.get("fitted", True)}
-        rows = np.stack([_row(e) for e in fitted.values()]) if fitted else np.zeros((0, 5))
-        city_cluster = dict(zip(fitted, (str(i) for i in nearest_centroid(rows, centroids, mean, std)), strict=True))
+        cities = {c: e for c, e in city_fits["params"].items() if e.get("fitted", True)}
+        city_cluster = dict(zip(cities, (str(i) for i in log_clusters(pred["labels"], list(cities.values()))),
+                                strict=True))
     rows = {"top1": [], "top3": [], "log_top1": [], "log_top3": [], "majority": [], "city_fit": []}
-    missing = 0
+    fitted = {sid: e for sid in pred["scenarios"]
+              if (e := log_fits["params"].get(sid)) is not None and e.get("fitted", True)}
+    truths = dict(zip(fitted, (str(i) for i in log_clusters(pred["labels"], list(fitted.values()))), strict=True))
+    missing = len(pred["scenarios"]) - len(fitted)
     for sid, s in pred["scenarios"].items():
-        entry = log_fits["params"].get(sid)
-        if entry is None or not entry.get("fitted", True):
-            missing += 1
+        if sid not in truths:
             continue
-        truth = str(int(nearest_centroid(_row(entry)[None], centroids, mean, std)[0]))
+        truth = truths[sid]
         lp = _log_probs(s["anchors"], names)
         ranked = np.argsort(-lp, axis=1)
         rows["top1"].extend(np.array(names)[ranked[:, 0]] == truth)

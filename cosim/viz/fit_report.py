@@ -198,7 +198,7 @@ def _style_sections(doc: dict, scenarios: list[Scenario], datas: list[FollowingD
     nearest by the fit's own objective (the prototype of least Eq. 1 cost on the log: the least rise of the cost
     above the fit's minimum)."""
     from cosim.behavior.fit import log_cost
-    from cosim.io.styles import SPEED_LIMIT, STYLES, nearest_style
+    from cosim.io.styles import STYLES, nearest_style, prototype_profiles
 
     names = [n for n in STYLES if n in set(styles.values())]
     every = {n: np.concatenate([vehicle_min_gaps(d) for sc, d in zip(scenarios, datas, strict=True)
@@ -209,8 +209,8 @@ def _style_sections(doc: dict, scenarios: list[Scenario], datas: list[FollowingD
     if doc["level"] != "log":
         return lines
     layout = {sc.id: sc.metadata.get("layout", "") for sc in scenarios}
-    prototype_names = list(STYLES)
-    prototypes = np.array([[getattr(STYLES[n].params(SPEED_LIMIT), k) for k in PARAM_NAMES] for n in prototype_names])
+    profiles = prototype_profiles()
+    prototype_names, prototypes = list(profiles), np.stack(list(profiles.values()))
     data_of = {sc.id: d for sc, d in zip(scenarios, datas, strict=True)}
     window_s = float(doc.get("window_s", 0.0))
 
