@@ -202,6 +202,7 @@ def run_scenario(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
         result = replace(result, files={"history": "history.npz", "network": "network.net.xml",
                                         "routes": "routes.rou.xml", "scenario": str(Path(scenario_dir).resolve()),
                                         "scenario_hash": content_hash(scenario_dir),
+                                        **({"inputs_hash": digest} if (digest := inputs_hash(config)) else {}),
                                         **({"fcd": "fcd.xml", "replay": "replay.sumocfg"} if fcd else {})})
         history.save(tmp / "history.npz")
         (tmp / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
@@ -213,9 +214,27 @@ def _run_job(job: tuple[int, str, RunConfig, str, bool]) -> tuple[int, RunResult
     return index, run_scenario(folder, config, out_root, fcd)
 
 
+def inputs_hash(config: RunConfig) -> str:
+    """A content hash of the files ``config`` reads besides the scenario (the IDM agents' ``file:`` or ``model:``
+    parameters, the world's fits, clusters or checkpoint), "" where it reads none: a run made before such a file
+    was refitted or retrained is not handed back as current."""
+    import hashlib
+
+    from cosim.agents.sources import parse_source
+    from cosim.planning.worlds import WorldOptions, world_input_files
+
+    files = [*(parse_source(config.params).input_files() if config.agents == "idm" else ()),
+             *world_input_files(WorldOptions(config.world or "constant-velocity", config.fits, config.clusters,
+                                             config.model))]
+    if not files:
+        return ""
+    return hashlib.sha256(" ".join(content_hash(f) for f in files).encode()).hexdigest()[:20]
+
+
 def finished_run(scenario_dir: str | Path, config: RunConfig, out_root: str | Path) -> RunResult | None:
     """The result of this scenario and config already in ``out_root`` (result.json and history.npz, same config,
-    the scenario's files unchanged since, made at the planner's current results revision), or None."""
+    the scenario's files and the other inputs (:func:`inputs_hash`) unchanged since, made at the planner's current
+    results revision), or None."""
     try:
         scenario_id = json.loads((Path(scenario_dir) / "scenario.json").read_text())["id"]
     except (OSError, json.JSONDecodeError, KeyError, TypeError):
@@ -227,7 +246,12 @@ def finished_run(scenario_dir: str | Path, config: RunConfig, out_root: str | Pa
         result = RunResult.load(folder / "result.json")
     except CosimError:
         return None
-    same_input = (result.files or {}).get("scenario_hash") == content_hash(scenario_dir)
+    files = result.files or {}
+    try:
+        same_input = (files.get("scenario_hash") == content_hash(scenario_dir)
+                      and files.get("inputs_hash", "") == inputs_hash(config))
+    except (CosimError, OSError):  # an input gone or broken: run again, and let the run say what is wrong
+        return None
     current = result.revision == results_revision(config.planner, config.lane_change)
     return result if result.config == config and same_input and current else None
 

@@ -171,12 +171,10 @@ class SweepConfig:
 
     def _world_files(self, world: str) -> list[str]:
         """The files a world reads (their content keys its jobs)."""
-        if world in ("city-oracle", "log-oracle"):
-            return [f for f in (self.option("fits"), self.option("clusters") if world == "log-oracle" else "") if f]
-        if world.endswith("-net") or world == "ensemble":
-            model = self.option("model")
-            return [str(p) for p in parse_source(f"model:{model}").input_files()] if model else []
-        return []
+        from cosim.planning.worlds import WorldOptions, world_input_files
+
+        options = WorldOptions(world, self.option("fits"), self.option("clusters"), self.option("model"))
+        return [str(p) for p in world_input_files(options)]
 
 
 def example_text() -> str:
