@@ -206,6 +206,13 @@ def _add_cluster(sub) -> None:
     p.add_argument("--k", type=int, default=16, help="number of clusters (default 16, as the paper)")
     p.add_argument("--restarts", type=int, default=10, help="k-means++ restarts (default 10)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--assign", choices=("nearest", "least-cost"), default="nearest",
+                   help="a log's cluster: the centroid nearest its fit (default, the paper's k-means), or the one of "
+                        "least Eq. 1 cost on the log's motion (with the fit's window; needs --scenarios): the one its "
+                        "driving picks, where the fit barely pins some parameters down")
+    p.add_argument("--scenarios", nargs="+", type=Path, default=None, metavar="SCENARIO",
+                   help="--assign least-cost: the fitted scenarios (folders, or folders holding many)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", type=Path, required=True, help="the CLUSTERS.json to write")
 
 
@@ -225,11 +232,24 @@ def _cmd_cluster(args) -> int:
         raise CosimError(f"not a cosim fit file: {err}", args.params) from None
     if not isinstance(doc, dict) or "params" not in doc:
         raise CosimError("not a cosim fit file (no params)", args.params)
+    if args.assign == "least-cost" and not args.scenarios:
+        raise CosimError("--assign least-cost needs --scenarios (the fitted logs' scenario folders)")
     result = cluster_fit_file(doc, args.k, args.restarts, args.seed)
+    if args.assign == "least-cost":
+        from cosim.behavior.cluster import assign_least_cost
+        from cosim.behavior.fit import following_datas
+        from cosim.scenario import find_scenarios, load
+
+        wanted = set(result["labels"])
+        scenarios = [s for s in (load(f) for f in find_scenarios(args.scenarios)) if s.id in wanted]
+        datas = dict(zip((s.id for s in scenarios), following_datas(scenarios, progress=not args.quiet),
+                         strict=True))
+        result = assign_least_cost(result, datas, float(doc.get("window_s", 0.0)))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(result, indent=1))
     sizes = np.bincount(list(result["labels"].values()), minlength=args.k)
-    print(f"{len(result['labels'])} logs in {args.k} clusters (sizes {sizes.tolist()}) -> {args.out}")
+    print(f"{len(result['labels'])} logs in {args.k} clusters (sizes {sizes.tolist()}, {args.assign} assignment) "
+          f"-> {args.out}")
     return 0
 
 

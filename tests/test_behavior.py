@@ -134,10 +134,54 @@ def test_fit_cli_writes_a_file_that_runs_and_clusters(tmp_path):
                                str(tmp_path / "c.json")], capture_output=True, text=True)
     assert clusters.returncode == 0, clusters.stderr
     assert sorted(json.loads((tmp_path / "c.json").read_text())["labels"].values()) == [0, 1]
+    # by least cost: with one log per cluster, each centroid is a log's own fit, which explains that log best
+    least = subprocess.run([sys.executable, "-m", "cosim.cli", "cluster", str(out), "--k", "2", "--assign",
+                            "least-cost", "--scenarios", *logs, "--quiet", "--out", str(tmp_path / "lc.json")],
+                           capture_output=True, text=True)
+    assert least.returncode == 0, least.stderr
+    lc = json.loads((tmp_path / "lc.json").read_text())
+    assert lc["assignment"] == "least-cost" and lc["window_s"] == doc["window_s"]
+    for key, label in lc["labels"].items():
+        fitted = np.array([doc["params"][key][k] for k in ("v0", "s0", "T", "a", "b")])
+        own = np.abs(np.array([list(c.values()) for c in lc["centroids"]]) - fitted).sum(axis=1).argmin()
+        assert label == own
+    lacking = subprocess.run([sys.executable, "-m", "cosim.cli", "cluster", str(out), "--k", "2", "--assign",
+                              "least-cost", "--out", str(tmp_path / "x.json")], capture_output=True, text=True)
+    assert lacking.returncode == 2 and "needs --scenarios" in lacking.stderr and not (tmp_path / "x.json").exists()
     bad = subprocess.run([sys.executable, "-m", "cosim.cli", "run", *logs, "--agents", "idm", "--params",
                           f"file:{tmp_path / 'missing.json'}", "--out", str(tmp_path / "x")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "no such parameter file" in bad.stderr
+
+
+def test_least_cost_assignment_puts_each_sumo_log_in_the_cluster_of_the_profile_that_drove_it():
+    """Noise-free SUMO logs, one per city profile, and the four profiles as cluster centroids: by least Eq. 1 cost
+    each log goes to the centroid SUMO drove it with, whatever the clusters file said before, and however far its
+    fit has wandered (here: fits set to the next profile's parameters, which the nearest centroid follows)."""
+    from cosim.behavior.cluster import assign_least_cost
+    from cosim.errors import CosimError
+    from cosim.learning.evaluate import true_log_clusters
+
+    cfg = SyntheticConfig(agent_noise_sigma=0.0, log_style_sigma=0.0, noise_sigma_m=0.0, radius_m=300.0)
+    cities = ("PIT", "LAS", "BOS", "default")
+    logs = [generate_log(c, "straight3", 5, f"{c}-assign", cfg) for c in cities]
+    datas = {s.id: d for s, d in zip(logs, following_datas(logs, progress=False), strict=True)}
+    order = ("BOS", "default", "LAS", "PIT")  # centroid ids 0..3
+    profile = {c: {"v0": p.v0, "s0": p.s0, "T": p.T, "a": p.a, "b": p.b} for c, p in CITY_PROFILES.items()}
+    clusters = {"centroids": [profile[c] for c in order], "labels": {s.id: 0 for s in logs}, "mean": [0.0] * 5,
+                "std": [1.0] * 5, "assignment": "nearest"}
+    assigned = assign_least_cost(clusters, datas, 5.0)
+    assert assigned["assignment"] == "least-cost" and assigned["window_s"] == 5.0
+    assert assigned["labels"] == {s.id: order.index(s.city) for s in logs}
+    with pytest.raises(CosimError, match="not among the scenarios"):
+        assign_least_cost(clusters, {k: v for k, v in datas.items() if not k.startswith("PIT")}, 5.0)
+    shifted = dict(zip(cities, cities[1:] + cities[:1], strict=True))
+    fits = {"params": {s.id: {**profile[shifted[s.city]], "fitted": True} for s in logs}}
+    space = {"clusters": [{"id": i, "params": profile[c]} for i, c in enumerate(order)], "mean": [0.0] * 5,
+             "std": [1.0] * 5}
+    assert true_log_clusters(space, fits) == {s.id: order.index(shifted[s.city]) for s in logs}
+    space.update(assignment="least-cost", window_s=5.0)
+    assert true_log_clusters(space, fits, datas) == {s.id: order.index(s.city) for s in logs}
 
 
 def test_min_gaps_count_vehicle_leaders_only():

@@ -15,7 +15,7 @@ from cosim.core import Lane, LaneGraph
 from cosim.errors import CosimError
 from cosim.learning.batch import collate
 from cosim.learning.graph import RELATIONS, scene_nodes
-from cosim.learning.labels import read_labels
+from cosim.learning.labels import LabelSpace, read_labels
 from cosim.learning.model import Architecture, BehaviorNet, LaneConv
 from cosim.learning.predict import load_model, shipped_dir
 from cosim.learning.samples import SampleSettings, load_samples, scenario_samples
@@ -169,6 +169,25 @@ def test_tiny_training_lowers_the_loss_and_repeats_itself(tmp_path, city_fit):
     assert doc["training"]["train_logs"] + len(val) == len(_folders())
 
 
+def test_the_log_heads_label_space_keeps_how_its_clusters_assigned_logs(tmp_path, city_fit):
+    """model.json's labels say whether the clusters file labelled logs by nearest centroid or by least cost (so that
+    an evaluation labels new logs alike); files from before the choice read as nearest."""
+    log_fit = tmp_path / "log.json"
+    log_fit.write_text(json.dumps({"level": "log", "grid": json.loads(city_fit.read_text())["grid"], "params": {}}))
+    centroid = {"v0": 10.0, "s0": 1.0, "T": 1.5, "a": 1.0, "b": 2.0}
+    doc = {"centroids": [centroid, {**centroid, "T": 0.9}], "labels": {"x": 1}, "mean": [0] * 5, "std": [1] * 5}
+    for extra, rule, window in (({}, "nearest", 0.0), ({"assignment": "least-cost", "window_s": 5.0}, "least-cost",
+                                                       5.0)):
+        clusters = tmp_path / f"{rule}.json"
+        clusters.write_text(json.dumps({**doc, **extra}))
+        space = read_labels("log", log_fit, clusters).space
+        assert (space.assignment, space.window_s) == (rule, window)
+        written = space.to_dict()
+        assert written.get("assignment", "nearest") == rule
+        again = LabelSpace.from_dict("log", written)
+        assert (again.assignment, again.window_s) == (rule, window)
+
+
 def test_split_keeps_every_log_on_one_side_and_every_city_on_both():
     logs = {f"{c}-{i}": c for c in "ABC" for i in range(10)}
     train_logs, val_logs = split_logs(logs, 0.2, seed=5)
@@ -187,6 +206,12 @@ def test_bad_inputs_give_one_line_errors(tmp_path, city_fit):
         log_fit.write_text(json.dumps({"level": "log", "grid": json.loads(city_fit.read_text())["grid"],
                                        "params": {}}))
         read_labels("log", log_fit)
+    clusters = tmp_path / "clusters.json"
+    centroid = {"v0": 10.0, "s0": 1.0, "T": 1.5, "a": 1.0, "b": 2.0}
+    clusters.write_text(json.dumps({"centroids": [centroid], "labels": {"x": 0}, "mean": [0] * 5, "std": [1] * 5,
+                                    "assignment": "closest"}))
+    with pytest.raises(CosimError, match="unknown cluster assignment 'closest'"):
+        read_labels("log", log_fit, clusters)
     model = tmp_path / "m"
     train(_folders()[:4], read_labels("city", city_fit), model, TrainOptions(epochs=1, batch=8), SMALL,
           progress=False)

@@ -10,7 +10,8 @@ prints mean ADE and FDE per source, overall and per city, with the ranking the i
 
 BehaviorNet's world-model error (issue 16): ``--model SPEC`` (repeatable) adds a row per model (``--params
 model:SPEC``, the prediction at each log's first anchor) and ``--clusters CLUSTERS.json`` the log-cluster oracle
-(every log's fit replaced by its nearest centroid, as the log head's label); a model is then compared against the
+(every log's fit replaced by its cluster's centroid, the log assigned as the clusters file assigns: nearest centroid or
+least cost, as the log head's label); a model is then compared against the
 log-fit oracle, the cluster oracle, the city fit, nuPlan's default and the truth.
 """
 
@@ -25,23 +26,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def centroid_fit(log_fit: dict, clusters: dict) -> dict:
-    """A log-level fit document whose every fitted entry is its nearest cluster centroid (standardised as the
-    clusters were made)."""
-    import numpy as np
+def centroid_fit(log_fit: dict, clusters: dict, datas: dict) -> dict:
+    """A log-level fit document whose every fitted entry is its cluster's centroid, the log assigned as the clusters
+    file assigned its own logs (nearest centroid, standardised as the clusters were made, or least Eq. 1 cost on the
+    log's motion: ``datas``, scenario id -> FollowingData)."""
+    from cosim.learning.evaluate import true_log_clusters
 
-    from cosim.core.params import PARAM_NAMES as names
-    from cosim.learning.evaluate import nearest_centroid
-
-    centroids = np.array([[c[k] for k in names] for c in clusters["centroids"]])
-    mean, std = np.array(clusters["mean"]), np.array(clusters["std"])
-    params = {}
-    for key, entry in log_fit["params"].items():
-        if entry.get("fitted", True):
-            row = np.array([[entry[k] for k in names]])
-            nearest = centroids[int(nearest_centroid(row, centroids, mean, std)[0])]
-            entry = {**entry, **dict(zip(names, nearest.round(4).tolist(), strict=True))}
-        params[key] = entry
+    space = {"clusters": [{"id": i, "params": c} for i, c in enumerate(clusters["centroids"])],
+             "mean": clusters["mean"], "std": clusters["std"],
+             "assignment": clusters.get("assignment", "nearest"), "window_s": clusters.get("window_s", 0.0)}
+    label = true_log_clusters(space, log_fit, datas)
+    params = {key: ({**entry, **clusters["centroids"][label[key]]} if key in label else entry)
+              for key, entry in log_fit["params"].items()}
     return {**log_fit, "params": params}
 
 
@@ -57,7 +53,7 @@ def main() -> None:
     parser.add_argument("--model", action="append", default=[], metavar="MODEL_DIR|shipped:HEAD",
                         help="also run SUMO's agents with this BehaviorNet's predictions (repeatable)")
     parser.add_argument("--clusters", type=Path, metavar="CLUSTERS.json",
-                        help="also the cluster oracle: each log's fit replaced by its nearest centroid")
+                        help="also the cluster oracle: each log's fit replaced by its cluster's centroid")
     parser.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
                         help=f"fit rollout window in seconds (default {DEFAULT_WINDOW_S:g}; 0: the whole log)")
     args = parser.parse_args()
@@ -75,7 +71,8 @@ def main() -> None:
             sources.append((level, f"file:{path}"))
             if level == "log" and args.clusters is not None:
                 path = tmp / "cluster.json"
-                path.write_text(json.dumps(centroid_fit(doc, json.loads(args.clusters.read_text()))))
+                by_id = dict(zip((sc.id for sc in scenarios), datas, strict=True))
+                path.write_text(json.dumps(centroid_fit(doc, json.loads(args.clusters.read_text()), by_id)))
                 sources.append(("log cluster", f"file:{path}"))
         sources += [(f"model {spec}", f"model:{spec}") for spec in args.model]
         batches = [(folders, RunConfig("log-replay", "idm", params), tmp / name) for name, params in sources]

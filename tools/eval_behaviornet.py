@@ -108,21 +108,22 @@ def style_recovery(work: Path, pred_path: Path, log_fits: Path) -> tuple[float, 
 
 def cluster_bound(work: Path, model_doc: dict, log_fits: Path) -> dict[str, float]:
     """Top-1 on the shipped style logs of classifiers that know each log's true style (and layout) and nothing
-    else, built from the training split's logs (cosim.learning.evaluate.best_cluster_accuracy); clusters are each
-    log fit's nearest centroid, the log head's labels."""
-    from cosim.learning.evaluate import best_cluster_accuracy, log_clusters, majority_cluster
+    else, built from the training split's logs (cosim.learning.evaluate.best_cluster_accuracy); clusters are the
+    log head's labels: the training clusters file's, and the shipped logs' assigned the same way
+    (cosim.learning.evaluate.true_log_clusters)."""
+    from cosim.behavior.fit import following_datas
+    from cosim.learning.evaluate import best_cluster_accuracy, majority_cluster, true_log_clusters
+    from cosim.scenario import find_scenarios, load
 
     majority = majority_cluster(model_doc)
-
-    def clustered(truth_file: Path, fits_file: Path) -> list[tuple[dict, int]]:
-        truth = json.loads(truth_file.read_text())["logs"]
-        fits = json.loads(fits_file.read_text())["params"]
-        fitted = [(sid, e) for sid, e in fits.items() if e.get("fitted", True) and sid in truth]
-        nearest = log_clusters(model_doc["labels"], [e for _, e in fitted])
-        return [(truth[sid], int(c)) for (sid, _), c in zip(fitted, nearest, strict=True)]
-
-    train = clustered(work / "styles-train" / "ground_truth.json", work / "styles-train-log.json")
-    shipped = clustered(STYLES / "ground_truth.json", log_fits)
+    labels = json.loads((work / "styles-train-clusters.json").read_text())["labels"]
+    truth = json.loads((work / "styles-train" / "ground_truth.json").read_text())["logs"]
+    train = [(truth[sid], int(c)) for sid, c in labels.items() if sid in truth]
+    truth = json.loads((STYLES / "ground_truth.json").read_text())["logs"]
+    scenarios = [load(f) for f in find_scenarios([STYLES])]
+    datas = dict(zip((s.id for s in scenarios), following_datas(scenarios, progress=False), strict=True))
+    shipped = [(truth[sid], c) for sid, c in true_log_clusters(model_doc["labels"], json.loads(log_fits.read_text()),
+                                                                datas).items() if sid in truth]
     keys = {"style": lambda g: g["style"], "style and layout": lambda g: (g["style"], g["layout"])}
     return {name: best_cluster_accuracy([(key(g), c) for g, c in train], [(key(g), c) for g, c in shipped], majority)
             for name, key in keys.items()}

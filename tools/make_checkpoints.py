@@ -54,7 +54,8 @@ def city(work: Path, epochs: int) -> None:
 
 
 def styles_split(work: Path) -> tuple[Path, Path, Path]:
-    """The driver-style training split with its log and agent fits and K = 16 clusters; the shipped set's fits."""
+    """The driver-style training split with its log and agent fits and K = 16 clusters of its log fits, each log
+    labelled with the centroid of least Eq. 1 cost on it (``cosim cluster --assign least-cost``)."""
     data = work / "styles-train"
     if not (data / "ground_truth.json").exists():
         run([PYTHON, "tools/make_synthetic_styles.py", "--logs", "600", "--seed", "11", "--out", data, "--workers",
@@ -64,9 +65,10 @@ def styles_split(work: Path) -> tuple[Path, Path, Path]:
         fits[level] = work / f"styles-train-{level}.json"
         if not fits[level].exists():
             run(cosim("fit", data, "--level", level, "--out", fits[level], "--workers", "2"))
-    clusters = work / "styles-train-clusters.json"
-    if not clusters.exists():
-        run(cosim("cluster", fits["log"], "--k", "16", "--out", clusters))
+    clusters = work / "styles-train-clusters.json"  # each log in the cluster its motion picks (least Eq. 1 cost)
+    if not clusters.exists() or json.loads(clusters.read_text()).get("assignment") != "least-cost":
+        run(cosim("cluster", fits["log"], "--k", "16", "--assign", "least-cost", "--scenarios", data, "--quiet",
+                  "--out", clusters))
     return data, fits["log"], clusters
 
 

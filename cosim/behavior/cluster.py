@@ -1,9 +1,13 @@
-"""K-means++ clusters of per-log IDM parameters (the paper's Log-BehaviorNet uses K = 16)."""
+"""K-means++ clusters of per-log IDM parameters (the paper's Log-BehaviorNet uses K = 16), and the two ways a log
+is given its cluster: the centroid nearest its fit (the paper's k-means assignment) or the centroid that explains
+its motion best (least Eq. 1 cost)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from cosim.behavior.fit import log_cost
+from cosim.behavior.idm import FollowingData
 from cosim.core.params import PARAM_NAMES
 from cosim.errors import CosimError
 
@@ -63,8 +67,36 @@ def fitted_rows(doc: dict) -> tuple[list[str], np.ndarray]:
 
 
 def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> dict:
-    """The CLUSTERS.json document of a log-level PARAMS.json: standardised k-means++, centroids in physical units."""
+    """The CLUSTERS.json document of a log-level PARAMS.json: standardised k-means++, centroids in physical units,
+    each fitted log labelled with its nearest centroid (``assignment`` "nearest")."""
     if doc.get("level") != "log":
         raise CosimError(f"clusters need per-log parameters (a --level log fit), not {doc.get('level')!r}")
     keys, x = fitted_rows(doc)
-    return {**cluster_rows(keys, x, k, restarts, seed), "unfitted": sorted(set(doc["params"]) - set(keys))}
+    return {**cluster_rows(keys, x, k, restarts, seed), "assignment": "nearest",
+            "unfitted": sorted(set(doc["params"]) - set(keys))}
+
+
+def least_cost_labels(centroids: np.ndarray, datas: dict[str, FollowingData], window_s: float) -> dict[str, int]:
+    """Each log's cluster as the centroid (K, 5) of least Eq. 1 cost on it (``fit.log_cost``: the cost its log-level
+    fit minimised, with the fit's ``window_s``), the lowest id among equal costs.
+
+    Why beside the nearest centroid: a log pins down only some of its parameters (steady following shows T and s0,
+    barely a and b), so its fit's point estimate wanders along the flat directions of the cost and the centroid
+    nearest to it in parameters is often not the one whose driving looks like the log's. The least-cost centroid is
+    the one the log's motion picks, so it is what a model that sees the motion can learn, and the centroid that
+    reproduces the log best when it drives the world."""
+    rows = np.asarray(centroids, dtype=np.float64)
+    return {key: int(np.argmin(log_cost(rows, data, window_s))) for key, data in datas.items()}
+
+
+def assign_least_cost(clusters: dict, datas: dict[str, FollowingData], window_s: float) -> dict:
+    """A CLUSTERS.json document with every labelled log reassigned to its least-cost centroid
+    (:func:`least_cost_labels`; ``datas`` must hold every labelled log), marked ``assignment`` "least-cost" with
+    the fit's window."""
+    missing = sorted(set(clusters["labels"]) - set(datas))
+    if missing:
+        raise CosimError(f"{len(missing)} fitted logs are not among the scenarios given (e.g. {missing[0]}): the "
+                         "least-cost assignment needs every log of the fit")
+    centroids = np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]], dtype=np.float64)
+    labels = least_cost_labels(centroids, {key: datas[key] for key in clusters["labels"]}, window_s)
+    return {**clusters, "labels": labels, "assignment": "least-cost", "window_s": window_s}

@@ -4,8 +4,9 @@
   matrix of logs, and the accuracy among right-hand cities only (left-hand driving is an easy tell: the argmax is
   then taken over the right-hand cities' classes);
 - log head: top-1 / top-3 against each log's true cluster (its log fit's nearest centroid, in the clusters'
-  standardised space) and two baselines: always the training set's majority cluster, and the cluster nearest the
-  log's city fit;
+  standardised space, or for a head trained on ``cosim cluster --assign least-cost`` labels the centroid of least
+  Eq. 1 cost on the log's motion) and two baselines: always the training set's majority cluster, and the cluster
+  nearest the log's city fit;
 - agent head: mean absolute error per parameter against the agents' fits and, on synthetic logs, their truth.
 
 Next to the city head, ``cosim.behavior.identify.motion_city_accuracy`` says how well any classifier could do from
@@ -112,7 +113,25 @@ def majority_cluster(model_doc: dict) -> int:
     return int(max(counts, key=lambda k: (counts[k], -int(k))))
 
 
-def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | None) -> dict:
+def true_log_clusters(labels: dict, log_fits: dict, datas: dict | None = None) -> dict[str, int]:
+    """Each fitted log's cluster in a log head's label space, assigned as its training labels were (model.json's
+    ``labels.assignment``): the centroid nearest the log's fit, or the one of least Eq. 1 cost on its motion
+    (``datas``: scenario id -> FollowingData of the logs to label; fitted logs without data are left out)."""
+    fitted = {sid: e for sid, e in log_fits["params"].items() if e.get("fitted", True)}
+    if labels.get("assignment", "nearest") != "least-cost":
+        return dict(zip(fitted, (int(c) for c in log_clusters(labels, list(fitted.values()))), strict=True))
+    from cosim.behavior.cluster import least_cost_labels
+
+    centroids = np.stack([_row(c["params"]) for c in labels["clusters"]])
+    return least_cost_labels(centroids, {sid: d for sid, d in (datas or {}).items() if sid in fitted},
+                             float(labels.get("window_s", 0.0)))
+
+
+def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | None, datas: dict | None = None
+               ) -> dict:
+    """Top-1 / top-3 of a log head against each evaluated log's true cluster (:func:`true_log_clusters`; ``datas``
+    for a head whose clusters were assigned by least cost), per anchor and per log, beside the majority cluster and
+    the cluster nearest the log's city fit."""
     names = [str(c["id"]) for c in pred["labels"]["clusters"]]
     majority = str(majority_cluster(model_doc))
     city_cluster = {}
@@ -121,10 +140,9 @@ def log_report(pred: dict, model_doc: dict, log_fits: dict, city_fits: dict | No
         city_cluster = dict(zip(cities, (str(i) for i in log_clusters(pred["labels"], list(cities.values()))),
                                 strict=True))
     rows = {"top1": [], "top3": [], "log_top1": [], "log_top3": [], "majority": [], "city_fit": []}
-    fitted = {sid: e for sid in pred["scenarios"]
-              if (e := log_fits["params"].get(sid)) is not None and e.get("fitted", True)}
-    truths = dict(zip(fitted, (str(i) for i in log_clusters(pred["labels"], list(fitted.values()))), strict=True))
-    missing = len(pred["scenarios"]) - len(fitted)
+    evaluated = {"params": {sid: e for sid in pred["scenarios"] if (e := log_fits["params"].get(sid)) is not None}}
+    truths = {sid: str(c) for sid, c in true_log_clusters(pred["labels"], evaluated, datas).items()}
+    missing = len(pred["scenarios"]) - len(truths)
     for sid, s in pred["scenarios"].items():
         if sid not in truths:
             continue
@@ -200,9 +218,14 @@ def evaluate_prediction(pred: dict, model_doc: dict, folders: list[Path], fits: 
     """The report of a PRED.json document on the scenario folders it was made from."""
     from cosim.scenario import load
 
-    lefthand, truths, mixtures = {}, {}, {}
+    lefthand, truths, mixtures, datas = {}, {}, {}, {}
+    least_cost = pred["head"] == "log" and pred["labels"].get("assignment") == "least-cost"
     for folder in folders:
         scenario = load(folder)
+        if least_cost:
+            from cosim.behavior.idm import following_data
+
+            datas[scenario.id] = following_data(scenario)
         lefthand[scenario.id] = scenario.lefthand
         truth = scenario.metadata.get("truth", {})
         truths[scenario.id] = truth.get("agents", {})
@@ -215,7 +238,7 @@ def evaluate_prediction(pred: dict, model_doc: dict, folders: list[Path], fits: 
         if fits is None:
             raise CosimError("evaluating a log head needs --fits (a --level log fit of the evaluated scenarios)")
         return log_report(pred, model_doc, read_json(fits, "fits"),
-                          read_json(city_fits, "fits") if city_fits else None)
+                          read_json(city_fits, "fits") if city_fits else None, datas)
     return agent_report(pred, truths, read_json(fits, "fits") if fits else None,
                         model_doc["training"].get("label_median"))
 

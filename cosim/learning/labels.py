@@ -2,7 +2,8 @@
 
 - ``city``: a ``cosim fit --level city`` file; the classes are its fitted cities, each with its parameters.
 - ``log``: a ``cosim cluster`` file; the classes are its clusters (centroids in physical units), a log's label is the
-  cluster its fit was assigned to.
+  cluster the file assigned it to (its fit's nearest centroid, or with ``--assign least-cost`` the centroid of least
+  Eq. 1 cost on its motion; the label space keeps which, so an evaluation labels new logs the same way).
 - ``agent``: a ``cosim fit --level agent`` file; each fitted agent's parameters, weighted by its fit error
   (1 / (1 + (error / ERROR_SCALE_M)^2)), mapped into the fitting grid's range per parameter. Agents without a fit
   (and the ego, which is never fitted) are masked.
@@ -29,7 +30,8 @@ class LabelSpace:
     names: city names or cluster ids as strings; params: (K, 5) in PARAM_NAMES order (K = 0 for the agent head);
     ranges: (5, 2) low/high per parameter that the agent head's (0, 1) outputs map onto.
     mean, std: (5,) the standardisation the clusters were made in (log head; None otherwise), which also decides
-    the nearest centroid of a new log's fit.
+    the nearest centroid of a new log's fit. assignment, window_s (log head): how the clusters file labelled its
+    logs, "nearest" or "least-cost" (with the fit's window, s), so that new logs are labelled alike.
     """
 
     head: str
@@ -38,6 +40,8 @@ class LabelSpace:
     ranges: np.ndarray
     mean: np.ndarray | None = None
     std: np.ndarray | None = None
+    assignment: str = "nearest"
+    window_s: float = 0.0
 
     def to_dict(self) -> dict:
         def record(row) -> dict:
@@ -51,6 +55,8 @@ class LabelSpace:
             out["clusters"] = [{"id": int(name), "params": record(row)}
                                for name, row in zip(self.names, self.params, strict=True)]
             out["mean"], out["std"] = self.mean.tolist(), self.std.tolist()
+            if self.assignment != "nearest":  # model.json files from before the choice existed are nearest
+                out["assignment"], out["window_s"] = self.assignment, self.window_s
         return out
 
     @staticmethod
@@ -63,7 +69,7 @@ class LabelSpace:
             names = tuple(str(c["id"]) for c in doc["clusters"])
             rows = [[c["params"][k] for k in PARAM_NAMES] for c in doc["clusters"]]
             return LabelSpace(head, names, np.array(rows, dtype=np.float64), ranges, np.array(doc["mean"]),
-                              np.array(doc["std"]))
+                              np.array(doc["std"]), doc.get("assignment", "nearest"), float(doc.get("window_s", 0.0)))
         else:
             names, rows = (), []
         return LabelSpace(head, names, np.array(rows, dtype=np.float64).reshape(len(names), 5), ranges)
@@ -132,10 +138,13 @@ def read_labels(head: str, fits_path: Path, clusters_path: Path | None = None,
             centroids = np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]], dtype=np.float64)
             by_log = {str(key): int(label) for key, label in clusters["labels"].items()}
             mean, std = np.array(clusters["mean"], dtype=np.float64), np.array(clusters["std"], dtype=np.float64)
+            assignment, window_s = str(clusters.get("assignment", "nearest")), float(clusters.get("window_s", 0.0))
         except (KeyError, TypeError, ValueError):
             raise CosimError("not a cosim cluster file (centroids and labels expected)", clusters_path) from None
+        if assignment not in ("nearest", "least-cost"):
+            raise CosimError(f"unknown cluster assignment {assignment!r} (nearest or least-cost)", clusters_path)
         names = tuple(str(i) for i in range(len(centroids)))
-        return Labels(LabelSpace("log", names, centroids, ranges, mean, std), by_log, {})
+        return Labels(LabelSpace("log", names, centroids, ranges, mean, std, assignment, window_s), by_log, {})
     by_agent = {}
     for key, entry in fitted.items():
         weight = 1.0 / (1.0 + (float(entry.get("error") or 0.0) / ERROR_SCALE_M) ** 2)
