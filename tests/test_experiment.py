@@ -122,6 +122,25 @@ def test_held_out_head_never_saw_its_city(experiment):
     assert not any(v.startswith("LAS-") for v in model["training"]["val_logs"])
 
 
+def test_every_log_is_in_the_cluster_whose_centroid_drives_it_best(experiment):
+    """The default assignment: each log, training or test, labelled with the centroid of least Eq. 1 cost on its own
+    motion (costs computed here from the definition), as the log head's shipped data is labelled."""
+    from cosim.behavior.fit import following_datas, log_cost
+    from cosim.core.params import PARAM_NAMES
+    from cosim.scenario import load
+
+    _, out, _, _ = experiment
+    clusters = json.loads((out / "clusters" / "k2.json").read_text())
+    window_s = json.loads((out / "fits" / "log.json").read_text())["window_s"]
+    assert clusters["assignment"] == "least-cost" and clusters["window_s"] == window_s > 0
+    logs = {r["id"]: r["folder"] for r in json.loads((out / "logs.json").read_text())["logs"]}
+    assert set(clusters["labels"]) == set(logs)  # every log of the experiment is fitted here
+    centroids = np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]])
+    for sid, label in clusters["labels"].items():
+        costs = log_cost(centroids, following_datas([load(logs[sid])], progress=False)[0], window_s)
+        assert costs[label] == costs.min(), sid
+
+
 def test_rerun_reuses_every_step_and_gives_the_same_report(experiment):
     config, out, first, _ = experiment
     before = (out / "results.md").read_text()
@@ -157,6 +176,7 @@ def test_example_config_parses_in_both_sizes(tmp_path):
     path.write_text(proc.stdout)
     full, quick = load_plan(path), load_plan(path, quick=True)
     assert full.k == 16 and full.data.generate and full.models.train and full.k_sweep_heads
+    assert full.assign == "least-cost"
     assert quick.data.scenarios == (str(STYLES),) and not quick.models.train
 
 
@@ -167,6 +187,7 @@ def test_example_config_parses_in_both_sizes(tmp_path):
     (f'[data]\nscenarios = ["{STYLES}"]\n[closed_loop]\nsetups = ["pdm-closed", "telepathy"]', "unknown setups"),
     (f'[data]\nscenarios = ["{STYLES}"]\n[clusters]\nk = 1', "[clusters] k"),
     (f'[data]\nscenarios = ["{STYLES}"]\n[verdicts]\nmargin = nan', "[verdicts] margin"),
+    (f'[data]\nscenarios = ["{STYLES}"]\n[clusters]\nassign = "closest"', "[clusters] assign must be"),
     (f'[data]\nscenarios = ["{STYLES}"]\n[clusters]\nk_sweep_heads = true\n[behaviornet]\ntrain = false',
      "k_sweep_heads = true trains a log head per K"),
     (f'bogus = 1\n[data]\nscenarios = ["{STYLES}"]', "unknown keys bogus"),

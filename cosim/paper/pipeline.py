@@ -5,7 +5,9 @@
 2. **fits** (Eq. 1): ``fits/city.json`` on the training logs (every log where there is no training split: the
    quick size), ``fits/log.json`` of every log (the log oracle and the real logs' own parameters);
 3. **clusters**: k-means++ of the training logs' fits for K and every K of the sweep (``clusters/k<K>.json``), every
-   other log put in the cluster of its nearest centroid, so each evaluated log has its target cluster;
+   log labelled with the centroid of least Eq. 1 cost on its motion (``[clusters] assign = "nearest"``: the
+   training logs keep their k-means label, every other log gets the centroid nearest its fit), so each evaluated
+   log has its target cluster;
 4. **BehaviorNet**: a city and a log head on the training logs, and a log head per held-out city trained without
    that city (clusters also made without it), or the configured models;
 5. **closed loop**: every set-up x mode on the test logs, the leave-one-city-out heads on their city's test logs and
@@ -201,30 +203,57 @@ def _fits(logs: list[Log], out: Path, workers: int, progress: bool) -> dict[str,
     return paths
 
 
-def assigned_clusters(clusters: dict, log_fit: dict) -> dict:
-    """A cluster file whose labels cover every fitted log of ``log_fit``: the logs the centroids were made from
-    keep their label, every other one gets the nearest centroid in the clusters' standardised units (``assigned``
-    lists those)."""
-    from cosim.behavior.cluster import fitted_rows
+def assigned_clusters(clusters: dict, log_fit: dict, assign: str = "nearest", datas=None) -> dict:
+    """A cluster file whose labels cover every fitted log of ``log_fit``. ``assign`` "nearest": the logs the
+    centroids were made from keep their k-means label, every other one gets the nearest centroid in the clusters'
+    standardised units; "least-cost": every fitted log gets the centroid of least Eq. 1 cost on its motion (with the
+    fit's window; ``datas``: a callable giving the ``FollowingData`` of a list of log ids), as ``cosim cluster
+    --assign least-cost`` labels the logs a log head learns from. ``assigned`` lists the logs the centroids were
+    not made from."""
+    from cosim.behavior.cluster import fitted_rows, least_cost_labels
     from cosim.learning.evaluate import nearest_centroid
 
     keys, x = fitted_rows(log_fit)
     centroids = np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]])
+    assigned = sorted(k for k in keys if k not in clusters["labels"])
+    if assign == "least-cost":
+        window_s = float(log_fit.get("window_s", 0.0))
+        labels = least_cost_labels(centroids, dict(zip(keys, datas(keys), strict=True)), window_s)
+        return {**clusters, "labels": labels, "assigned": assigned, "assignment": "least-cost", "window_s": window_s}
     mean, std = np.array(clusters["mean"]), np.array(clusters["std"])
     nearest = nearest_centroid(x, centroids, mean, std) if len(keys) else np.zeros(0, dtype=int)
     labels = dict(clusters["labels"])
-    assigned = sorted(k for k in keys if k not in labels)
     labels.update({k: int(n) for k, n in zip(keys, nearest, strict=True) if k not in clusters["labels"]})
-    return {**clusters, "labels": labels, "assigned": assigned}
+    return {**clusters, "labels": labels, "assigned": assigned, "assignment": "nearest"}
+
+
+def following_data_of(logs: list[Log]):
+    """A callable giving the ``FollowingData`` of a list of log ids, each log's extracted once (only a least-cost
+    assignment that has to be made needs them)."""
+    folders = {log.id: log.folder for log in logs}
+    made: dict = {}
+
+    def datas(ids: list[str]) -> list:
+        from cosim.behavior.fit import following_datas
+        from cosim.scenario import load
+
+        missing = [i for i in ids if i not in made]
+        made.update(zip(missing, following_datas([load(folders[i]) for i in missing], progress=False),
+                        strict=True))
+        return [made[i] for i in ids]
+
+    return datas
 
 
 def _clusters(plan: ExperimentPlan, logs: list[Log], log_fit: Path, cities: list[str]) -> dict[str, Path]:
-    """Step 3: ``k<K>`` for K and the sweep's Ks (and ``k<K>-without-<CITY>`` per held-out city)."""
+    """Step 3: ``k<K>`` for K and the sweep's Ks (and ``k<K>-without-<CITY>`` per held-out city), each log in the
+    cluster ``plan.assign`` picks."""
     from cosim.behavior.cluster import cluster_rows, fitted_rows
 
     doc = json.loads(log_fit.read_text())
     train_ids = {log.id for log in logs if log.split == "train"} or {log.id for log in logs}
     city_of = {log.id: log.city for log in logs}
+    datas = following_data_of(logs)
     keys, x = fitted_rows(doc)
     out: dict[str, Path] = {}
     wanted = [(f"k{k}", k, "") for k in dict.fromkeys((plan.k, *plan.k_sweep))]
@@ -235,17 +264,18 @@ def _clusters(plan: ExperimentPlan, logs: list[Log], log_fit: Path, cities: list
         def make(path: Path, k=k, chosen=chosen, without=without) -> None:
             base = cluster_rows([keys[i] for i in chosen], x[chosen], k, seed=plan.seed,
                                 unit="training logs" + (f" outside {without}" if without else ""))
-            _write_json(path, assigned_clusters(base, doc))
+            _write_json(path, assigned_clusters(base, doc, plan.assign, datas))
 
         out[name] = cached_step(log_fit.parent.parent / "clusters" / f"{name}.json",
                             {"fit": content_hash(log_fit), "k": k, "without": without, "seed": plan.seed,
-                             "train": sorted(train_ids)}, make)
+                             "train": sorted(train_ids), "assign": plan.assign}, make)
     return out
 
 
-def model_clusters(model: str, log_fit: Path, out: Path) -> Path:
+def model_clusters(model: str, log_fit: Path, out: Path, logs: list[Log]) -> Path:
     """A cluster file of a log head's own label space (its centroids, mean and std) with every fitted log of
-    ``log_fit`` in its nearest cluster: the log-oracle-cluster world of a model trained elsewhere."""
+    ``log_fit`` in its cluster as the head's labels were assigned (nearest, or least Eq. 1 cost: the model.json
+    says): the log-oracle-cluster world of a model trained elsewhere."""
     from cosim.learning.predict import resolve
 
     model_json = resolve(model) / "model.json"
@@ -255,12 +285,13 @@ def model_clusters(model: str, log_fit: Path, out: Path) -> Path:
     centroids = [dict(c["params"]) for c in space["clusters"]]
     base = {"k": len(centroids), "features": list(PARAM_NAMES), "mean": space["mean"], "std": space["std"],
             "centroids": centroids, "labels": {}, "source": str(model)}
+    assign = space.get("assignment", "nearest")
 
     def make(path: Path) -> None:
-        _write_json(path, assigned_clusters(base, json.loads(log_fit.read_text())))
+        _write_json(path, assigned_clusters(base, json.loads(log_fit.read_text()), assign, following_data_of(logs)))
 
     return cached_step(out / "clusters" / "model-log.json", {"model": content_hash(model_json),
-                                                          "fit": content_hash(log_fit)}, make)
+                                                          "fit": content_hash(log_fit), "assign": assign}, make)
 
 
 def with_history(logs: list[Log]) -> tuple[list[Log], list[str]]:
@@ -434,7 +465,8 @@ def run_experiment(plan: ExperimentPlan, out: Path, workers: int = 2, backend: s
     held_out = held_out_cities(plan, logs)
     clusters = _clusters(plan, logs, fits["log"], held_out)
     models, train_notes = _train(plan, logs, fits, clusters, held_out, out, progress)
-    log_clusters = clusters[f"k{plan.k}"] if plan.models.train else model_clusters(models["log"], fits["log"], out)
+    log_clusters = (clusters[f"k{plan.k}"] if plan.models.train
+                    else model_clusters(models["log"], fits["log"], out, logs))
     setups, notes = grid(plan, logs, fits, clusters, models, log_clusters, held_out)
     notes = train_notes + notes
     jobs: dict[str, Job] = {}

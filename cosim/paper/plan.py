@@ -55,6 +55,7 @@ test_logs_per_city = 0         # at most this many test logs per city (0: all)
 k = 16                         # the paper's K
 k_sweep = [4, 8, 16, 32]       # R-CLS of the log-oracle-cluster world on val for each K (as the paper tuned K)
 k_sweep_heads = true           # and of AdaptiveDriver w/ Log-BehaviorNet, a log head trained per K (needs train)
+assign = "least-cost"          # a log's cluster: the centroid of least Eq. 1 cost on its motion, or "nearest" its fit
 
 [behaviornet]
 train = true                   # false: use the models below (and no leave-one-city-out heads: Table V not run)
@@ -180,6 +181,7 @@ class ExperimentPlan:
     margin: float = 1.0
     resamples: int = 10000
     k_sweep_heads: bool = False  # the K sweep also scores log-net with a log head trained per K
+    assign: str = "least-cost"  # a log's cluster: "least-cost" (Eq. 1 cost on its motion) or "nearest" (to its fit)
 
 
 def example_text(name: str = "paper") -> str:
@@ -294,7 +296,7 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
         doc = {**doc, **quick_doc}
     data = _data(_table(doc, "data", path, {"generate", "scenarios", "split", "split_group", "interactive_only",
                                             "test_logs_per_city"}), path)
-    clusters = _table(doc, "clusters", path, {"k", "k_sweep", "k_sweep_heads"})
+    clusters = _table(doc, "clusters", path, {"k", "k_sweep", "k_sweep_heads", "assign"})
     nets = _table(doc, "behaviornet", path, {"train", "city", "log", "epochs", "lr", "batch", "train_every_s",
                                              "hold_out"})
     loop = _table(doc, "closed_loop", path, {"setups", "modes", "seeds", "timeout_s"})
@@ -313,6 +315,9 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
     if sweep_heads and not train:
         raise CosimError("[clusters] k_sweep_heads = true trains a log head per K: it needs [behaviornet] "
                          "train = true", path)
+    assign = clusters.get("assign", "least-cost")
+    if assign not in ("least-cost", "nearest"):
+        raise CosimError(f"[clusters] assign must be \"least-cost\" or \"nearest\", got {assign!r}", path)
     models = ModelPlan(train, _resolve(path, str(nets.get("city", "shipped:city"))),
                        _resolve(path, str(nets.get("log", "shipped:log"))),
                        _number(nets, "epochs", 25, path, int, 1, "[behaviornet] epochs"),
@@ -338,5 +343,5 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
                           _number(loop, "timeout_s", 600, path, float, 1.0, "[closed_loop] timeout_s"),
                           _number(verdicts, "margin", 1.0, path, float, 0.0, "[verdicts] margin"),
                           _number(verdicts, "resamples", 10000, path, int, 100, "[verdicts] resamples"),
-                          sweep_heads)
+                          sweep_heads, assign)
 
