@@ -214,6 +214,20 @@ def _run_job(job: tuple[int, str, RunConfig, str, bool]) -> tuple[int, RunResult
     return index, run_scenario(folder, config, out_root, fcd)
 
 
+def world_input_files(world: str, fits: str = "", clusters: str = "", model: str = "") -> tuple[Path, ...]:
+    """The files a world reads (the oracles' fits and clusters, a net's checkpoint), so that a run or a sweep job is
+    keyed by their content: a refitted file or a retrained checkpoint under the same name makes its runs anew."""
+    from cosim.planning.worlds import NET_WORLDS
+
+    if world in ("city-oracle", "log-oracle"):
+        return tuple(Path(f) for f in (fits, clusters if world == "log-oracle" else "") if f)
+    if world in NET_WORLDS and model:
+        from cosim.agents.sources import parse_source
+
+        return parse_source(f"model:{model}").input_files()
+    return ()
+
+
 def inputs_hash(config: RunConfig) -> str:
     """A content hash of the files ``config`` reads besides the scenario (the IDM agents' ``file:`` or ``model:``
     parameters, the world's fits, clusters or checkpoint), "" where it reads none: a run made before such a file
@@ -221,11 +235,9 @@ def inputs_hash(config: RunConfig) -> str:
     import hashlib
 
     from cosim.agents.sources import parse_source
-    from cosim.planning.worlds import WorldOptions, world_input_files
 
     files = [*(parse_source(config.params).input_files() if config.agents == "idm" else ()),
-             *world_input_files(WorldOptions(config.world or "constant-velocity", config.fits, config.clusters,
-                                             config.model))]
+             *world_input_files(config.world, config.fits, config.clusters, config.model)]
     if not files:
         return ""
     return hashlib.sha256(" ".join(content_hash(f) for f in files).encode()).hexdigest()[:20]

@@ -63,19 +63,6 @@ class WorldOptions:
     unroll: str = "coupled"
 
 
-def world_input_files(options: WorldOptions) -> tuple[Path, ...]:
-    """The files a world reads (the oracles' fits and clusters, a net's checkpoint), so that a run or a sweep job is
-    keyed by their content: a refitted file or a retrained checkpoint under the same name makes its runs anew."""
-    if options.world in ("city-oracle", "log-oracle"):
-        clusters = options.clusters if options.world == "log-oracle" else ""
-        return tuple(Path(f) for f in (options.fits, clusters) if f)
-    if (options.world in NET_WORLDS) and options.model:
-        from cosim.agents.sources import parse_source
-
-        return parse_source(f"model:{options.model}").input_files()
-    return ()
-
-
 @dataclass(frozen=True)
 class WorldParams:
     """One world's parameters: default (5,) for agents without their own row, per_agent id -> (5,)."""

@@ -171,10 +171,10 @@ class SweepConfig:
 
     def _world_files(self, world: str) -> list[str]:
         """The files a world reads (their content keys its jobs)."""
-        from cosim.planning.worlds import WorldOptions, world_input_files
+        from cosim.experiment.runner import world_input_files
 
-        options = WorldOptions(world, self.option("fits"), self.option("clusters"), self.option("model"))
-        return [str(p) for p in world_input_files(options)]
+        return [str(p) for p in world_input_files(world, self.option("fits"), self.option("clusters"),
+                                                  self.option("model"))]
 
 
 def example_text() -> str:
