@@ -18,6 +18,23 @@ def box_corners(x, y, yaw, length, width) -> np.ndarray:
     return np.stack([x[..., None] + c * dx - s * dy, y[..., None] + s * dx + c * dy], axis=-1)
 
 
+def point_bounds(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo (2,), hi (2,)): the bounding box of (K, 2) points, K >= 1. Column by column: numpy reduces an (K, 2)
+    array along axis 0 about ten times slower than each contiguous-strided column (the same numbers)."""
+    x, y = xy[:, 0], xy[:, 1]
+    return np.array([x.min(), y.min()]), np.array([x.max(), y.max()])
+
+
+def _max4(p: np.ndarray) -> np.ndarray:
+    """p.max(axis=-1) for a last axis of 4, as three element-wise maxima (several times faster for small arrays)."""
+    return np.maximum(np.maximum(p[..., 0], p[..., 1]), np.maximum(p[..., 2], p[..., 3]))
+
+
+def _min4(p: np.ndarray) -> np.ndarray:
+    """p.min(axis=-1) for a last axis of 4 (see _max4)."""
+    return np.minimum(np.minimum(p[..., 0], p[..., 1]), np.minimum(p[..., 2], p[..., 3]))
+
+
 def boxes_intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Whether boxes a and b overlap (touching counts), for (..., 4, 2) corner arrays that broadcast together.
 
@@ -32,7 +49,7 @@ def boxes_intersect(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             axis = np.stack([-edge[..., 1], edge[..., 0]], axis=-1)
             pa = np.einsum("...kj,...j->...k", a, axis)
             pb = np.einsum("...kj,...j->...k", b, axis)
-            separated |= (pa.max(axis=-1) < pb.min(axis=-1)) | (pb.max(axis=-1) < pa.min(axis=-1))
+            separated |= (_max4(pa) < _min4(pb)) | (_max4(pb) < _min4(pa))
     return ~separated
 
 

@@ -21,6 +21,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.ops import unary_union
 
 from cosim.core.scenario import Lane, LaneGraph
+from cosim.geometry.boxes import point_bounds
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,7 @@ class MetricMap:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         if not len(xy):
             return np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=bool)
-        lo, hi = xy.min(axis=0), xy.max(axis=0)
+        lo, hi = point_bounds(xy)
         lanes = np.sort(self._tree.query(shapely.box(lo[0], lo[1], hi[0], hi[1])))
         inside = np.zeros((len(xy), len(lanes)), dtype=bool)
         for c, lane in enumerate(lanes):  # only the points in the lane's bounding box can be inside it

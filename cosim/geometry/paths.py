@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numba import njit
+
+from cosim.geometry.boxes import point_bounds
 
 
 @dataclass(frozen=True)
@@ -26,6 +29,14 @@ class Path:
         arc = np.r_[0.0, np.cumsum(np.linalg.norm(seg, axis=1))]
         return Path(pts, heading, arc)
 
+    @cached_property
+    def _segments(self) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """Segment starts (P-1, 2), vectors (P-1, 2) and bounding-box columns (max x, max y, min x, min y), made
+        once per path: planners project onto the same paths many times a step."""
+        a, seg = self.points[:-1], np.diff(self.points, axis=0)
+        top, bottom = np.maximum(a, a + seg), np.minimum(a, a + seg)
+        return a, seg, tuple(np.ascontiguousarray(c) for c in (top[:, 0], top[:, 1], bottom[:, 0], bottom[:, 1]))
+
     @property
     def length(self) -> float:
         return float(self.arc[-1])
@@ -45,11 +56,12 @@ class Path:
         """
         xy = np.asarray(xy, dtype=np.float64)
         flat = np.ascontiguousarray(xy.reshape(-1, 2))
-        a, seg = self.points[:-1], np.diff(self.points, axis=0)
+        a, seg, (top_x, top_y, bottom_x, bottom_y) = self._segments
         idx = np.arange(len(a))
         if len(flat):
-            lo, hi = flat.min(axis=0) - margin, flat.max(axis=0) + margin
-            near = np.flatnonzero(np.all((np.maximum(a, a + seg) >= lo) & (np.minimum(a, a + seg) <= hi), axis=1))
+            lo, hi = point_bounds(flat)
+            near = np.flatnonzero((top_x >= lo[0] - margin) & (top_y >= lo[1] - margin)
+                                  & (bottom_x <= hi[0] + margin) & (bottom_y <= hi[1] + margin))
             if len(near):
                 idx = near
         s, lateral, index = _nearest(flat, np.ascontiguousarray(a[idx]), np.ascontiguousarray(seg[idx]), idx,
