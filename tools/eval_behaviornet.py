@@ -120,8 +120,10 @@ def cluster_bound(work: Path, model_doc: dict, log_fits: Path) -> dict[str, floa
     truth = json.loads((work / "styles-train" / "ground_truth.json").read_text())["logs"]
     train = [(truth[sid], int(c)) for sid, c in labels.items() if sid in truth]
     truth = json.loads((STYLES / "ground_truth.json").read_text())["logs"]
-    scenarios = [load(f) for f in find_scenarios([STYLES])]
-    datas = dict(zip((s.id for s in scenarios), following_datas(scenarios, progress=False), strict=True))
+    datas = {}
+    if model_doc["labels"].get("assignment") == "least-cost":  # only that rule reads the logs' motion
+        scenarios = [load(f) for f in find_scenarios([STYLES])]
+        datas = dict(zip((s.id for s in scenarios), following_datas(scenarios, progress=False), strict=True))
     shipped = [(truth[sid], c) for sid, c in true_log_clusters(model_doc["labels"], json.loads(log_fits.read_text()),
                                                                 datas).items() if sid in truth]
     keys = {"style": lambda g: g["style"], "style and layout": lambda g: (g["style"], g["layout"])}

@@ -66,6 +66,11 @@ def fitted_rows(doc: dict) -> tuple[list[str], np.ndarray]:
     return keys, x.reshape(len(keys), len(PARAM_NAMES))
 
 
+def centroid_rows(clusters: dict) -> np.ndarray:
+    """The (K, 5) centroids of a CLUSTERS.json document (or one shaped like it) in PARAM_NAMES order."""
+    return np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]], dtype=np.float64)
+
+
 def cluster_fit_file(doc: dict, k: int, restarts: int = 10, seed: int = 0) -> dict:
     """The CLUSTERS.json document of a log-level PARAMS.json: standardised k-means++, centroids in physical units,
     each fitted log labelled with its nearest centroid (``assignment`` "nearest")."""
@@ -97,6 +102,5 @@ def assign_least_cost(clusters: dict, datas: dict[str, FollowingData], window_s:
     if missing:
         raise CosimError(f"{len(missing)} fitted logs are not among the scenarios given (e.g. {missing[0]}): the "
                          "least-cost assignment needs every log of the fit")
-    centroids = np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]], dtype=np.float64)
-    labels = least_cost_labels(centroids, {key: datas[key] for key in clusters["labels"]}, window_s)
+    labels = least_cost_labels(centroid_rows(clusters), {key: datas[key] for key in clusters["labels"]}, window_s)
     return {**clusters, "labels": labels, "assignment": "least-cost", "window_s": window_s}

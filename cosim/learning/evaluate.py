@@ -219,12 +219,12 @@ def evaluate_prediction(pred: dict, model_doc: dict, folders: list[Path], fits: 
     from cosim.scenario import load
 
     lefthand, truths, mixtures, datas = {}, {}, {}, {}
+    from cosim.behavior.idm import following_data
+
     least_cost = pred["head"] == "log" and pred["labels"].get("assignment") == "least-cost"
     for folder in folders:
         scenario = load(folder)
         if least_cost:
-            from cosim.behavior.idm import following_data
-
             datas[scenario.id] = following_data(scenario)
         lefthand[scenario.id] = scenario.lefthand
         truth = scenario.metadata.get("truth", {})

@@ -131,11 +131,13 @@ def read_labels(head: str, fits_path: Path, clusters_path: Path | None = None,
         params = np.stack([_row(fitted[c]) for c in names])
         return Labels(LabelSpace("city", names, params, ranges), {}, {})
     if head == "log":
+        from cosim.behavior.cluster import centroid_rows
+
         if clusters_path is None:
             raise CosimError("the log head needs --clusters CLUSTERS.json (from cosim cluster)")
         clusters = read_json(clusters_path, "clusters")
         try:
-            centroids = np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]], dtype=np.float64)
+            centroids = centroid_rows(clusters)
             by_log = {str(key): int(label) for key, label in clusters["labels"].items()}
             mean, std = np.array(clusters["mean"], dtype=np.float64), np.array(clusters["std"], dtype=np.float64)
             assignment, window_s = str(clusters.get("assignment", "nearest")), float(clusters.get("window_s", 0.0))

@@ -210,11 +210,11 @@ def assigned_clusters(clusters: dict, log_fit: dict, assign: str = "nearest", da
     fit's window; ``datas``: a callable giving the ``FollowingData`` of a list of log ids), as ``cosim cluster
     --assign least-cost`` labels the logs a log head learns from. ``assigned`` lists the logs the centroids were
     not made from."""
-    from cosim.behavior.cluster import fitted_rows, least_cost_labels
+    from cosim.behavior.cluster import centroid_rows, fitted_rows, least_cost_labels
     from cosim.learning.evaluate import nearest_centroid
 
     keys, x = fitted_rows(log_fit)
-    centroids = np.array([[c[k] for k in PARAM_NAMES] for c in clusters["centroids"]])
+    centroids = centroid_rows(clusters)
     assigned = sorted(k for k in keys if k not in clusters["labels"])
     if assign == "least-cost":
         window_s = float(log_fit.get("window_s", 0.0))
