@@ -335,3 +335,24 @@ def test_a_crossing_plain_lane_is_never_the_expert_route():
     assert names(get_route(m, xy, yaw)) == ["A"]
     _, _, credited = progress_ratio(m, xy, xy, 2.0, yaw)
     assert credited == pytest.approx(30.5, abs=0.01)
+
+
+def test_containing_lanes_of_one_point_is_hits_restricted_to_those_lanes():
+    """PDM's speed-limit lookup asks which of its centerline's lanes hold the ego; answered without the tree query
+    it must equal the general hits(), on lane interiors, on shared lane borders and off the road."""
+    from cosim.geometry.map import MetricMap
+
+    m = MetricMap(curved_road())
+    rng = np.random.default_rng(4)
+    near_lanes = np.vstack([lane.centerline for lane in curved_road().lanes])
+    points = np.vstack([near_lanes + rng.uniform(-3.0, 3.0, near_lanes.shape),
+                        [[-50.0, -100.0 + 1.6], [-5.0, -100.0], [0.0, -98.4], [300.0, 300.0]]])
+    every = list(range(len(m.lanes)))
+    subsets = [every, every[:2], every[1::2], []]
+    checked = 0
+    for point in points:
+        hit = m.hits(point[None])[0]
+        for lanes in subsets:
+            assert m.containing_lanes(point, lanes) == sorted(hit & set(lanes))
+        checked += bool(hit)
+    assert checked > 20  # many points lie on some lane

@@ -258,18 +258,17 @@ class ClosedLoopEnv:
         """Box centres, headings and speeds of every vehicle after step i into the state arrays."""
         vs = self.sim.states()
         rows, n = self.scenario.agents.index, self.scenario.agents.num
-        idx = np.array([rows.get(v, n) if v != "ego" else n for v in vs.ids], dtype=np.int64)
+        idx = np.array([rows[v] if v != "ego" else n for v in vs.ids], dtype=np.int64)  # n: the ego
         yaw = wrap_angle(sumo_angle_to_yaw(vs.angle_deg))
         centre = np.column_stack(box_centre(vs.xy[:, 0], vs.xy[:, 1], yaw, self._lengths[idx]))
         frame = StepFrame(i, i * self.scenario.dt, self.sim, vs.ids, centre, self._placed)
         column = self._past + i
-        for k, veh_id in enumerate(vs.ids):
-            state = (centre[k, 0], centre[k, 1], yaw[k], vs.speed[k])
-            if veh_id == "ego":
-                self._ego[i] = state
-            else:
-                self._states[idx[k], column] = state
-                self._present[idx[k], column] = True
+        states = np.column_stack([centre, yaw, vs.speed])
+        is_agent = idx < n
+        self._states[idx[is_agent], column] = states[is_agent]
+        self._present[idx[is_agent], column] = True
+        if not is_agent.all():
+            self._ego[i] = states[np.flatnonzero(~is_agent)[0]]
         self._placements.observe(frame)
         return frame
 

@@ -94,13 +94,25 @@ class MetricMap:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=bool)
         lo, hi = point_bounds(xy)
         lanes = np.sort(self._tree.query(shapely.box(lo[0], lo[1], hi[0], hi[1])))
-        inside = np.zeros((len(xy), len(lanes)), dtype=bool)
+        x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+        inside = np.zeros((len(lanes), len(xy)), dtype=bool)  # lane-major: each lane's row is written at once
         for c, lane in enumerate(lanes):  # only the points in the lane's bounding box can be inside it
             x0, y0, x1, y1 = self._bounds[lane]
-            rows = np.flatnonzero((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))
-            inside[rows, c] = shapely.contains_xy(self._polygons[lane], xy[rows, 0], xy[rows, 1])
-        keep = inside.any(axis=0)
-        return lanes[keep], inside[:, keep]
+            rows = np.flatnonzero((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1))
+            inside[c, rows] = shapely.contains_xy(self._polygons[lane], x[rows], y[rows])
+        keep = inside.any(axis=1)
+        return lanes[keep], inside[keep].T
+
+    def containing_lanes(self, point: np.ndarray, lanes) -> list[int]:
+        """Which of ``lanes`` (indices) contain the (2,) point, in increasing order: ``hits`` of one point
+        intersected with them, without the tree query (the same bounding-box and polygon tests)."""
+        x, y = float(point[0]), float(point[1])
+        out = []
+        for lane in sorted(set(lanes)):
+            x0, y0, x1, y1 = self._bounds[lane]
+            if x0 <= x <= x1 and y0 <= y <= y1 and shapely.contains_xy(self._polygons[lane], x, y):
+                out.append(int(lane))
+        return out
 
     def containing(self, xy: np.ndarray, hits: list[frozenset[int]], yaw: np.ndarray | None = None
                    ) -> list[tuple[int, ...]]:

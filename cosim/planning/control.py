@@ -70,7 +70,9 @@ def fit_profiles(poses: np.ndarray, p: TrackerParams) -> tuple[np.ndarray, np.nd
     sol = along @ velocity_map.T  # (B, M)
     velocity = sol[:, :1] + np.concatenate([np.zeros((b, 1)), np.cumsum(sol[:, 1:] * dt, axis=1)], axis=1)
     # curvature: dyaw_k = v_k dt (kappa0 + dt sum_{j<k} kdot_j)
-    c_mat = np.concatenate([velocity[..., None] * dt, velocity[..., None] * dt ** 2 * lower[None]], axis=2)
+    c_mat = np.empty((b, m, m))
+    c_mat[..., 0] = velocity * dt
+    np.multiply(velocity[..., None] * dt ** 2, lower[None], out=c_mat[..., 1:])
     c_t = c_mat.transpose(0, 2, 1)
     sol = np.linalg.solve(c_t @ c_mat + q_mat, (c_t @ dyaw[..., None]))[..., 0]
     curvature = sol[:, :1] + np.concatenate([np.zeros((b, 1)), np.cumsum(sol[:, 1:] * dt, axis=1)], axis=1)

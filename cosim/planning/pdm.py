@@ -136,12 +136,14 @@ def make_forecast(obs: Observation, ego_center: np.ndarray, p: PDMParams, ignore
               "static": p.max_static}
     states = obs.agent_states
     dist = np.hypot(states[:, 0] - ego_center[0], states[:, 1] - ego_center[1]) if len(states) else np.zeros(0)
-    keep = []
-    for kind, limit in limits.items():
-        rows = [i for i in np.argsort(dist, kind="stable") if obs.agent_kinds[i] == kind and dist[i] <= p.map_radius
-                and obs.agent_ids[i] not in ignore]
-        keep.extend(rows[:limit])
-    keep = sorted(keep)
+    keep, taken = [], dict.fromkeys(limits, 0)
+    within = np.flatnonzero(dist <= p.map_radius)
+    for i in within[np.argsort(dist[within], kind="stable")].tolist():  # nearest first, per class up to its limit
+        kind = obs.agent_kinds[i]
+        if kind in limits and taken[kind] < limits[kind] and obs.agent_ids[i] not in ignore:
+            keep.append(i)
+            taken[kind] += 1
+    keep.sort()
     t = np.arange(steps) * p.dt
     speed = np.where([obs.agent_kinds[i] == "static" for i in keep], 0.0, states[keep, 3]) if keep else np.zeros(0)
     yaw = states[keep, 2] if keep else np.zeros(0)
@@ -439,8 +441,7 @@ class PDMClosedPlanner:
         return np.array([rear[0], rear[1], rear[2], center[3], accel, 0.0, 0.0])
 
     def _speed_limit(self, rear: np.ndarray) -> float:
-        hits = self.map.hits(rear[None, :2])[0] & set(self.centerline_lanes)
-        lanes = sorted(hits) or self.centerline_lanes[:1]
+        lanes = self.map.containing_lanes(rear[:2], self.centerline_lanes) or self.centerline_lanes[:1]
         limit = self.map.lanes[lanes[0]].speed_limit if lanes else 0.0
         return limit if limit > 0 else self.params.fallback_speed
 
@@ -486,11 +487,16 @@ class PDMClosedPlanner:
             paths = self.paths
         ego_center = obs.ego_history[-1]
         forecast = make_forecast(obs, ego_center, p, self.collided, self._red_lights(obs), p.output_steps + 1)
-        ego_box = box_corners(*ego_center[:3], g.length, g.width)
         if forecast.x.size:  # agents touching the ego now are ignored from here on (PDM's collided memory)
-            now = boxes_intersect(ego_box[None], box_corners(forecast.x[:, 0], forecast.y[:, 0], forecast.yaw[:, 0],
-                                                             forecast.length, forecast.width))
-            self.collided |= {forecast.ids[i] for i in np.flatnonzero(now) if forecast.kinds[i] != "red_light"}
+            # only boxes whose circumscribed circles meet can touch (1 mm to spare): the exact test for those alone
+            reach = (math.hypot(g.length, g.width) + np.hypot(forecast.length, forecast.width)) / 2 + 1e-3
+            near = np.flatnonzero(np.hypot(forecast.x[:, 0] - ego_center[0], forecast.y[:, 0] - ego_center[1])
+                                  <= reach)
+            if len(near):
+                now = boxes_intersect(box_corners(*ego_center[:3], g.length, g.width)[None],
+                                      box_corners(forecast.x[near, 0], forecast.y[near, 0], forecast.yaw[near, 0],
+                                                  forecast.length[near], forecast.width[near]))
+                self.collided |= {forecast.ids[i] for i in near[now] if forecast.kinds[i] != "red_light"}
         path_of, v0 = self.proposal_targets(self._speed_limit(state))
         if len(paths) > len(p.lateral_offsets):  # lane changes: PDM's speeds along each neighbour's path
             extra = np.arange(len(p.lateral_offsets), len(paths))
@@ -627,7 +633,7 @@ class PDMClosedPlanner:
         center_in = inside[j_count * n * 4:].reshape(j_count, n, -1)
         non_drivable = ~corner_in.any(axis=3).all(axis=2)
         multiple = (corner_in.any(axis=2).sum(axis=2) > 1) & ~corner_in.all(axis=2).any(axis=2)
-        on_route = np.isin(lanes, list(self.on_route))
+        on_route = np.array([lane in self.on_route for lane in lanes.tolist()], dtype=bool)
         oncoming = ~(center_in & on_route).any(axis=2)
         in_intersection = self.map.in_intersection(sim[..., :2].reshape(-1, 2)).reshape(j_count, n)
         relaxed = multiple | non_drivable | in_intersection
@@ -661,7 +667,8 @@ class PDMClosedPlanner:
             ignored[jj[~at_fault], aa[~at_fault]] = True
         multiplier *= np.where(non_drivable.any(axis=1), 0.0, 1.0)
         # driving direction: distance travelled by the centre while against traffic, in runs of the flag
-        travelled = np.r_[np.zeros((j_count, 1)).T, np.linalg.norm(np.diff(centers[..., :2], axis=1), axis=2).T].T
+        travelled = np.concatenate([np.zeros((j_count, 1)), np.linalg.norm(np.diff(centers[..., :2], axis=1), axis=2)],
+                                   axis=1)
         against = np.where(oncoming, travelled, 0.0)
         worst = np.zeros(j_count)
         for j in np.flatnonzero(oncoming.any(axis=1)):  # the others never drive against traffic
