@@ -10,17 +10,24 @@ _CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 def box_corners(x, y, yaw, length, width) -> np.ndarray:
     """(..., 4, 2) corners FL, RL, RR, FR of boxes centred at (x, y); all inputs broadcast together."""
-    x, y, yaw, length, width = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in
-                                                     (x, y, yaw, length, width)))
+    if np.ndim(length) == 0 and np.ndim(width) == 0:  # one box size (the ego's): its four offsets once
+        x, y, yaw = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (x, y, yaw)))
+        dx = _CORNER_SIGNS[:, 0] * np.float64(length) / 2
+        dy = _CORNER_SIGNS[:, 1] * np.float64(width) / 2
+    else:
+        x, y, yaw, length, width = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in
+                                                         (x, y, yaw, length, width)))
+        dx = _CORNER_SIGNS[:, 0] * length[..., None] / 2
+        dy = _CORNER_SIGNS[:, 1] * width[..., None] / 2
     c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-    dx = _CORNER_SIGNS[:, 0] * length[..., None] / 2
-    dy = _CORNER_SIGNS[:, 1] * width[..., None] / 2
     return np.stack([x[..., None] + c * dx - s * dy, y[..., None] + s * dx + c * dy], axis=-1)
 
 
 def point_bounds(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lo (2,), hi (2,)): the bounding box of (K, 2) points, K >= 1. Column by column: numpy reduces an (K, 2)
     array along axis 0 about ten times slower than each contiguous-strided column (the same numbers)."""
+    if len(xy) == 1:  # planners project single points onto their paths several times a step
+        return xy[0].copy(), xy[0].copy()
     x, y = xy[:, 0], xy[:, 1]
     return np.array([x.min(), y.min()]), np.array([x.max(), y.max()])
 
