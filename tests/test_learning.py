@@ -2,6 +2,7 @@
 LaneConv against a plain per-relation loop, training that learns and repeats itself, one-line errors, the CLI."""
 
 import json
+import platform
 import subprocess
 import sys
 
@@ -309,3 +310,31 @@ def test_best_city_accuracy_by_hand():
     assert best_city_accuracy(mixtures) == pytest.approx(1.5 / 3)
     # C drives on the left: it is told apart by its side alone
     assert best_city_accuracy(mixtures, frozenset({"C"})) == pytest.approx((1.0 + 0.8 + 0.7) / 3)
+
+
+_FREED_HEAP = """
+import ctypes, sys
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                      "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = MallInfo2
+if sys.argv[1] == "tuned":
+    from cosim.learning.allocator import keep_freed_memory
+    assert keep_freed_memory()
+block = bytearray(20 << 20)  # 20 MB through malloc
+del block
+print(libc.mallinfo2().fordblks)
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the allocator setting is glibc's")
+def test_the_allocator_setting_keeps_a_freed_block_for_reuse():
+    """glibc gives a freed 20-MB block straight back to the system by default (it came from mmap); once
+    keep_freed_memory has run, the block stays in the heap as free space for the next forward pass."""
+    def free_heap(mode: str) -> int:
+        out = subprocess.run([sys.executable, "-c", _FREED_HEAP, mode], capture_output=True, text=True, check=True)
+        return int(out.stdout.strip())
+
+    assert free_heap("default") < (10 << 20)
+    assert free_heap("tuned") >= (20 << 20)

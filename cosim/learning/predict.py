@@ -16,6 +16,7 @@ import torch
 
 from cosim.core.params import PARAM_NAMES
 from cosim.errors import CosimError
+from cosim.learning.allocator import keep_freed_memory
 from cosim.learning.batch import collate
 from cosim.learning.labels import LabelSpace
 from cosim.learning.model import Architecture, BehaviorNet
@@ -80,6 +81,7 @@ def load_model(spec: str | Path) -> LoadedModel:
         first = str(err).splitlines()[1 if len(str(err).splitlines()) > 1 else 0].strip()
         raise CosimError(f"checkpoint of another architecture than model.json describes ({first})", weights) from None
     net.eval()
+    keep_freed_memory()  # its forward passes reuse freed memory instead of faulting fresh pages in
     return LoadedModel(doc, net, space, settings)
 
 
