@@ -389,3 +389,16 @@ def test_the_ordering_is_also_checked_on_the_interactive_logs_alone(tmp_path):
     everything = next(c for c in comparisons if c["claim"] == "ordering: pdm-closed < log-net")
     assert everything["n"] == 6
     assert sum(c["claim"].startswith("ordering on the interactive logs") for c in comparisons) == 5
+
+
+def test_a_comparison_names_the_logs_it_rests_on():
+    """decided_by counts the logs whose own difference exceeds half a point and names the largest first; computed
+    here by hand on four logs (x100: 0, -50, +0.4, +2)."""
+    from cosim.paper.results import decided_by
+
+    a = {"x": 1.0, "y": 0.5, "z": 0.904, "w": 0.92, "only-in-a": 0.0}
+    b = {"x": 1.0, "y": 1.0, "z": 0.9, "w": 0.9}
+    assert decided_by(a, b) == "2 of 4: y (-50.0), w (+2.0)"
+    assert decided_by(b, b) == "no log by more than 0.5"
+    many = {f"l{i}": 1.0 for i in range(5)}
+    assert decided_by(many, {k: 0.0 for k in many}) == ("5 of 5: l0 (+100.0), l1 (+100.0), l2 (+100.0), ...")

@@ -40,6 +40,10 @@ CLAIMS = ("cities_differ", "log_clusters_beat_cities", "reactive_world_beats_con
           "net_close_to_oracle", "generalises_to_unseen_city")
 SIGNIFICANCE = 0.05
 MIN_LOGS_FOR_NO_DIFFERENCE = 20
+#: A log "decides" a paired comparison where its own difference exceeds this many points (x100 CLS).
+DECISIVE_POINTS = 0.5
+#: How many of the deciding logs a comparison names (the largest differences first).
+DECISIVE_NAMED = 3
 
 
 def _cls(values) -> float | None:
@@ -87,6 +91,19 @@ def paired(a: dict[str, float], b: dict[str, float], resamples: int) -> dict | N
         return None
     mean, lo, hi = paired_difference(np.array([a[k] for k in common]), np.array([b[k] for k in common]), resamples)
     return {"n": len(common), "mean": round(100 * mean, 2), "lo": round(100 * lo, 2), "hi": round(100 * hi, 2)}
+
+
+def decided_by(a: dict[str, float], b: dict[str, float]) -> str:
+    """The logs a paired comparison a - b rests on: how many of the common logs differ by more than
+    DECISIVE_POINTS, and the DECISIVE_NAMED largest, each with its difference (x100). Verdicts of these experiments
+    are often decided by a collision on one or two logs; this says which."""
+    common = sorted(set(a) & set(b))
+    diffs = sorted(((100 * (a[k] - b[k]), k) for k in common), key=lambda item: (-abs(item[0]), item[1]))
+    big = [(d, k) for d, k in diffs if abs(d) > DECISIVE_POINTS]
+    if not big:
+        return f"no log by more than {DECISIVE_POINTS:g}"
+    named = ", ".join(f"{k} ({d:+.1f})" for d, k in big[:DECISIVE_NAMED])
+    return f"{len(big)} of {len(common)}: {named}" + (", ..." if len(big) > DECISIVE_NAMED else "")
 
 
 def _text(d: dict | None) -> str:
@@ -243,9 +260,11 @@ def _claims(plan, scores: Scores, logs, fits, held_out, margin: float, resamples
             got = scores.get(name, mode, part, city)
             return got if only is None else {k: v for k, v in got.items() if k in only}
 
-        d = paired(of(a, part_a), of(b), resamples) if scores.has(a, mode, part_a) and scores.has(b, mode) else None
+        run = scores.has(a, mode, part_a) and scores.has(b, mode)
+        d = paired(of(a, part_a), of(b), resamples) if run else None
         row = {"claim": claim, "a": a if part_a == "main" else f"{a} ({part_a})", "b": b, "mode": mode,
-               "rule": rule, **(d or {"n": 0}), "verdict": verdict(rule, d, margin)}
+               "rule": rule, **(d or {"n": 0}), "verdict": verdict(rule, d, margin),
+               "decided_by": decided_by(of(a, part_a), of(b)) if d is not None else "-"}
         comparisons.append(row)
         return row
 
@@ -286,7 +305,8 @@ def _claims(plan, scores: Scores, logs, fits, held_out, margin: float, resamples
     def claim(row: dict | None, what: str, why_missing: str) -> dict:
         if row is None or not row.get("n"):
             return {"verdict": "cannot tell", "evidence": why_missing}
-        return {"verdict": row["verdict"], "evidence": f"{what}: {_text(row)} R-CLS points, rule '{row['rule']}'"}
+        return {"verdict": row["verdict"], "evidence": f"{what}: {_text(row)} R-CLS points, rule '{row['rule']}'; "
+                                                       f"logs differing: {row['decided_by']}"}
 
     claims = {"cities_differ": _cities_differ(logs, fits)}
     claims["log_clusters_beat_cities"] = claim(
@@ -302,7 +322,8 @@ def _claims(plan, scores: Scores, logs, fits, held_out, margin: float, resamples
     claims["generalises_to_unseen_city"] = (
         {"verdict": verdict("close", d, margin),
          "evidence": f"held-out log head - all-city log head on the held-out cities' test logs, pooled over "
-                     f"{', '.join(held_out)}: {_text(d)} R-CLS points, rule 'close' (margin {margin:g})"}
+                     f"{', '.join(held_out)}: {_text(d)} R-CLS points, rule 'close' (margin {margin:g}); logs "
+                     f"differing: {decided_by(pooled['a'], pooled['b'])}"}
         if d is not None else {"verdict": "cannot tell", "evidence": (
             f"fewer than 2 test logs in the held-out cities ({', '.join(held_out)})" if held_out
             else "no leave-one-city-out heads ([behaviornet] train = true and hold_out)")})
@@ -435,6 +456,8 @@ def _markdown(plan, doc: dict, r_note: str, figures: list[Path]) -> str:
     lines += [f"## K sweep ({sweep_worlds}, R-CLS on val; this config's K = {plan.k}, the paper's 16)", "",
               _md(doc["k_sweep"]), "", "## Paired comparisons (x100 R-CLS points unless the mode says NR)", "",
               _md([{**c, "difference": _text(c) if c.get("n") else "-"} for c in doc["comparisons"]],
-                  ["claim", "a", "b", "mode", "difference", "rule", "verdict"]), "", "## Figures", ""]
+                  ["claim", "a", "b", "mode", "difference", "rule", "verdict", "decided_by"]), "",
+              f"decided_by: the logs whose own difference exceeds {DECISIVE_POINTS:g} points, of those both "
+              f"scored, the {DECISIVE_NAMED} largest named.", "", "## Figures", ""]
     lines += [f"![{p.stem}](figures/{p.name})" for p in figures]
     return "\n".join(lines) + "\n"
