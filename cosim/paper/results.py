@@ -260,11 +260,13 @@ def _claims(plan, scores: Scores, logs, fits, held_out, margin: float, resamples
             got = scores.get(name, mode, part, city)
             return got if only is None else {k: v for k, v in got.items() if k in only}
 
-        run = scores.has(a, mode, part_a) and scores.has(b, mode)
-        d = paired(of(a, part_a), of(b), resamples) if run else None
+        d, deciding = None, "-"
+        if scores.has(a, mode, part_a) and scores.has(b, mode):
+            scores_a, scores_b = of(a, part_a), of(b)
+            d = paired(scores_a, scores_b, resamples)
+            deciding = decided_by(scores_a, scores_b) if d is not None else "-"
         row = {"claim": claim, "a": a if part_a == "main" else f"{a} ({part_a})", "b": b, "mode": mode,
-               "rule": rule, **(d or {"n": 0}), "verdict": verdict(rule, d, margin),
-               "decided_by": decided_by(of(a, part_a), of(b)) if d is not None else "-"}
+               "rule": rule, **(d or {"n": 0}), "verdict": verdict(rule, d, margin), "decided_by": deciding}
         comparisons.append(row)
         return row
 
