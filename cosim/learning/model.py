@@ -147,7 +147,9 @@ class Context(nn.Module):
     """LaneGCN's context aggregation ("attention" in its code: an ungated sum over pairs, then GroupNorm).
 
     The message's first layer, a linear map of [offset feature; query; source], is applied as three maps summed,
-    the query's and the source's before gathering them along the pairs (one product per node, not per pair)."""
+    the query's and the source's before gathering them along the pairs (one product per node, not per pair); the
+    message's last linear map is applied after the sum over each target's pairs, W sum m = sum W m (per target, not
+    per pair: a sixth of the products at 10,000 A2A pairs)."""
 
     def __init__(self, target: int, source: int) -> None:
         super().__init__()
@@ -168,8 +170,8 @@ class Context(nn.Module):
         offset = x_ctr.index_select(0, t) - y_ctr.index_select(0, s)
         m = (self.message_dist(self.dist(offset)) + self.message_query(self.query(x)).index_select(0, t)
              + self.message_source(y).index_select(0, s))
-        m = self.message_out(torch.relu(self.message_norm(m)))
-        h = self.self_w(x).index_add(0, t, m)
+        m = torch.relu(self.message_norm(m))
+        h = self.self_w(x) + self.message_out(m.new_zeros(len(x), m.shape[1]).index_add_(0, t, m))
         return torch.relu(x + self.out(torch.relu(self.norm(h))))
 
 
