@@ -2,6 +2,7 @@
 LaneConv against a plain per-relation loop, training that learns and repeats itself, one-line errors, the CLI."""
 
 import json
+import math
 import platform
 import subprocess
 import sys
@@ -14,7 +15,7 @@ from conftest import ROOT, SHIPPED
 
 from cosim.core import Lane, LaneGraph
 from cosim.errors import CosimError
-from cosim.learning.batch import collate
+from cosim.learning.batch import Radii, collate
 from cosim.learning.graph import RELATIONS, scene_nodes
 from cosim.learning.labels import LabelSpace, read_labels
 from cosim.learning.model import Architecture, BehaviorNet, LaneConv
@@ -250,8 +251,11 @@ def test_train_and_predict_from_the_command_line(tmp_path, city_fit):
         shutil.copytree(f, scenes / f.name)
     run = [sys.executable, "-m", "cosim.cli"]
     out = subprocess.run([*run, "train", scenes, "--head", "city", "--fits", city_fit, "--out", tmp_path / "m",
-                          "--epochs", "1", "--hidden", "16", "--quiet"], capture_output=True, text=True, cwd=ROOT)
+                          "--epochs", "1", "--hidden", "16", "--actor-channels", "8,16", "--a2a-radius", "20",
+                          "--quiet"], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
+    arch = json.loads((tmp_path / "m" / "model.json").read_text())["architecture"]
+    assert arch["actor_channels"] == [8, 16] and arch["radii"]["a2a"] == 20.0 and arch["hidden"] == 16
     out = subprocess.run([*run, "predict", tmp_path / "m", scenes, "--out", tmp_path / "pred.json", "--report",
                           tmp_path / "report", "--quiet"], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
@@ -266,6 +270,31 @@ def test_train_and_predict_from_the_command_line(tmp_path, city_fit):
                           tmp_path / "m2"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "nope.json" in bad.stderr
     assert not (tmp_path / "m2").exists()
+    for option, value in (("--a2a-radius", "0"), ("--actor-channels", "8,x")):
+        bad = subprocess.run([*run, "train", scenes, "--head", "city", "--fits", city_fit, "--out", tmp_path / "m2",
+                              option, value], capture_output=True, text=True, cwd=ROOT)
+        assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and option in bad.stderr
+        assert not (tmp_path / "m2").exists()
+
+
+def test_fusion_pairs_are_those_within_the_radii_by_hand():
+    sample = load_samples(_folders()[0])[0]
+    radii = Radii(a2l=7.13, l2a=6.07, a2a=21.7)  # no pair near these distances
+    batch = collate([sample, sample], radii)
+    actors, lanes = sample.actor_ctr.astype(np.float64), sample.lane_ctr.astype(np.float64)
+    a, n = len(actors), len(lanes)
+
+    def within(targets, sources, radius):
+        distances = [[math.dist(t, s) for s in sources] for t in targets]
+        assert all(abs(d - radius) > 1e-3 for row in distances for d in row)  # no pair on the boundary
+        return [(i, j) for i, row in enumerate(distances) for j, d in enumerate(row) if d <= radius]
+
+    for got, expected, offset in ((batch.a2a, within(actors, actors, 21.7), (a, a)),
+                                  (batch.a2l, within(lanes, actors, 7.13), (n, a)),
+                                  (batch.l2a, within(actors, lanes, 6.07), (a, n))):
+        second = [(i + offset[0], j + offset[1]) for i, j in expected]  # the second scene's, after the first's
+        assert [tuple(p) for p in got.tolist()] == expected + second
+    assert 0 < len(batch.a2a) < 2 * a * a  # the radius leaves some pairs out
 
 
 @pytest.mark.parametrize("head", ["city", "log", "agent"])

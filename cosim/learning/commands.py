@@ -34,6 +34,11 @@ def add_parsers(sub) -> dict:
     p.add_argument("--map-blocks", type=int, default=1, help="LaneConv blocks of MapNet (default 1)")
     p.add_argument("--l2l-blocks", type=int, default=1, help="LaneConv blocks of the lane-to-lane fusion (default 1)")
     p.add_argument("--context-layers", type=int, default=1, help="layers per A2L / L2A / A2A stage (default 1)")
+    p.add_argument("--actor-channels", default="32,64", metavar="C1,C2,...",
+                   help="ActorNet's feature pyramid widths, one per level (default 32,64)")
+    p.add_argument("--a2a-radius", type=float, default=100.0, metavar="M",
+                   help="actor-to-actor pairs within this distance (default 100 m, LaneGCN's; fewer pairs, less "
+                        "inference time at many agents)")
     p.add_argument("--quiet", action="store_true", help="no progress bars (a line per epoch is still printed)")
 
     p = sub.add_parser("predict", help="BehaviorNet's IDM parameters for scenarios, every 1 s",
@@ -63,8 +68,17 @@ def cmd_train(args) -> int:
             raise CosimError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if not args.lr > 0:
         raise CosimError(f"--lr must be positive, got {args.lr}")
+    try:
+        channels = tuple(int(c) for c in args.actor_channels.split(","))
+    except ValueError:
+        channels = ()
+    if not channels or min(channels) < 1:
+        raise CosimError(f"--actor-channels must be positive integers separated by commas, got {args.actor_channels!r}")
+    if not 0.0 < args.a2a_radius <= 1000.0:
+        raise CosimError(f"--a2a-radius must be in (0, 1000] m, got {args.a2a_radius}")
     if not args.train_every_s >= 1.0:
         raise CosimError(f"--train-every-s must be at least 1 (the anchors are 1 s apart), got {args.train_every_s}")
+    from cosim.learning.batch import Radii
     from cosim.learning.labels import read_labels
     from cosim.learning.train import TrainOptions, train
     from cosim.scenario import find_scenarios
@@ -74,7 +88,8 @@ def cmd_train(args) -> int:
     options = TrainOptions(epochs=args.epochs, lr=args.lr, batch=args.batch, seed=args.seed, patience=args.patience,
                            device=args.device, train_every_s=args.train_every_s)
     architecture = {"hidden": args.hidden, "map_blocks": args.map_blocks, "l2l_blocks": args.l2l_blocks,
-                    "context_layers": args.context_layers}
+                    "context_layers": args.context_layers, "actor_channels": channels,
+                    "radii": Radii(a2a=args.a2a_radius)}
     command = "cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
     files = tuple(f for f in (args.fits, args.clusters) if f is not None)
     doc = train(folders, labels, args.out, options, architecture, hold_out_city=args.hold_out_city,
