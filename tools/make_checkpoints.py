@@ -40,16 +40,16 @@ SHIPPED_EPOCHS = {"city": 20, "log": 25, "agent": 12}
 
 
 def city(work: Path, epochs: int) -> None:
-    data = work / "cities-train-big"
+    data = work / "cities-train-3000"  # more logs with fewer anchors each: 0.49 per log, 0.39 from 1,500 logs
     if not (data / "ground_truth.json").exists():
-        run([PYTHON, "tools/make_synthetic_cities.py", "--out", data, "--logs-per-layout", "60", "--seed", "3"])
+        run([PYTHON, "tools/make_synthetic_cities.py", "--out", data, "--logs-per-layout", "120", "--seed", "3"])
     fits = work / "cities-train-city.json"  # the city fit of a 300-log set (seed 1): the label space's parameters
     if not fits.exists():
         small = work / "cities-train"
         run([PYTHON, "tools/make_synthetic_cities.py", "--out", small, "--logs-per-layout", "12", "--seed", "1"])
         run(cosim("fit", small, "--level", "city", "--out", fits, "--workers", "2"))
     run(cosim("train", data, "--head", "city", "--fits", fits, "--out", CHECKPOINTS / "city", "--epochs", epochs,
-              "--train-every-s", "4", "--quiet"))
+              "--train-every-s", "8", "--quiet"))
     record_test(CHECKPOINTS / "city", ROOT / "scenarios" / "synthetic-cities", epochs)
 
 
