@@ -56,15 +56,20 @@ class Batch:
         return Batch(**{name: getattr(self, name).to(device) for name in self.__dataclass_fields__})
 
 
-def _pairs(targets: np.ndarray, sources: np.ndarray, radius: float) -> np.ndarray:
-    if not len(targets) or not len(sources):
-        return np.zeros((0, 2), dtype=np.int64)
+def _squared_distances(targets: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """(T, S) squared distances. Swapping the two sets gives the transpose bit for bit (x - y = -(y - x) exactly)."""
     dx = targets[:, None, 0] - sources[None, :, 0]
     dy = targets[:, None, 1] - sources[None, :, 1]
-    d2 = dx * dx + dy * dy
-    # the row-major order argwhere gives, from the flat indices (argwhere's own 2-D path is ten times slower)
-    flat = np.flatnonzero(d2 <= radius * radius)
-    return np.stack(np.divmod(flat, len(sources)), axis=1).astype(np.int64)
+    return dx * dx + dy * dy
+
+
+def _pairs(within: np.ndarray) -> np.ndarray:
+    """(P, 2) int64 (target, source) indices of the True entries of a (T, S) mask, in row-major order: argwhere's,
+    from the flat indices (argwhere's own 2-D path is ten times slower)."""
+    if not within.size:
+        return np.zeros((0, 2), dtype=np.int64)
+    flat = np.flatnonzero(within)
+    return np.stack(np.divmod(flat, within.shape[1]), axis=1).astype(np.int64)
 
 
 def adjacency(edges: np.ndarray, nodes: int) -> torch.Tensor:
@@ -100,9 +105,10 @@ def collate(samples: Sequence[Sample], radii: Radii = Radii()) -> Batch:
         lane_meta.append(s.lane_meta)
         e = s.lane_edges.astype(np.int64)
         edges.append(np.stack([e[:, 0] + nodes, e[:, 1] + nodes, e[:, 2]], axis=1))
-        a2l.append(_pairs(s.lane_ctr, s.actor_ctr, radii.a2l) + np.array([nodes, actors]))
-        l2a.append(_pairs(s.actor_ctr, s.lane_ctr, radii.l2a) + np.array([actors, nodes]))
-        a2a.append(_pairs(s.actor_ctr, s.actor_ctr, radii.a2a) + actors)
+        lane_actor = _squared_distances(s.lane_ctr, s.actor_ctr)  # (N, A), once for both directions
+        a2l.append(_pairs(lane_actor <= radii.a2l * radii.a2l) + np.array([nodes, actors]))
+        l2a.append(_pairs((lane_actor <= radii.l2a * radii.l2a).T) + np.array([actors, nodes]))
+        a2a.append(_pairs(_squared_distances(s.actor_ctr, s.actor_ctr) <= radii.a2a * radii.a2a) + actors)
         actors += a
         nodes += n
 
