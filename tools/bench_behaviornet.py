@@ -7,8 +7,10 @@ graph within 100 m of the ego is about 900 nodes) with N agents placed on random
 2-s history along its lane. Figures, median and p95: the model's forward pass (batching included) and the sample
 building (cropping the cached lane nodes, the actors' ego-frame histories). The baseline, measured in the same
 process: one PDM-Closed planning call with 50 agents (tools/bench_planners.py's observations). Targets (issue 16):
-the model at 100 agents at most 0.5x and sample building at most 1x that call. Also printed: the training time of
-the shipped checkpoints (from their model.json).
+the model at 100 agents at most 0.5x and sample building at most 1x that call. Also printed: the model's arithmetic
+per call (the products and convolutions, torch's own FLOP counter) and the rate its median achieves, which says
+whether a head is bound by its arithmetic or by the ops around it, and the training time of the shipped checkpoints
+(from their model.json).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from bench_planners import latency  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from cosim.learning.batch import collate  # noqa: E402
 from cosim.learning.graph import scene_nodes  # noqa: E402
@@ -86,19 +89,28 @@ def main() -> int:
           f"({sum(p.numel() for p in net.parameters()):,} parameters)")
     print(f"baseline: PDM-Closed planning call, 50 agents: median {pdm_med:.2f} ms, p95 {pdm_p95:.2f} ms")
     print(f"lane nodes of the whole map (once per scenario, cached): {nodes.num} nodes, {graph_ms:.1f} ms\n")
-    print("| agents | lane nodes | model median / p95 (ms) | x PDM call | sample building median / p95 (ms) | "
-          "x PDM call |")
-    print("|---|---|---|---|---|---|")
+    print("| agents | lane nodes | model median / p95 (ms) | x PDM call | model MFLOP / GFLOP/s | "
+          "sample building median / p95 (ms) | x PDM call |")
+    print("|---|---|---|---|---|---|---|")
     rng = np.random.default_rng(0)
+    left, right = torch.randn(10_000, 64), torch.randn(64, 64)
+    product_ms, _ = timed(lambda: left @ right, args.calls)
+    peak = 2 * left.shape[0] * 64 * 64 / 1e6 / product_ms  # GFLOP/s
     for n in (20, 50, 100):
         arrays = scene_arrays(nodes, n, rng, ego_xy, ego_yaw)
         sample = build_sample(nodes, settings, *arrays, ego_yaw)
         with torch.no_grad():
             model_med, model_p95 = timed(lambda s=sample: net(collate([s], net.arch.radii)), args.calls)
+            with FlopCounterMode(display=False) as counter:
+                net(collate([sample], net.arch.radii))
+        mflop = counter.get_total_flops() / 1e6
         build_med, build_p95 = timed(lambda a=arrays: build_sample(nodes, settings, *a, ego_yaw), args.calls)
         print(f"| {n} | {len(sample.lane_ctr)} | {model_med:.2f} / {model_p95:.2f} | {model_med / pdm_med:.2f} | "
-              f"{build_med:.2f} / {build_p95:.2f} | {build_med / pdm_med:.2f} |")
-    print("\ntargets: model at 100 agents <= 0.5x, sample building <= 1x the PDM-Closed call")
+              f"{mflop:.0f} / {mflop / model_med:.0f} | {build_med:.2f} / {build_p95:.2f} | "
+              f"{build_med / pdm_med:.2f} |")
+    print(f"\nthis core's float32 matrix product (10,000 x 64 by 64 x 64): {peak:.0f} GFLOP/s, so the model's "
+          f"arithmetic alone takes at least {mflop / peak:.2f} ms at 100 agents ({mflop / peak / pdm_med:.2f}x)")
+    print("targets: model at 100 agents <= 0.5x, sample building <= 1x the PDM-Closed call")
     for head in ("city", "log", "agent"):
         meta = shipped_dir() / head / "model.json"
         if meta.exists():
