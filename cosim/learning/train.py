@@ -154,11 +154,10 @@ def evaluate_examples(model: BehaviorNet, examples: list[Example], labels: Label
     ranked = np.argsort(-out, axis=1)
     metrics["top1"] = round(float((ranked[:, 0] == targets).mean()), 4)
     metrics["top3"] = round(float((ranked[:, :3] == targets[:, None]).any(axis=1).mean()), 4)
-    logs = sorted({e.sample.scenario_id for e in examples})
-    hits = []
-    for log in logs:
-        rows = [i for i, e in enumerate(examples) if e.sample.scenario_id == log]
-        hits.append(int(log_probs[rows].mean(axis=0).argmax() == targets[rows[0]]))
+    rows_of: dict[str, list[int]] = {}
+    for i, e in enumerate(examples):
+        rows_of.setdefault(e.sample.scenario_id, []).append(i)
+    hits = [int(log_probs[rows].mean(axis=0).argmax() == targets[rows[0]]) for _, rows in sorted(rows_of.items())]
     metrics["log_top1"] = round(float(np.mean(hits)), 4)
     return metrics
 
