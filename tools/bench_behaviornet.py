@@ -95,7 +95,7 @@ def main() -> int:
     rng = np.random.default_rng(0)
     left, right = torch.randn(10_000, 64), torch.randn(64, 64)
     product_ms, _ = timed(lambda: left @ right, args.calls)
-    peak = 2 * left.shape[0] * 64 * 64 / 1e6 / product_ms  # GFLOP/s
+    product_rate = 2 * left.numel() * right.shape[1] / 1e6 / product_ms  # GFLOP/s
     for n in (20, 50, 100):
         arrays = scene_arrays(nodes, n, rng, ego_xy, ego_yaw)
         sample = build_sample(nodes, settings, *arrays, ego_yaw)
@@ -108,8 +108,9 @@ def main() -> int:
         print(f"| {n} | {len(sample.lane_ctr)} | {model_med:.2f} / {model_p95:.2f} | {model_med / pdm_med:.2f} | "
               f"{mflop:.0f} / {mflop / model_med:.0f} | {build_med:.2f} / {build_p95:.2f} | "
               f"{build_med / pdm_med:.2f} |")
-    print(f"\nthis core's float32 matrix product (10,000 x 64 by 64 x 64): {peak:.0f} GFLOP/s, so the model's "
-          f"arithmetic alone takes at least {mflop / peak:.2f} ms at 100 agents ({mflop / peak / pdm_med:.2f}x)")
+    print(f"\nthis core's float32 matrix product (10,000 x 64 by 64 x 64): {product_rate:.0f} GFLOP/s, so the "
+          f"model's arithmetic alone takes at least {mflop / product_rate:.2f} ms at 100 agents "
+          f"({mflop / product_rate / pdm_med:.2f}x)")
     print("targets: model at 100 agents <= 0.5x, sample building <= 1x the PDM-Closed call")
     for head in ("city", "log", "agent"):
         meta = shipped_dir() / head / "model.json"
