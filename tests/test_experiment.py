@@ -7,7 +7,6 @@ import math
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -47,11 +46,10 @@ def experiment(tmp_path_factory):
     config = work / "smoke.toml"
     config.write_text(CONFIG)
     out = work / "out"
-    t0 = time.perf_counter()
     proc = subprocess.run([*CLI, "experiment", str(config), "--out", str(out), "--quick", "--quiet"],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return config, out, time.perf_counter() - t0, proc.stdout
+    return config, out, proc.stdout
 
 
 def _rows(out: Path) -> list[dict]:
@@ -60,7 +58,7 @@ def _rows(out: Path) -> list[dict]:
 
 
 def test_quick_run_writes_every_table_and_a_verdict_per_claim(experiment):
-    _, out, _, stdout = experiment
+    _, out, stdout = experiment
     doc = json.loads((out / "results.json").read_text())
     assert set(doc["tables"]) == {"I", "II", "III", "IV", "V", "VI"}
     assert set(doc["claims"]) == {"cities_differ", "log_clusters_beat_cities", "reactive_world_beats_constant_velocity",
@@ -80,7 +78,7 @@ def test_quick_run_writes_every_table_and_a_verdict_per_claim(experiment):
 
 
 def test_splits_are_disjoint_by_log_and_every_city_is_tested(experiment):
-    _, out, _, _ = experiment
+    _, out, _ = experiment
     logs = json.loads((out / "logs.json").read_text())["logs"]
     assert len(logs) == 8
     by_split = {s: {r["id"] for r in logs if r["split"] == s} for s in ("train", "val", "test")}
@@ -92,7 +90,7 @@ def test_splits_are_disjoint_by_log_and_every_city_is_tested(experiment):
 def test_table_rows_are_the_runs_scores(experiment):
     """Table II's R-CLS per set-up is the mean of its test logs' scores in rows.csv (x100), n the logs scored;
     Table IV's difference is the mean of the paired per-log differences, computed here by hand."""
-    _, out, _, _ = experiment
+    _, out, _ = experiment
     doc = json.loads((out / "results.json").read_text())
     rows = [r for r in _rows(out) if r["part"] == "main" and r["mode"] == "R"]
     test_ids = {r["id"] for r in json.loads((out / "logs.json").read_text())["logs"] if r["split"] == "test"}
@@ -112,7 +110,7 @@ def test_table_rows_are_the_runs_scores(experiment):
 def test_held_out_head_never_saw_its_city(experiment):
     """The leave-one-city-out head's clusters are made without LAS's logs (LAS logs only assigned to them) and it is
     scored on LAS's test logs only."""
-    _, out, _, _ = experiment
+    _, out, _ = experiment
     clusters = json.loads((out / "clusters" / "k2-without-LAS.json").read_text())
     made_from = set(clusters["labels"]) - set(clusters["assigned"])
     assert made_from and not any(k.startswith("LAS-") for k in made_from)
@@ -129,7 +127,7 @@ def test_every_log_is_in_the_cluster_whose_centroid_drives_it_best(experiment):
     from cosim.core.params import PARAM_NAMES
     from cosim.scenario import load
 
-    _, out, _, _ = experiment
+    _, out, _ = experiment
     clusters = json.loads((out / "clusters" / "k2.json").read_text())
     window_s = json.loads((out / "fits" / "log.json").read_text())["window_s"]
     assert clusters["assignment"] == "least-cost" and clusters["window_s"] == window_s > 0
@@ -141,22 +139,33 @@ def test_every_log_is_in_the_cluster_whose_centroid_drives_it_best(experiment):
         assert costs[label] == costs.min(), sid
 
 
+# what a rerun writes again: the report, its figures and the run store's journal; every step's output stays untouched
+REPORT_FILES = {"results.md", "results.json", "rows.csv", "fig1_min_gap.png", "fig3_tsne.png",
+                "fig3_cluster_min_gap.png"}
+
+
+def _step_outputs(out: Path) -> dict[str, tuple[int, bytes]]:
+    return {str(p.relative_to(out)): (p.stat().st_mtime_ns, p.read_bytes()) for p in sorted(out.rglob("*"))
+            if p.is_file() and p.name not in REPORT_FILES and not p.name.startswith("runs.sqlite")}
+
+
 def test_rerun_reuses_every_step_and_gives_the_same_report(experiment):
-    config, out, first, _ = experiment
-    before = (out / "results.md").read_text()
-    t0 = time.perf_counter()
+    """Reuse is checked by what the rerun leaves alone (every fit, cluster file, model and cache key keeps its bytes
+    and its modification time), not by how long it takes: a time bound fails on a loaded machine."""
+    config, out, _ = experiment
+    before, steps = (out / "results.md").read_text(), _step_outputs(out)
+    assert any(k.startswith("models/") for k in steps) and any(k.startswith("fits/") for k in steps)
     proc = subprocess.run([*CLI, "experiment", str(config), "--out", str(out), "--quick", "--quiet"],
                           capture_output=True, text=True, cwd=ROOT)
-    again = time.perf_counter() - t0
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "0 run," in proc.stdout and "0 failed" in proc.stdout
     assert "fits:" not in proc.stdout and "behaviornet:" not in proc.stdout  # nothing refitted or retrained
     assert (out / "results.md").read_text() == before
-    assert again < first / 2
+    assert _step_outputs(out) == steps
 
 
 def test_a_copied_experiment_folder_reuses_every_step(experiment, tmp_path):
-    config, out, _, _ = experiment
+    config, out, _ = experiment
     moved = tmp_path / "copied"
     shutil.copytree(out, moved)
     proc = subprocess.run([*CLI, "experiment", str(config), "--out", str(moved), "--quick", "--quiet"],

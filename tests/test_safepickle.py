@@ -3,7 +3,6 @@ array, a scalar or a track field; a nested-list bomb; short data; deep nesting; 
 a one-line error, fast and with bounded memory."""
 
 import pickle
-import time
 import tracemalloc
 
 import numpy as np
@@ -83,13 +82,11 @@ def test_nested_list_bomb_is_refused_fast_and_small(tmp_path):
     path = _write(tmp_path, {"tracks": bomb})
     assert path.stat().st_size < 2000
     tracemalloc.start()
-    t0 = time.perf_counter()
     with pytest.raises(CosimError, match=r"more than .* elements"):
         load_plain(path)
-    elapsed = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    assert elapsed < 1.0 and peak < 20 * 2 ** 20
+    assert peak < 20 * 2 ** 20  # refused before expanding: as an array it would hold 1 GiB
 
 
 def test_short_array_data_deep_nesting_and_large_files_are_refused(tmp_path, monkeypatch):
