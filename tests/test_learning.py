@@ -171,6 +171,22 @@ def test_tiny_training_lowers_the_loss_and_repeats_itself(tmp_path, city_fit):
     assert doc["training"]["train_logs"] + len(val) == len(_folders())
 
 
+def test_a_training_stride_keeps_every_val_anchor_and_the_stride_anchors_of_training_logs(tmp_path, city_fit):
+    """--train-every-s 4: training logs give only their anchors at multiples of 4 s, val logs every anchor (read
+    again from their folders, as training holds only the stride's samples); counted here from the samples."""
+    options = TrainOptions(epochs=1, batch=8, seed=3, train_every_s=4.0)
+    doc = train(_folders(), read_labels("city", city_fit), tmp_path / "m", options, SMALL, progress=False)
+    val = set(doc["training"]["val_logs"])
+    times = {}
+    for folder in _folders():
+        for s in load_samples(folder, SampleSettings()):
+            times.setdefault(s.scenario_id, []).append(s.time)
+    assert val and val < set(times)
+    assert doc["training"]["val_samples"] == sum(len(times[k]) for k in val)
+    assert doc["training"]["train_samples"] == sum(round(t) % 4 == 0 for k in set(times) - val for t in times[k])
+    assert 0 < doc["training"]["train_samples"] < sum(len(times[k]) for k in set(times) - val)
+
+
 def test_the_log_heads_label_space_keeps_how_its_clusters_assigned_logs(tmp_path, city_fit):
     """model.json's labels say whether the clusters file labelled logs by nearest centroid or by least cost (so that
     an evaluation labels new logs alike); files from before the choice read as nearest."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -98,14 +99,30 @@ def data_hash(folders: list[Path], label_files: list[Path], settings: SampleSett
     return digest.hexdigest()[:20]
 
 
-def read_samples(folders: list[Path], settings: SampleSettings, progress: bool = True) -> list[Sample]:
-    """Every folder's samples (cached per folder), with a progress bar."""
+def _folder_examples(folder: Path, settings: SampleSettings, labels: Labels,
+                     hold_out_city: str | None) -> list[Example]:
+    """One folder's labelled samples (cached per folder), without the held-out city's."""
+    return examples_of([s for s in load_samples(folder, settings) if s.city != hold_out_city], labels)
+
+
+def read_examples(folders: list[Path], settings: SampleSettings, labels: Labels, hold_out_city: str | None,
+                  keep_anchor: Callable[[float], bool], progress: bool = True
+                  ) -> tuple[list[Example], dict[str, str], dict[str, list[Path]]]:
+    """(the labelled examples whose anchor time passes ``keep_anchor``, every labelled log's city, each log's
+    folders), folder by folder with a progress bar. Only the kept examples stay in memory: a training run that uses
+    one anchor in 16 holds about that share of the samples, rereading the val logs' folders for the rest."""
     from tqdm import tqdm
 
-    samples = []
+    kept, log_cities, folders_of = [], {}, {}
     for folder in tqdm(folders, desc="samples", disable=not progress, leave=False):
-        samples.extend(load_samples(folder, settings))
-    return samples
+        examples = _folder_examples(folder, settings, labels, hold_out_city)
+        for e in examples:
+            log_cities[e.sample.scenario_id] = e.sample.city
+            folders_of.setdefault(e.sample.scenario_id, [])
+            if folder not in folders_of[e.sample.scenario_id]:
+                folders_of[e.sample.scenario_id].append(folder)
+        kept.extend(e for e in examples if keep_anchor(e.sample.time))
+    return kept, log_cities, folders_of
 
 
 def _loss(model: BehaviorNet, examples: list[Example], device: str) -> tuple[torch.Tensor, torch.Tensor]:
@@ -208,18 +225,20 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
         raise CosimError("--device cuda: no CUDA device is available to torch here")
     keep_freed_memory()  # batches of several-MB tensors reuse freed memory (about 5-8 % faster on the 2-core VM)
     started = time.perf_counter()
-    samples = read_samples(folders, settings, progress)
-    if hold_out_city is not None:
-        samples = [s for s in samples if s.city != hold_out_city]
-    examples = examples_of(samples, labels)
-    log_cities = {e.sample.scenario_id: e.sample.city for e in examples}
+    examples, log_cities, folders_of = read_examples(
+        folders, settings, labels, hold_out_city, lambda t: _on_stride(t, options.train_every_s), progress)
     if len(log_cities) < 2:
         raise CosimError(f"{len(log_cities)} labelled log(s) among the scenarios: training needs at least 2 "
                          f"(do the fit file's keys match these scenarios?)")
     train_logs, val_logs = split_logs(log_cities, options.val_fraction, options.seed)
-    train_set = [e for e in examples if e.sample.scenario_id in train_logs
-                 and _on_stride(e.sample.time, options.train_every_s)]
-    val_set = [e for e in examples if e.sample.scenario_id in val_logs]
+    train_set = [e for e in examples if e.sample.scenario_id in train_logs]
+    if options.train_every_s <= 1.0:
+        val_set = [e for e in examples if e.sample.scenario_id in val_logs]
+    else:  # val keeps every anchor: its logs' folders are read again, in the same order
+        val_folders = {f for sid in val_logs for f in folders_of[sid]}
+        val_set = [e for f in folders if f in val_folders
+                   for e in _folder_examples(f, settings, labels, hold_out_city) if e.sample.scenario_id in val_logs]
+    del examples
     outputs = 5 if labels.space.head == "agent" else len(labels.space.names)
     arch = Architecture(head=labels.space.head, outputs=outputs, history_steps=settings.history_steps,
                         **(architecture or {}))
