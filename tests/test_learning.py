@@ -187,6 +187,25 @@ def test_a_training_stride_keeps_every_val_anchor_and_the_stride_anchors_of_trai
     assert 0 < doc["training"]["train_samples"] < sum(len(times[k]) for k in set(times) - val)
 
 
+def test_samples_kept_off_a_stride_do_not_hold_their_folders_other_anchors(city_fit):
+    """A kept sample of a thinned folder owns its arrays (equal to the cached ones), so the dropped anchors' memory
+    is freed; a folder kept whole keeps the cache's views."""
+    from cosim.learning.train import read_examples
+
+    folder = _folders()[0]
+    labels = read_labels("city", city_fit)
+    whole = load_samples(folder, SampleSettings())
+    thinned, _, _ = read_examples([folder], SampleSettings(), labels, None, lambda t: round(t) % 4 == 0, False)
+    everything, _, _ = read_examples([folder], SampleSettings(), labels, None, lambda t: True, False)
+    assert 0 < len(thinned) < len(everything) == len(whole)
+    by_time = {s.time: s for s in whole}
+    for e in thinned:
+        for name in ("actor_hist", "lane_ctr", "lane_edges"):
+            mine, cached = getattr(e.sample, name), getattr(by_time[e.sample.time], name)
+            assert np.array_equal(mine, cached) and mine.base is None
+    assert everything[1].sample.lane_ctr.base is not None  # views into the folder's one array
+
+
 def test_the_log_heads_label_space_keeps_how_its_clusters_assigned_logs(tmp_path, city_fit):
     """model.json's labels say whether the clusters file labelled logs by nearest centroid or by least cost (so that
     an evaluation labels new logs alike); files from before the choice read as nearest."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -63,6 +63,11 @@ class Sample:
     lane_vec: np.ndarray
     lane_meta: np.ndarray
     lane_edges: np.ndarray
+
+    def detached(self) -> Sample:
+        """This sample with arrays of its own: a cached folder's samples are views into one array per field, so a
+        sample kept alone would keep every anchor of its folder in memory."""
+        return replace(self, **{name: getattr(self, name).copy() for name in _ARRAY_FIELDS})
 
 
 _ARRAY_FIELDS = ("actor_hist", "actor_ctr", "actor_attr", "lane_ctr", "lane_vec", "lane_meta", "lane_edges")

@@ -15,7 +15,7 @@ import hashlib
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +121,10 @@ def read_examples(folders: list[Path], settings: SampleSettings, labels: Labels,
             folders_of.setdefault(e.sample.scenario_id, [])
             if folder not in folders_of[e.sample.scenario_id]:
                 folders_of[e.sample.scenario_id].append(folder)
-        kept.extend(e for e in examples if keep_anchor(e.sample.time))
+        chosen = [e for e in examples if keep_anchor(e.sample.time)]
+        if len(chosen) < len(examples):  # the others' memory is freed only once no kept sample views it
+            chosen = [replace(e, sample=e.sample.detached()) for e in chosen]
+        kept.extend(chosen)
     return kept, log_cities, folders_of
 
 
