@@ -107,7 +107,7 @@ def _folder_examples(folder: Path, settings: SampleSettings, labels: Labels,
 
 def read_examples(folders: list[Path], settings: SampleSettings, labels: Labels, hold_out_city: str | None,
                   keep_anchor: Callable[[float], bool], progress: bool = True
-                  ) -> tuple[list[Example], dict[str, str], dict[str, list[Path]]]:
+                  ) -> tuple[list[Example], dict[str, str], dict[str, set[Path]]]:
     """(the labelled examples whose anchor time passes ``keep_anchor``, every labelled log's city, each log's
     folders), folder by folder with a progress bar. Only the kept examples stay in memory: a training run that uses
     one anchor in 16 holds about that share of the samples, rereading the val logs' folders for the rest."""
@@ -118,9 +118,7 @@ def read_examples(folders: list[Path], settings: SampleSettings, labels: Labels,
         examples = _folder_examples(folder, settings, labels, hold_out_city)
         for e in examples:
             log_cities[e.sample.scenario_id] = e.sample.city
-            folders_of.setdefault(e.sample.scenario_id, [])
-            if folder not in folders_of[e.sample.scenario_id]:
-                folders_of[e.sample.scenario_id].append(folder)
+            folders_of.setdefault(e.sample.scenario_id, set()).add(folder)
         chosen = [e for e in examples if keep_anchor(e.sample.time)]
         if len(chosen) < len(examples):  # the others' memory is freed only once no kept sample views it
             chosen = [replace(e, sample=e.sample.detached()) for e in chosen]
@@ -238,7 +236,7 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
     if options.train_every_s <= 1.0:
         val_set = [e for e in examples if e.sample.scenario_id in val_logs]
     else:  # val keeps every anchor: its logs' folders are read again, in the same order
-        val_folders = {f for sid in val_logs for f in folders_of[sid]}
+        val_folders = set().union(*(folders_of[sid] for sid in val_logs))
         val_set = [e for f in folders if f in val_folders
                    for e in _folder_examples(f, settings, labels, hold_out_city) if e.sample.scenario_id in val_logs]
     del examples
