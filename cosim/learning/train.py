@@ -106,11 +106,11 @@ def _folder_examples(folder: Path, settings: SampleSettings, labels: Labels,
 
 
 def read_examples(folders: list[Path], settings: SampleSettings, labels: Labels, hold_out_city: str | None,
-                  keep_anchor: Callable[[float], bool], progress: bool = True
+                  keep_anchor: Callable[[float], bool] | None = None, progress: bool = True
                   ) -> tuple[list[Example], dict[str, str], dict[str, set[Path]]]:
-    """(the labelled examples whose anchor time passes ``keep_anchor``, every labelled log's city, each log's
-    folders), folder by folder with a progress bar. Only the kept examples stay in memory: a training run that uses
-    one anchor in 16 holds about that share of the samples, rereading the val logs' folders for the rest."""
+    """(the labelled examples whose anchor time passes ``keep_anchor`` (None: all), every labelled log's city, each
+    log's folders), folder by folder with a progress bar. Only the kept examples stay in memory: a training run that
+    uses one anchor in 16 holds about that share of the samples, rereading the val logs' folders for the rest."""
     from tqdm import tqdm
 
     kept, log_cities, folders_of = [], {}, {}
@@ -119,7 +119,7 @@ def read_examples(folders: list[Path], settings: SampleSettings, labels: Labels,
         for e in examples:
             log_cities[e.sample.scenario_id] = e.sample.city
             folders_of.setdefault(e.sample.scenario_id, set()).add(folder)
-        chosen = [e for e in examples if keep_anchor(e.sample.time)]
+        chosen = [e for e in examples if keep_anchor is None or keep_anchor(e.sample.time)]
         if len(chosen) < len(examples):  # the others' memory is freed only once no kept sample views it
             chosen = [replace(e, sample=e.sample.detached()) for e in chosen]
         kept.extend(chosen)
@@ -226,14 +226,16 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
         raise CosimError("--device cuda: no CUDA device is available to torch here")
     keep_freed_memory()  # batches of several-MB tensors reuse freed memory (about 5-8 % faster on the 2-core VM)
     started = time.perf_counter()
-    examples, log_cities, folders_of = read_examples(
-        folders, settings, labels, hold_out_city, lambda t: _on_stride(t, options.train_every_s), progress)
+    every = options.train_every_s
+    # the anchors every ``every`` seconds, counted from 0; None where that is every anchor (they are 1 s apart)
+    on_stride = None if every <= 1.0 else (lambda t: abs(t / every - round(t / every)) < 1e-6)
+    examples, log_cities, folders_of = read_examples(folders, settings, labels, hold_out_city, on_stride, progress)
     if len(log_cities) < 2:
         raise CosimError(f"{len(log_cities)} labelled log(s) among the scenarios: training needs at least 2 "
                          f"(do the fit file's keys match these scenarios?)")
     train_logs, val_logs = split_logs(log_cities, options.val_fraction, options.seed)
     train_set = [e for e in examples if e.sample.scenario_id in train_logs]
-    if options.train_every_s <= 1.0:
+    if on_stride is None:
         val_set = [e for e in examples if e.sample.scenario_id in val_logs]
     else:  # val keeps every anchor: its logs' folders are read again, in the same order
         val_folders = set().union(*(folders_of[sid] for sid in val_logs))
@@ -309,11 +311,6 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
         (tmp / "model.json").write_text(json.dumps(doc, indent=1))
         _curve(history, tmp / "curve.png", labels.space.head)
     return doc
-
-
-def _on_stride(time: float, every_s: float) -> bool:
-    """Whether an anchor at ``time`` is one of those every ``every_s`` seconds (counted from 0)."""
-    return every_s <= 1.0 or abs(time / every_s - round(time / every_s)) < 1e-6
 
 
 def _label_median(examples: list[Example], labels: Labels) -> dict[str, float]:
