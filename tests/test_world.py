@@ -135,6 +135,41 @@ def test_an_agent_behind_brakes_for_the_egos_proposal():
     assert ego_rear[slowest, 30] < 75.0 + 14.0 * 3.0 + 2.25  # constant velocity would have hit the ego by 3 s
 
 
+def test_agents_a_proposal_cannot_reach_are_rolled_out_as_if_every_proposal_were_checked(monkeypatch):
+    """Three lanes, the ego in the middle one behind a slow car, cars ahead of and behind it in every lane: a
+    proposal copies an agent's rollout from an earlier proposal where neither can influence it. The rollout must
+    equal the one where every proposal rolls out every agent itself, bit for bit, and copying must happen (the
+    lane-keeping proposals do not reach the neighbour lanes' cars behind the ego)."""
+    agents, params = [], {}
+    for lane in range(3):
+        for n, (dx, v) in enumerate(((-30.0, 12.0), (-12.0, 11.0), (25.0, 6.0), (60.0, 9.0))):
+            name = f"c{lane}{n}"
+            agents.append((name, 200.0 + dx + lane, lane * 3.2, 0.0, v, 4.5, 1.8))
+            params[name] = (13.0 + lane, 2.0, 1.0 + 0.2 * n, 1.5, 2.0)
+    obs = _obs([200.0, 3.2, 0.0, 10.0], agents)
+    graph = straight_road(3, 1000.0, speed=15.0)
+    copying = _driver(params, graph, ("L1",), lane_change=True)
+    copying.plan(obs)
+    _, copied = copying.last_rollout
+    tables_of = world_module._tables
+    sources = []
+
+    def every_proposal_itself(*args):
+        tables = tables_of(*args)
+        sources.append(tables["source"].copy())
+        return {**tables, "source": np.full_like(tables["source"], -1)}
+
+    monkeypatch.setattr(world_module, "_tables", every_proposal_itself)
+    checking = _driver(params, graph, ("L1",), lane_change=True)
+    checking.plan(obs)
+    _, full = checking.last_rollout
+    source = sources[0]
+    partly = (source >= 0).any(axis=0) & ((source < 0).sum(axis=0) > 1)  # copied by some proposals, not by others
+    assert partly.any() and len(copying.last_context.paths) > 3
+    for name in ("ego_progress", "ego_speed", "agent_s", "agent_v", "close_cut_in"):
+        assert np.array_equal(getattr(copied, name), getattr(full, name)), name
+
+
 def test_the_ego_brakes_for_a_reactive_leader_as_pdm_does_for_one_on_rails():
     """A car standing 40 m ahead that will pull away slowly (a = 0.5) once the start delay (1 s) is over: the
     coupled unrolling follows it as it is rolled out, so no proposal's front passes its rear, and the fast proposals

@@ -305,8 +305,8 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    reactive.lane_width / 2, t["lane_start"], t["lane_limit"], t["lane_n"], t["stop_arc"],
                    t["path_id"], t["shares"], t["relation"], t["acv_arc"], t["acv_along"], t["acv_corr"],
                    t["acv_v"], t["e2a_arc"], t["e2a_lat"], t["e2a_rel"], t["e2a_on"], t["e_start"],
-                   t["a2e_arc"], t["a2e_lat"], t["a2e_cos"], t["a2e_sin"], t["a_start"], agent_consts,
-                   t["shared"])
+                   t["a2e_arc"], t["a2e_lat"], t["a2e_cos"], t["a2e_sin"], t["a_start"], t["ego_leads"],
+                   t["ego_lead_n"], agent_consts, t["source"])
     return Rollout(*out, t["shared"])
 
 
@@ -363,7 +363,10 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     arc2, lat2, head2 = _project(a_xy[..., 0].ravel(), a_xy[..., 1].ravel(), ex, ey, earc, efirst, 15.0)
     a2e_arc = arc2.reshape(n_paths, r_count, m_a)
     a2e_lat = lat2.reshape(n_paths, r_count, m_a)
-    a2e_cos, a2e_sin = _cos_sin(a_h[None] - head2.reshape(n_paths, r_count, m_a))  # of the relative heading
+    lateral = np.full(n_paths, np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
+    a2e_cos, a2e_sin, ego_leads, ego_lead_n = _trig_and_ego_leads(a_h, head2.reshape(n_paths, r_count, m_a), a2e_lat,
+                                                                  reactive.length, reactive.width,
+                                                                  geometry.width / 2, lateral)
     # pairs of agents sharing lanes, constant-velocity obstacles on each agent path, red stop lines
     shares, relation = _pairs(ordered)
     acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, len(ordered), (vx, vy, varc, first), cv_x,
@@ -380,35 +383,57 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
             if lane in red_lanes and start > reactive.s[i] + reactive.length[i] / 2 - 0.5:
                 stop_arc[i] = min(stop_arc[i], start)
                 break
-    shared = ~_influenced(e2a_arc, e2a_lat, reactive, shares[path_id[:, None], path_id[None, :]],
-                          np.unique(ego.path_of))
+    influenced = _influenced(e2a_arc, e2a_lat, e2a_on, reactive, shares[path_id[:, None], path_id[None, :]])
+    # the proposal whose rollout of an agent each proposal copies: the first on a path that cannot influence it
+    # (its rollout there is the one without the ego); -1: the proposal rolls the agent out itself
+    free = ~influenced[ego.path_of]  # (J, R)
+    first = np.argmax(free, axis=0)
+    later = free & (np.arange(len(ego.path_of))[:, None] > first[None, :])
+    source = np.where(later, first[None, :], -1).astype(np.int64)
+    shared = ~influenced[np.unique(ego.path_of)].any(axis=0)
     return {"lane_start": lane_start, "lane_limit": lane_limit, "lane_n": lane_n, "stop_arc": stop_arc,
             "path_id": path_id, "shares": shares, "relation": relation, "acv_arc": acv_arc, "acv_along": acv_along,
             "acv_corr": acv_corr, "acv_v": acv_v, "e2a_arc": e2a_arc, "e2a_lat": e2a_lat, "e2a_rel": e2a_rel,
             "e2a_on": e2a_on,
             "e_start": e_start, "a2e_arc": a2e_arc, "a2e_lat": a2e_lat, "a2e_cos": a2e_cos, "a2e_sin": a2e_sin,
-            "a_start": a_start,
-            "shared": shared}
+            "a_start": a_start, "ego_leads": ego_leads, "ego_lead_n": ego_lead_n,
+            "source": source, "shared": shared}
 
 
-def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, reactive: Reactive, may_lead: np.ndarray,
-                used_paths: np.ndarray) -> np.ndarray:
-    """(R,) the agents some proposal may influence: those the ego's front may get into the lane of and ahead of
-    (a bound over the table: its entries, and the segments between them, that may come within half a lane with an
-    arc ahead of the agent's front now; agents never drive backwards), and every agent one of those may lead
-    (may_lead (R, R): agent j's path shares lanes with agent i's)."""
-    arc, lat = e2a_arc[used_paths], e2a_lat[used_paths]  # (P', R, M)
-    half = reactive.lane_width[None, :, None] / 2
-    near = (np.minimum(np.abs(lat[..., 1:]), np.abs(lat[..., :-1])) <= half) | (lat[..., 1:] * lat[..., :-1] <= 0)
-    ahead = np.maximum(arc[..., 1:], arc[..., :-1]) > (reactive.s + reactive.length / 2)[None, :, None]
-    direct = (near & ahead & np.isfinite(lat[..., 1:]) & np.isfinite(lat[..., :-1])).any(axis=(0, 2))
-    may_lead = may_lead & ~np.eye(len(direct), dtype=bool)
-    influenced = direct
+def _influenced(e2a_arc: np.ndarray, e2a_lat: np.ndarray, e2a_on: np.ndarray, reactive: Reactive,
+                may_lead: np.ndarray) -> np.ndarray:
+    """(P, R) the agents a proposal along each path may influence: those whose lane the ego's front may get into
+    ahead of their rear (:func:`_reached`), so that the ego may lead them or move in beside them, and every agent
+    one of those may lead (may_lead (R, R): agent j's path shares lanes with agent i's). An agent no proposal of a
+    path influences drives there as it would without the ego."""
+    influenced = _reached(e2a_arc, e2a_lat, e2a_on, reactive.lane_width / 2, reactive.s - reactive.length / 2)
+    may_lead = may_lead & ~np.eye(influenced.shape[1], dtype=bool)
     while True:  # a follower of an influenced agent is influenced
-        grown = influenced | (may_lead & influenced[None, :]).any(axis=1)
+        grown = influenced | (may_lead[None] & influenced[:, None, :]).any(axis=2)
         if np.array_equal(grown, influenced):
             return influenced
         influenced = grown
+
+
+@njit(cache=True)
+def _reached(arc, lat, on, half_lane, rear):
+    """(P, R) whether the ego's front along path p may get into agent i's lane ahead of its rear now: a bound over
+    the table (P, R, M) as the rollout reads it (linear between entries, ``on`` the nearest entry's): a segment
+    between two entries that may come within half a lane (or crosses the centerline), or whose entries match the
+    agent's lane, with an arc ahead of ``rear`` (R,) (agents never drive backwards)."""
+    p_count, r_count, m_count = arc.shape
+    out = np.zeros((p_count, r_count), dtype=np.bool_)
+    for p in range(p_count):
+        for i in range(r_count):
+            for m in range(1, m_count):
+                if not max(arc[p, i, m - 1], arc[p, i, m]) > rear[i]:  # NaN: off the table
+                    continue
+                a, b = lat[p, i, m - 1], lat[p, i, m]
+                near = a == a and b == b and (min(abs(a), abs(b)) <= half_lane[i] or a * b <= 0)
+                if near or on[p, i, m - 1] > 0.5 or on[p, i, m] > 0.5:
+                    out[p, i] = True
+                    break
+    return out
 
 
 def agent_poses(reactive: Reactive, roll: Rollout, which: np.ndarray | None = None,
@@ -596,17 +621,43 @@ def _lookup_cos_sin(arc_t, lat_t, cos_t, sin_t, p, i, x, start, step):
 
 
 @njit(cache=True)
-def _cos_sin(angles):
-    """Elementwise cosine and sine of a 3-D array, by the same functions as the rollout's own (a table of them
-    spares the rollout two of each per agent and leader search)."""
-    c = np.empty(angles.shape)
-    sn = np.empty(angles.shape)
-    for p in range(angles.shape[0]):
-        for i in range(angles.shape[1]):
-            for m in range(angles.shape[2]):
-                c[p, i, m] = math.cos(angles[p, i, m])
-                sn[p, i, m] = math.sin(angles[p, i, m])
-    return c, sn
+def _trig_and_ego_leads(a_heading, head, lat, a_len, a_wid, half_width, lateral):
+    """The cosine and sine (P, R, M) of every agent table entry's heading a_heading (R, M) relative to proposal
+    path p's there (head (P, R, M)), by the same functions as the rollout's own (a table of them spares the rollout
+    two of each per leader search); and the agents that may lead the ego along each path, (P, R) indices in order,
+    the first counts (P,) of each row: those with a table segment (linear between entries, the nearest entry's
+    heading) whose box may come beside the ego's strip, within half_width plus its extent across the path, at the
+    path or at the ego's lateral offset (P,) from it (NaN: none), as the rollout's leader search tests (a superset,
+    with 1e-9 m to spare), so that search need not look at the others."""
+    p_count, r_count, m_count = head.shape
+    c = np.empty(head.shape)
+    sn = np.empty(head.shape)
+    leads = np.zeros((p_count, r_count), dtype=np.int64)
+    counts = np.zeros(p_count, dtype=np.int64)
+    for p in range(p_count):
+        for i in range(r_count):
+            found = False
+            for m in range(m_count):
+                angle = a_heading[i, m] - head[p, i, m]
+                c[p, i, m] = math.cos(angle)
+                sn[p, i, m] = math.sin(angle)
+                if m == 0 or found:
+                    continue
+                a, b = lat[p, i, m - 1], lat[p, i, m]
+                if a != a or b != b:
+                    continue
+                across = 0.5 * max(abs(sn[p, i, m - 1]) * a_len[i] + abs(c[p, i, m - 1]) * a_wid[i],
+                                   abs(sn[p, i, m]) * a_len[i] + abs(c[p, i, m]) * a_wid[i])
+                reach = half_width + across + 1e-9
+                if min(abs(a), abs(b)) <= reach or a * b <= 0:
+                    found = True
+                elif lateral[p] == lateral[p]:
+                    a2, b2 = a - lateral[p], b - lateral[p]
+                    found = min(abs(a2), abs(b2)) <= reach or a2 * b2 <= 0
+            if found:
+                leads[p, counts[p]] = i
+                counts[p] += 1
+    return c, sn, leads, counts
 
 
 @njit(cache=True)
@@ -654,9 +705,12 @@ def _sort_by(order, count, key):
 def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, fixed_v, ego_c, lengths_e,
              cv_arc, cv_along, cv_corr, cv_v, s_init, v_init, par, a_len, a_wid, a_half_lane, lane_start, lane_limit,
              lane_n, stop_arc, path_id, shares, relation, acv_arc, acv_along, acv_corr, acv_v,
-             e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_cos, a2e_sin, a_start, agent_c, shared):
+             e2a_arc, e2a_lat, e2a_rel, e2a_on, e_start, a2e_arc, a2e_lat, a2e_cos, a2e_sin, a_start, ego_leads,
+             ego_lead_n, agent_c, source):
     """The coupled (or ego-fixed) rollout: see the module docstring. Returns ego progress, ego speed (J, K + 1),
-    agent arcs and speeds (J, R, K + 1). shared (R,): agents no proposal can influence, rolled out once.
+    agent arcs and speeds (J, R, K + 1). source (J, R): the earlier proposal whose rollout of the agent is this
+    one's (neither can influence it), or -1. ego_leads, ego_lead_n: the agents that may lead the ego on each path
+    (:func:`_trig_and_ego_leads`).
 
     An agent's leader among the others is searched in the agents of each path that shares lanes with its own,
     kept sorted by arc step by step: from the first that may be ahead of it, until none farther can be nearer
@@ -707,7 +761,8 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, 
                     best, lead_progress, lead_v, lead_rear = corridor_leader(j, fi, prev, front, lengths_e[j],
                                                                              end_rear, cv_arc, cv_along, cv_corr,
                                                                              cv_v)
-                    for i in range(r_count):
+                    for n in range(ego_lead_n[p]):
+                        i = ego_leads[p, n]
                         arc, lat, c, sn = _lookup_cos_sin(a2e_arc, a2e_lat, a2e_cos, a2e_sin, p, i,
                                                           agent_s[j, k - 1, i], a_start[i], step)
                         if arc != arc or lat != lat:
@@ -737,9 +792,10 @@ def _rollout(steps, coupled, path_of, s_start, v_start, v0_e, ego_lat, fixed_p, 
                 for n in range(count[u]):
                     sorted_s[u, n] = pos[order[u, n]]
             for i in range(r_count):
-                if j > 0 and shared[i]:  # the ego cannot reach it: the same in every proposal's world
-                    agent_s[j, k, i] = agent_s[0, k, i]
-                    agent_v[j, k, i] = agent_v[0, k, i]
+                src = source[j, i]
+                if src >= 0:  # neither this proposal nor an earlier one can reach it: the same in both worlds
+                    agent_s[j, k, i] = agent_s[src, k, i]
+                    agent_v[j, k, i] = agent_v[src, k, i]
                     continue
                 s = agent_s[j, k - 1, i]
                 v = agent_v[j, k - 1, i]
