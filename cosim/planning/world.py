@@ -297,7 +297,7 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                            float(ego.v0.max()) * 8.0 if len(ego.v0) else 0.0])
     agent_consts = np.array([SUMO_EMERGENCY_DECEL, STOP_DECEL, TABLE_STEP_M, CUT_IN_MARGIN_M, CUT_IN_TTC_S,
                              STANDING_MPS, START_DELAY_S])
-    ego_lateral = np.full(len(ego.paths), np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
+    ego_lateral = _lateral(ego)
     out = _rollout(steps, ego.fixed is None, ego.path_of.astype(np.int64), ego.s_start.astype(np.float64),
                    float(ego.v_start), ego.v0.astype(np.float64), ego_lateral, fixed_p, fixed_v, ego_consts,
                    lead.lengths, lead.arc, lead.along, lead.corridor, lead.v_along,
@@ -308,6 +308,11 @@ def rollout(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
                    t["a2e_arc"], t["a2e_lat"], t["a2e_cos"], t["a2e_sin"], t["a_start"], t["ego_leads"],
                    t["ego_lead_n"], agent_consts, t["source"])
     return Rollout(*out, t["shared"])
+
+
+def _lateral(ego: EgoInputs) -> np.ndarray:
+    """(P,) the ego's lateral offset from each proposal path, NaN where it has none (or none was given)."""
+    return np.full(len(ego.paths), np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
 
 
 def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: VehicleGeometry, cv_x, cv_y,
@@ -363,10 +368,9 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     arc2, lat2, head2 = _project(a_xy[..., 0].ravel(), a_xy[..., 1].ravel(), ex, ey, earc, efirst, 15.0)
     a2e_arc = arc2.reshape(n_paths, r_count, m_a)
     a2e_lat = lat2.reshape(n_paths, r_count, m_a)
-    lateral = np.full(n_paths, np.nan) if ego.lateral is None else ego.lateral.astype(np.float64)
     a2e_cos, a2e_sin, ego_leads, ego_lead_n = _trig_and_ego_leads(a_h, head2.reshape(n_paths, r_count, m_a), a2e_lat,
                                                                   reactive.length, reactive.width,
-                                                                  geometry.width / 2, lateral)
+                                                                  geometry.width / 2, _lateral(ego))
     # pairs of agents sharing lanes, constant-velocity obstacles on each agent path, red stop lines
     shares, relation = _pairs(ordered)
     acv_arc, acv_along, acv_corr, acv_v = _obstacles(reactive, path_id, len(ordered), (vx, vy, varc, first), cv_x,
