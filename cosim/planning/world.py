@@ -24,7 +24,9 @@ unrolling is PDM's behind the constant-velocity forecast and only the agents rea
 
 Geometry is precomputed once per call as 1-D lookup tables (the ego's centre along each proposal path projected on
 every agent path, every agent's centre along its path projected on every proposal path, at 1-m spacing), so the
-rollout itself is a numba loop over proposals x steps x agents on arc lengths only.
+rollout itself is a numba loop over proposals x steps x agents on arc lengths only. An agent that the ego's front cannot
+reach along a proposal's path (nor any agent that may lead it) drives there as it would without the ego: it is rolled
+out once and copied into the other proposals of such paths (:func:`_influenced`).
 """
 
 from __future__ import annotations
