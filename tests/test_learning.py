@@ -187,6 +187,23 @@ def test_a_training_stride_keeps_every_val_anchor_and_the_stride_anchors_of_trai
     assert 0 < doc["training"]["train_samples"] < sum(len(times[k]) for k in set(times) - val)
 
 
+@pytest.mark.parametrize("train_every_s", [4.0, 2.0, 1.0])
+def test_a_val_stride_keeps_only_the_val_logs_anchors_on_it(tmp_path, city_fit, train_every_s):
+    """--val-every-s 4: val logs give only their anchors at multiples of 4 s, whether training reads the same stride
+    (no second read), another one (the val folders read again) or every anchor; counted here from the samples."""
+    options = TrainOptions(epochs=1, batch=8, seed=3, train_every_s=train_every_s, val_every_s=4.0)
+    doc = train(_folders(), read_labels("city", city_fit), tmp_path / "m", options, SMALL, progress=False)
+    val = set(doc["training"]["val_logs"])
+    times = {}
+    for folder in _folders():
+        for s in load_samples(folder, SampleSettings()):
+            times.setdefault(s.scenario_id, []).append(s.time)
+    assert doc["training"]["val_samples"] == sum(round(t) % 4 == 0 for k in val for t in times[k])
+    assert 0 < doc["training"]["val_samples"] < sum(len(times[k]) for k in val)
+    assert doc["training"]["train_samples"] == sum(round(t) % round(train_every_s) == 0
+                                                   for k in set(times) - val for t in times[k])
+
+
 def test_samples_kept_off_a_stride_do_not_hold_their_folders_other_anchors(city_fit):
     """A kept sample of a thinned folder owns its arrays (equal to the cached ones), so the dropped anchors' memory
     is freed; a folder kept whole keeps the cache's views."""
@@ -305,7 +322,7 @@ def test_train_and_predict_from_the_command_line(tmp_path, city_fit):
                           tmp_path / "m2"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "nope.json" in bad.stderr
     assert not (tmp_path / "m2").exists()
-    for option, value in (("--a2a-radius", "0"), ("--actor-channels", "8,x")):
+    for option, value in (("--a2a-radius", "0"), ("--actor-channels", "8,x"), ("--val-every-s", "0.5")):
         bad = subprocess.run([*run, "train", scenes, "--head", "city", "--fits", city_fit, "--out", tmp_path / "m2",
                               option, value], capture_output=True, text=True, cwd=ROOT)
         assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and option in bad.stderr

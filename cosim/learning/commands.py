@@ -28,8 +28,11 @@ def add_parsers(sub) -> dict:
     p.add_argument("--patience", type=int, default=6, help="stop after so many epochs without a better val loss")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--train-every-s", type=float, default=1.0,
-                   help="train on a log's anchors every so many seconds only (default 1: all; val keeps all): "
+                   help="train on a log's anchors every so many seconds only (default 1: all; val: --val-every-s): "
                         "more logs with fewer anchors each generalise better for the same training time")
+    p.add_argument("--val-every-s", type=float, default=1.0,
+                   help="evaluate val on a log's anchors every so many seconds only (default 1: all): with thousands "
+                        "of val logs every anchor every epoch is a large share of the training time")
     p.add_argument("--hidden", type=int, default=64, help="feature width (default 64)")
     p.add_argument("--map-blocks", type=int, default=1, help="LaneConv blocks of MapNet (default 1)")
     p.add_argument("--l2l-blocks", type=int, default=1, help="LaneConv blocks of the lane-to-lane fusion (default 1)")
@@ -76,8 +79,10 @@ def cmd_train(args) -> int:
         raise CosimError(f"--actor-channels must be positive integers separated by commas, got {args.actor_channels!r}")
     if not 0.0 < args.a2a_radius <= 1000.0:
         raise CosimError(f"--a2a-radius must be in (0, 1000] m, got {args.a2a_radius}")
-    if not args.train_every_s >= 1.0:
-        raise CosimError(f"--train-every-s must be at least 1 (the anchors are 1 s apart), got {args.train_every_s}")
+    for name in ("train_every_s", "val_every_s"):
+        if not getattr(args, name) >= 1.0:
+            raise CosimError(f"--{name.replace('_', '-')} must be at least 1 (the anchors are 1 s apart), got "
+                             f"{getattr(args, name)}")
     from cosim.learning.batch import Radii
     from cosim.learning.labels import read_labels
     from cosim.learning.train import TrainOptions, train
@@ -86,7 +91,8 @@ def cmd_train(args) -> int:
     labels = read_labels(args.head, args.fits, args.clusters, args.hold_out_city)
     folders = find_scenarios(args.scenarios)
     options = TrainOptions(epochs=args.epochs, lr=args.lr, batch=args.batch, seed=args.seed, patience=args.patience,
-                           device=args.device, train_every_s=args.train_every_s)
+                           device=args.device, train_every_s=args.train_every_s,
+                           val_every_s=args.val_every_s)
     architecture = {"hidden": args.hidden, "map_blocks": args.map_blocks, "l2l_blocks": args.l2l_blocks,
                     "context_layers": args.context_layers, "actor_channels": channels,
                     "radii": Radii(a2a=args.a2a_radius)}

@@ -40,9 +40,13 @@ class TrainOptions:
     val_fraction: float = 0.15
     patience: int = 6  # epochs without a better val loss before stopping
     device: str = "cpu"
-    #: Train on the anchors every so many seconds only (val keeps every anchor): a log's anchors 1 s apart are
+    #: Train on the anchors every so many seconds only (val: val_every_s): a log's anchors 1 s apart are
     #: nearly the same scene, so for a fixed budget of samples more logs with fewer anchors each generalise better.
     train_every_s: float = 1.0
+    #: Evaluate val on its logs' anchors every so many seconds only (default 1: every anchor). With thousands of val
+    #: logs every anchor every epoch is a large share of the epoch (1,800 val logs hold 32,400 anchors; a
+    #: 12,000-log run with --train-every-s 16 trains on 10,200 a pass).
+    val_every_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -210,6 +214,12 @@ def _curve(history: list[dict], path: Path, head: str) -> None:
     plt.close(fig)
 
 
+def _stride(every_s: float) -> Callable[[float], bool] | None:
+    """Whether an anchor time lies on a stride of ``every_s`` seconds counted from 0; None where that is every
+    anchor (they are 1 s apart)."""
+    return None if every_s <= 1.0 else (lambda t: abs(t / every_s - round(t / every_s)) < 1e-6)
+
+
 def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions = TrainOptions(),
           architecture: dict | None = None, settings: SampleSettings | None = None,
           hold_out_city: str | None = None, label_files: tuple[Path, ...] = (), command: str = "",
@@ -226,21 +236,21 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
         raise CosimError("--device cuda: no CUDA device is available to torch here")
     keep_freed_memory()  # batches of several-MB tensors reuse freed memory (about 5-8 % faster on the 2-core VM)
     started = time.perf_counter()
-    every = options.train_every_s
-    # the anchors every ``every`` seconds, counted from 0; None where that is every anchor (they are 1 s apart)
-    on_stride = None if every <= 1.0 else (lambda t: abs(t / every - round(t / every)) < 1e-6)
+    on_stride, on_val_stride = _stride(options.train_every_s), _stride(options.val_every_s)
     examples, log_cities, folders_of = read_examples(folders, settings, labels, hold_out_city, on_stride, progress)
     if len(log_cities) < 2:
         raise CosimError(f"{len(log_cities)} labelled log(s) among the scenarios: training needs at least 2 "
                          f"(do the fit file's keys match these scenarios?)")
     train_logs, val_logs = split_logs(log_cities, options.val_fraction, options.seed)
     train_set = [e for e in examples if e.sample.scenario_id in train_logs]
-    if on_stride is None:
-        val_set = [e for e in examples if e.sample.scenario_id in val_logs]
-    else:  # val keeps every anchor: its logs' folders are read again, in the same order
+    if on_stride is None or options.val_every_s == options.train_every_s:  # every val anchor it needs was read
+        val_set = [e for e in examples if e.sample.scenario_id in val_logs
+                   and (on_val_stride is None or on_val_stride(e.sample.time))]
+    else:  # val keeps anchors off the training stride: its logs' folders are read again, in the same order
         val_folders = set().union(*(folders_of[sid] for sid in val_logs))
         val_set = [e for f in folders if f in val_folders
-                   for e in _folder_examples(f, settings, labels, hold_out_city) if e.sample.scenario_id in val_logs]
+                   for e in _folder_examples(f, settings, labels, hold_out_city) if e.sample.scenario_id in val_logs
+                   and (on_val_stride is None or on_val_stride(e.sample.time))]
     del examples
     outputs = 5 if labels.space.head == "agent" else len(labels.space.names)
     arch = Architecture(head=labels.space.head, outputs=outputs, history_steps=settings.history_steps,
