@@ -171,16 +171,22 @@ def test_tiny_training_lowers_the_loss_and_repeats_itself(tmp_path, city_fit):
     assert doc["training"]["train_logs"] + len(val) == len(_folders())
 
 
+def _anchor_times() -> dict[str, list[float]]:
+    """Every log's anchor times, read from its cached samples."""
+    times = {}
+    for folder in _folders():
+        for s in load_samples(folder, SampleSettings()):
+            times.setdefault(s.scenario_id, []).append(s.time)
+    return times
+
+
 def test_a_training_stride_keeps_every_val_anchor_and_the_stride_anchors_of_training_logs(tmp_path, city_fit):
     """--train-every-s 4: training logs give only their anchors at multiples of 4 s, val logs every anchor (read
     again from their folders, as training holds only the stride's samples); counted here from the samples."""
     options = TrainOptions(epochs=1, batch=8, seed=3, train_every_s=4.0)
     doc = train(_folders(), read_labels("city", city_fit), tmp_path / "m", options, SMALL, progress=False)
     val = set(doc["training"]["val_logs"])
-    times = {}
-    for folder in _folders():
-        for s in load_samples(folder, SampleSettings()):
-            times.setdefault(s.scenario_id, []).append(s.time)
+    times = _anchor_times()
     assert val and val < set(times)
     assert doc["training"]["val_samples"] == sum(len(times[k]) for k in val)
     assert doc["training"]["train_samples"] == sum(round(t) % 4 == 0 for k in set(times) - val for t in times[k])
@@ -194,10 +200,7 @@ def test_a_val_stride_keeps_only_the_val_logs_anchors_on_it(tmp_path, city_fit, 
     options = TrainOptions(epochs=1, batch=8, seed=3, train_every_s=train_every_s, val_every_s=4.0)
     doc = train(_folders(), read_labels("city", city_fit), tmp_path / "m", options, SMALL, progress=False)
     val = set(doc["training"]["val_logs"])
-    times = {}
-    for folder in _folders():
-        for s in load_samples(folder, SampleSettings()):
-            times.setdefault(s.scenario_id, []).append(s.time)
+    times = _anchor_times()
     assert doc["training"]["val_samples"] == sum(round(t) % 4 == 0 for k in val for t in times[k])
     assert 0 < doc["training"]["val_samples"] < sum(len(times[k]) for k in val)
     assert doc["training"]["train_samples"] == sum(round(t) % round(train_every_s) == 0
