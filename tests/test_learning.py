@@ -325,9 +325,10 @@ def test_train_and_predict_from_the_command_line(tmp_path, city_fit):
                           tmp_path / "m2"], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "nope.json" in bad.stderr
     assert not (tmp_path / "m2").exists()
-    for option, value in (("--a2a-radius", "0"), ("--actor-channels", "8,x"), ("--val-every-s", "0.5")):
+    for option, value in (("--a2a-radius", "0"), ("--actor-channels", "8,x"), ("--val-every-s", "0.5"),
+                          ("--val-every-s", "50")):
         bad = subprocess.run([*run, "train", scenes, "--head", "city", "--fits", city_fit, "--out", tmp_path / "m2",
-                              option, value], capture_output=True, text=True, cwd=ROOT)
+                              option, value, "--quiet"], capture_output=True, text=True, cwd=ROOT)  # no bars
         assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and option in bad.stderr
         assert not (tmp_path / "m2").exists()
 

@@ -252,6 +252,11 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
                    for e in _folder_examples(f, settings, labels, hold_out_city) if e.sample.scenario_id in val_logs
                    and (on_val_stride is None or on_val_stride(e.sample.time))]
     del examples
+    for name, chosen, flag, every in (("training", train_set, "--train-every-s", options.train_every_s),
+                                      ("val", val_set, "--val-every-s", options.val_every_s)):
+        if not chosen:
+            raise CosimError(f"no {name} anchor lies on the {flag} {every:g} stride (anchors are 1 s apart, their "
+                             f"times counted from each log's start)")
     outputs = 5 if labels.space.head == "agent" else len(labels.space.names)
     arch = Architecture(head=labels.space.head, outputs=outputs, history_steps=settings.history_steps,
                         **(architecture or {}))
