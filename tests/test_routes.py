@@ -1,12 +1,14 @@
 """Map matching of logged paths and the departure states SUMO gets."""
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
 from builders import DT, arc, curved_road, scenario, straight_road, tracks
 
-from cosim.geometry.lanes import LaneIndex, lane_sequence, match_tracks
+from cosim.geometry.lanes import HEADING_WEIGHT_M_PER_RAD, MAX_MATCH_DISTANCE_M, LaneIndex, lane_sequence, match_tracks
+from cosim.scenario import load
 from cosim.sumo.network import convert
 from cosim.sumo.routes import plan_vehicle
 
@@ -102,3 +104,52 @@ def test_importers_give_the_ego_its_expert_route_and_goal():
     assert routed.route == ("L0", "L1")
     np.testing.assert_allclose(routed.goal, [x[-1], y[-1], 0.0])
     assert with_expert_route(routed) is routed
+
+
+def _dense_lane_costs(index: LaneIndex, xy: np.ndarray, yaw: np.ndarray, seg: np.ndarray):
+    """The textbook formulation: every point against every segment at once ((K, S) arrays), then each lane's least
+    cost and, among its segments at that cost, the least distance and arc."""
+    start, vec, owner = index.seg_start[seg], index.seg_vec[seg], index.seg_lane[seg]
+    rel = xy[:, None, :] - start[None]
+    sq = np.maximum((vec ** 2).sum(axis=1), 1e-12)
+    t = np.clip((rel * vec[None]).sum(axis=2) / sq, 0.0, 1.0)
+    dist = np.linalg.norm(rel - t[..., None] * vec[None], axis=2)
+    dh = np.abs((yaw[:, None] - index.seg_heading[seg][None] + np.pi) % (2 * np.pi) - np.pi)
+    cost = dist + HEADING_WEIGHT_M_PER_RAD * dh
+    arc = index.seg_s0[seg][None] + t * np.sqrt(sq)[None]
+    lanes = np.unique(owner)
+    out = [np.empty((len(xy), len(lanes))) for _ in range(3)]
+    for j, lane in enumerate(lanes):
+        cols = owner == lane
+        best = cost[:, cols].min(axis=1)
+        at_best = cost[:, cols] == best[:, None]
+        out[0][:, j] = best
+        out[1][:, j] = np.where(at_best, dist[:, cols], np.inf).min(axis=1)
+        out[2][:, j] = np.where(at_best, arc[:, cols], np.inf).min(axis=1)
+    return lanes, *out
+
+
+def test_lane_projection_equals_the_dense_points_by_segments_computation():
+    """LaneIndex.project (point by point in numba) against the dense formulation over the same near segments, bit for
+    bit, on points scattered around a junction map's lanes with headings of every kind (beyond +-pi too), in float64
+    and float32 (tracks' dtype)."""
+    graph = load(Path(__file__).resolve().parents[1] / "scenarios" / "synthetic-styles" / "PIT" / "PIT-intersection-00"
+                 ).lane_graph
+    index = LaneIndex.build(graph)
+    rng = np.random.default_rng(3)
+    points = np.concatenate([lane.centerline for lane in graph.lanes])
+    for trial in range(30):
+        n = int(rng.integers(1, 200))
+        xy = points[rng.integers(0, len(points), n)] + rng.normal(0.0, 3.0, (n, 2))
+        yaw = rng.uniform(-7.0, 7.0, n)
+        if trial % 2:
+            xy, yaw = xy.astype(np.float32), yaw.astype(np.float32)
+        margin = MAX_MATCH_DISTANCE_M + 1.0
+        seg = np.flatnonzero(np.all((index.seg_hi >= xy.min(axis=0) - margin)
+                                    & (index.seg_lo <= xy.max(axis=0) + margin), axis=1))
+        got = index.project(xy, yaw)
+        want = _dense_lane_costs(index, xy, yaw, seg)
+        assert len(got[0]) > 1
+        for g, w in zip(got, want, strict=True):
+            assert np.array_equal(g, w)
+

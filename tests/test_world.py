@@ -592,36 +592,6 @@ def _brute_projection(qx, qy, points, margin):
     return tuple(np.where(far, np.nan, x) for x in out)
 
 
-def test_lane_matching_picks_what_the_lane_index_projection_ranks_first():
-    """WorldMap.match (one numba pass) against LaneIndex.project's dense per-lane costs (the map matcher's own
-    projection): the first lane of least cost within the distance and heading limits, and the arc on it, bit for
-    bit, on points scattered around the lanes of a junction map with headings of every kind (beyond +-pi too)."""
-    from cosim.geometry.lanes import HEADING_WEIGHT_M_PER_RAD
-
-    graph = load(STYLES / "PIT" / "PIT-intersection-00").lane_graph
-    world_map = world_module.WorldMap(graph)
-    rng = np.random.default_rng(3)
-    points = np.concatenate([lane.centerline for lane in graph.lanes])
-    matched = 0
-    for trial in range(40):
-        n = int(rng.integers(1, 200))
-        xy = points[rng.integers(0, len(points), n)] + rng.normal(0.0, 2.0, (n, 2))
-        yaw = rng.uniform(-np.pi, np.pi, n) if trial % 2 else np.full(n, rng.uniform(-4.0, 4.0))
-        states = np.column_stack([xy, yaw, np.zeros(n)])
-        lanes, cost, dist, at = world_map.index.project(xy, yaw)
-        ok = (dist <= world_module.MATCH_DISTANCE_M) & \
-            ((cost - dist) / HEADING_WEIGHT_M_PER_RAD <= world_module.MATCH_HEADING_RAD)
-        cost = np.where(ok, cost, np.inf)
-        best = np.argmin(cost, axis=1)
-        rows = np.arange(n)
-        found = np.isfinite(cost[rows, best])
-        lane, arc = world_map.match(states)
-        assert np.array_equal(lane, np.where(found, lanes[best], -1))
-        assert np.array_equal(arc, np.where(found, at[rows, best], 0.0))
-        matched += int(found.sum())
-    assert matched > 500  # most points near a lane match one
-
-
 def test_the_worlds_projection_finds_the_first_nearest_segment_as_a_full_scan_does():
     """The rollout's geometry tables project runs of points on polylines, each search starting from the previous
     point's segment: on a hairpin whose two legs are 2 m apart (a point midway is as near to both: the first leg

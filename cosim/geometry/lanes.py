@@ -7,10 +7,12 @@ a lateral neighbour, and large otherwise. Used by SUMO's route planning and by t
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from cosim.core.scenario import LaneGraph, Tracks
 from cosim.geometry.frames import front_bumper
@@ -83,22 +85,46 @@ class LaneIndex:
         if len(seg) == 0:
             empty = np.zeros((len(xy), 0))
             return np.zeros(0, dtype=np.int64), empty, empty, empty
-        start, vec, owner = self.seg_start[seg], self.seg_vec[seg], self.seg_lane[seg]
-        rel = xy[:, None, :] - start[None]
-        sq = np.maximum((vec ** 2).sum(axis=1), 1e-12)
-        t = np.clip((rel * vec[None]).sum(axis=2) / sq, 0.0, 1.0)
-        dist = np.linalg.norm(rel - t[..., None] * vec[None], axis=2)
-        dh = np.abs((yaw[:, None] - self.seg_heading[seg][None] + np.pi) % (2 * np.pi) - np.pi)
-        cost = dist + HEADING_WEIGHT_M_PER_RAD * dh
-        arc = self.seg_s0[seg][None] + t * np.sqrt(sq)[None]
-        # segments are stored lane by lane, so per-lane minima are reductions over contiguous column blocks
+        owner = self.seg_lane[seg]
+        # segments are stored lane by lane, so each lane's near segments are one contiguous run
         first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-        best_cost = np.minimum.reduceat(cost, first, axis=1)
-        column = np.cumsum(np.r_[True, owner[1:] != owner[:-1]]) - 1
-        at_min = cost == best_cost[:, column]
-        best_dist = np.minimum.reduceat(np.where(at_min, dist, np.inf), first, axis=1)
-        best_arc = np.minimum.reduceat(np.where(at_min, arc, np.inf), first, axis=1)
-        return owner[first], best_cost, best_dist, best_arc
+        cost, dist, arc = _lane_costs(np.ascontiguousarray(xy, dtype=np.float64),
+                                      np.ascontiguousarray(yaw, dtype=np.float64), self.seg_start[seg],
+                                      self.seg_vec[seg], self.seg_s0[seg], self.seg_heading[seg],
+                                      np.r_[first, len(seg)].astype(np.int64), HEADING_WEIGHT_M_PER_RAD)
+        return owner[first], cost, dist, arc
+
+
+@njit(cache=True)
+def _lane_costs(xy, yaw, start, vec, s0, heading, bounds, heading_weight):
+    """Per point (K) and lane (L, its segments bounds[l] .. bounds[l + 1] - 1): the least distance + heading cost
+    over the lane's segments, and the least distance and arc among its segments at that cost (K, L) each, point by
+    point (no points x segments arrays): the point's projection parameter on a segment clipped to [0, 1], the
+    distance to that foot, the heading difference wrapped into [-pi, pi)."""
+    k_count, l_count = len(xy), len(bounds) - 1
+    cost = np.empty((k_count, l_count))
+    dist = np.empty((k_count, l_count))
+    arc = np.empty((k_count, l_count))
+    two_pi = 2 * np.pi
+    for q in range(k_count):
+        px, py, pyaw = xy[q, 0], xy[q, 1], yaw[q]
+        for lane in range(l_count):
+            best, best_dist, best_arc = np.inf, np.inf, np.inf
+            for s in range(bounds[lane], bounds[lane + 1]):
+                vx, vy = vec[s, 0], vec[s, 1]
+                rx, ry = px - start[s, 0], py - start[s, 1]
+                sq = max(vx * vx + vy * vy, 1e-12)
+                t = min(max((rx * vx + ry * vy) / sq, 0.0), 1.0)
+                dx, dy = rx - t * vx, ry - t * vy
+                d = math.sqrt(dx * dx + dy * dy)
+                c = d + heading_weight * abs((pyaw - heading[s] + np.pi) % two_pi - np.pi)
+                at = s0[s] + t * math.sqrt(sq)
+                if c < best:
+                    best, best_dist, best_arc = c, d, at
+                elif c == best:
+                    best_dist, best_arc = min(best_dist, d), min(best_arc, at)
+            cost[q, lane], dist[q, lane], arc[q, lane] = best, best_dist, best_arc
+    return cost, dist, arc
 
 
 @dataclass(frozen=True)

@@ -243,14 +243,15 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
                          f"(do the fit file's keys match these scenarios?)")
     train_logs, val_logs = split_logs(log_cities, options.val_fraction, options.seed)
     train_set = [e for e in examples if e.sample.scenario_id in train_logs]
+    def in_val(e: Example) -> bool:
+        return e.sample.scenario_id in val_logs and (on_val_stride is None or on_val_stride(e.sample.time))
+
     if on_stride is None or options.val_every_s == options.train_every_s:  # every val anchor it needs was read
-        val_set = [e for e in examples if e.sample.scenario_id in val_logs
-                   and (on_val_stride is None or on_val_stride(e.sample.time))]
+        val_set = [e for e in examples if in_val(e)]
     else:  # val keeps anchors off the training stride: its logs' folders are read again, in the same order
         val_folders = set().union(*(folders_of[sid] for sid in val_logs))
         val_set = [e for f in folders if f in val_folders
-                   for e in _folder_examples(f, settings, labels, hold_out_city) if e.sample.scenario_id in val_logs
-                   and (on_val_stride is None or on_val_stride(e.sample.time))]
+                   for e in _folder_examples(f, settings, labels, hold_out_city) if in_val(e)]
     del examples
     for name, chosen, flag, every in (("training", train_set, "--train-every-s", options.train_every_s),
                                       ("val", val_set, "--val-every-s", options.val_every_s)):

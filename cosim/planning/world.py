@@ -40,7 +40,7 @@ from numba import njit
 from cosim.core.params import SUMO_EMERGENCY_DECEL
 from cosim.core.scenario import LaneGraph
 from cosim.geometry.frames import VehicleGeometry
-from cosim.geometry.lanes import HEADING_WEIGHT_M_PER_RAD, MAX_MATCH_DISTANCE_M, LaneIndex
+from cosim.geometry.lanes import HEADING_WEIGHT_M_PER_RAD, LaneIndex
 from cosim.geometry.paths import Path
 from cosim.planning.pdm import corridor_leader, idm_step
 
@@ -99,27 +99,22 @@ class WorldMap:
 
     def match(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(lane (N,) index or -1, arc (N,) of the centre on it) for (N, 4) x, y, yaw, speed: the lane of least
-        distance + heading cost within MATCH_DISTANCE_M and MATCH_HEADING_RAD (LaneIndex.project's costs, over the
-        segments near the points' bounding box, computed point by point in one numba pass)."""
+        distance + heading cost within MATCH_DISTANCE_M and MATCH_HEADING_RAD."""
         lane = np.full(len(states), -1)
         arc = np.zeros(len(states))
         if not len(states):
             return lane, arc
-        ix = self.index
-        xy = np.ascontiguousarray(states[:, :2], dtype=np.float64)
-        margin = MAX_MATCH_DISTANCE_M + 1.0
-        lo, hi = (xy[:, 0].min(), xy[:, 1].min()), (xy[:, 0].max(), xy[:, 1].max())
-        near = ((ix.seg_hi[:, 0] >= lo[0] - margin) & (ix.seg_hi[:, 1] >= lo[1] - margin)
-                & (ix.seg_lo[:, 0] <= hi[0] + margin) & (ix.seg_lo[:, 1] <= hi[1] + margin))
-        seg = np.flatnonzero(near)
-        if not len(seg):
+        lanes, cost, dist, at = self.index.project(states[:, :2], states[:, 2])
+        if not len(lanes):
             return lane, arc
-        found, arc_found = _match(xy, np.ascontiguousarray(states[:, 2], dtype=np.float64), ix.seg_start[seg],
-                                  ix.seg_vec[seg], ix.seg_s0[seg], ix.seg_heading[seg], ix.seg_lane[seg],
-                                  HEADING_WEIGHT_M_PER_RAD, MATCH_DISTANCE_M, MATCH_HEADING_RAD)
-        hit = found >= 0
-        lane[hit] = found[hit]
-        arc[hit] = arc_found[hit]
+        heading_error = (cost - dist) / HEADING_WEIGHT_M_PER_RAD
+        ok = (dist <= MATCH_DISTANCE_M) & (heading_error <= MATCH_HEADING_RAD)
+        cost = np.where(ok, cost, np.inf)
+        best = np.argmin(cost, axis=1)
+        rows = np.arange(len(states))
+        found = np.isfinite(cost[rows, best])
+        lane[found] = lanes[best[found]]
+        arc[found] = at[rows, best][found]
         return lane, arc
 
     def path(self, lane: int) -> LanePath:
@@ -401,7 +396,7 @@ def _tables(world_map: WorldMap, reactive: Reactive, ego: EgoInputs, geometry: V
     first = np.argmax(free, axis=0)
     later = free & (np.arange(len(ego.path_of))[:, None] > first[None, :])
     source = np.where(later, first[None, :], -1).astype(np.int64)
-    shared = ~influenced[np.unique(ego.path_of)].any(axis=0)
+    shared = free.all(axis=0)  # no proposal can influence it
     return {"lane_start": lane_start, "lane_limit": lane_limit, "lane_n": lane_n, "stop_arc": stop_arc,
             "path_id": path_id, "shares": shares, "relation": relation, "acv_arc": acv_arc, "acv_along": acv_along,
             "acv_corr": acv_corr, "acv_v": acv_v, "e2a_arc": e2a_arc, "e2a_lat": e2a_lat, "e2a_rel": e2a_rel,
@@ -599,44 +594,6 @@ def _obstacles(reactive: Reactive, path_id: np.ndarray, n_paths: int, stacked, c
     corridor = np.isfinite(arc) & (np.abs(np.nan_to_num(lat, nan=np.inf)) <= reactive.width[:, None, None] / 2 + across)
     v_along = np.nan_to_num(cv_speed[None, :, None] * np.cos(rel))
     return np.nan_to_num(arc), np.nan_to_num(along), corridor, v_along
-
-
-@njit(cache=True)
-def _match(xy, yaw, start, vec, s0, heading, owner, heading_weight, max_distance, max_heading):
-    """Per point (K,): the lane (-1: none) and arc of WorldMap.match, in LaneIndex.project's arithmetic: per lane
-    (segments stored lane by lane, ``owner`` ascending) the least distance + heading cost over its segments, the
-    least distance and arc among the segments at that cost; then the first lane of least cost among those within
-    max_distance and max_heading."""
-    out_lane = np.full(len(xy), -1, dtype=np.int64)
-    out_arc = np.zeros(len(xy))
-    two_pi = 2 * np.pi
-    for q in range(len(xy)):
-        px, py, pyaw = xy[q, 0], xy[q, 1], yaw[q]
-        best_lane, best_cost, best_arc = -1, np.inf, 0.0
-        s = 0
-        while s < len(owner):
-            lane = owner[s]
-            lane_cost, lane_dist, lane_arc = np.inf, np.inf, np.inf
-            while s < len(owner) and owner[s] == lane:
-                vx, vy = vec[s, 0], vec[s, 1]
-                rx, ry = px - start[s, 0], py - start[s, 1]
-                sq = max(vx * vx + vy * vy, 1e-12)
-                t = min(max((rx * vx + ry * vy) / sq, 0.0), 1.0)
-                dx, dy = rx - t * vx, ry - t * vy
-                dist = math.sqrt(dx * dx + dy * dy)
-                cost = dist + heading_weight * abs((pyaw - heading[s] + np.pi) % two_pi - np.pi)
-                at = s0[s] + t * math.sqrt(sq)
-                if cost < lane_cost:
-                    lane_cost, lane_dist, lane_arc = cost, dist, at
-                elif cost == lane_cost:
-                    lane_dist, lane_arc = min(lane_dist, dist), min(lane_arc, at)
-                s += 1
-            if lane_dist <= max_distance and (lane_cost - lane_dist) / heading_weight <= max_heading and \
-                    lane_cost < best_cost:
-                best_lane, best_cost, best_arc = lane, lane_cost, lane_arc
-        out_lane[q] = best_lane
-        out_arc[q] = best_arc
-    return out_lane, out_arc
 
 
 @njit(cache=True)
