@@ -102,6 +102,38 @@ def test_samples_are_rotation_invariant():
         assert np.allclose(np.sort(a.lane_ctr, axis=0), np.sort(b.lane_ctr, axis=0), atol=1e-3)
 
 
+def test_leader_channels_by_hand():
+    """--leaders: per actor and step, 1 / gap to the nearest same-way actor ahead within its strip, the closing
+    displacement (its step's minus the leader's, along its heading) and 1 where it has one; the first three
+    channels are the plain sample's."""
+    graph = straight_road(n_lanes=2, length=400.0)
+    steps = 40
+    t = np.arange(steps) * 0.1
+    oncoming = (140.0 - 10.0 * t, np.full(steps, 0.5), np.full(steps, np.pi), np.full(steps, -10.0), np.zeros(steps))
+    rows = [track_from_speeds(70.0, 0.0, np.full(steps, 8.0)),  # ahead of the ego, 2 m/s slower
+            track_from_speeds(55.0, 3.2, np.full(steps, 10.0)),  # the next lane: leads no one, led by no one
+            oncoming,  # straight ahead of "ahead" but the other way: not its leader
+            track_from_speeds(30.0, 0.0, np.full(steps, 10.0))]  # behind the ego at its speed
+    s = scenario(graph, track_from_speeds(50.0, 0.0, np.full(steps, 10.0)), ["ahead", "beside", "oncoming", "behind"],
+                 rows)
+    plain = scenario_samples(s)[0]
+    first = scenario_samples(s, SampleSettings(leaders=True))[0]
+    assert first.time == 2.0 and first.actor_ids == ("ego", "ahead", "beside", "oncoming", "behind")
+    assert first.actor_hist.shape == (5, 20, 6) and np.array_equal(first.actor_hist[..., :3], plain.actor_hist)
+    # at the anchor: the ego at x = 70, "ahead" at 86 (16 m; boxes 4.5 m long: a gap of 11.5 m), "behind" at 50
+    lead = first.actor_hist[:, -1, 3:]
+    assert np.allclose(lead[0], [1 / 11.5, 1.0 - 0.8, 1.0], atol=1e-5)
+    assert np.allclose(lead[4], [1 / 15.5, 0.0, 1.0], atol=1e-5)
+    assert not lead[1:4].any()
+    # 1.9 s earlier the gap was 2 m/s x 1.9 s wider; no closing at the oldest step (no displacement before it)
+    assert np.allclose(first.actor_hist[0, 0, 3:], [1 / (11.5 + 2.0 * 1.9), 0.0, 1.0], atol=1e-5)
+    with pytest.raises(CosimError, match="headings"):
+        from cosim.learning.samples import build_sample
+
+        build_sample(scene_nodes(graph), SampleSettings(leaders=True), ("ego",), ("ego",), np.array([[4.5, 1.8]]),
+                     np.zeros((1, 20)), np.zeros((1, 20)), np.ones((1, 20), bool), 0.0)
+
+
 def test_a_scenario_without_history_is_refused_in_one_line():
     with pytest.raises(CosimError, match="has no history") as err:
         scenario_samples(_straight_scene(steps=15))

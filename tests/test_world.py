@@ -519,6 +519,30 @@ def _log_observation(scenario, step: int) -> Observation:
                            [agents.length[present], agents.width[present]]), {}, past, valid)
 
 
+@pytest.mark.parametrize("leaders", [False, True])
+def test_the_planners_sample_of_a_log_is_the_logs_own_sample(leaders):
+    """What a net world feeds BehaviorNet from the planner's observation equals the sample training read from the
+    log at that anchor (with and without the leader channels), so a model sees in the planner what it learnt on."""
+    from cosim.learning.graph import scene_nodes
+    from cosim.learning.samples import SampleSettings, scenario_samples
+
+    scenario = load(STYLES / "PIT" / "PIT-merge-00")
+    settings = SampleSettings(leaders=leaders)
+    nodes = scene_nodes(scenario.lane_graph)
+    size = np.array([[float(scenario.ego.length[0]), float(scenario.ego.width[0])]])
+    logged = {s.time: s for s in scenario_samples(scenario, settings, nodes)}
+    for step in (30, 60):
+        mine = net_world.observation_sample(_log_observation(scenario, step), nodes, settings, size, scenario.id,
+                                            scenario.city)
+        theirs = logged[round(step * scenario.dt, 6)]
+        assert mine.actor_ids == theirs.actor_ids and len(mine.actor_ids) > 5
+        assert mine.actor_hist.shape[2] == (6 if leaders else 3)
+        for name in ("actor_hist", "actor_ctr", "actor_attr", "lane_ctr", "lane_vec", "lane_edges"):
+            assert np.allclose(getattr(mine, name), getattr(theirs, name), atol=1e-5), name
+        if leaders:
+            assert mine.actor_hist[:, :, 5].any()
+
+
 def test_behaviornet_worlds_refresh_every_second_and_the_ensemble_weighs_the_top_clusters(monkeypatch):
     import cosim.learning.world as net_world
 

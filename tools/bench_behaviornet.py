@@ -44,16 +44,18 @@ SCENE = ROOT / "scenarios" / "synthetic-cities" / "BOS" / "BOS-intersection-00"
 
 
 def scene_arrays(nodes, n_agents: int, rng: np.random.Generator, ego_xy: np.ndarray, ego_yaw: float):
-    """Inputs of build_sample: the ego at its logged anchor and n agents on lane nodes within 60 m."""
+    """Inputs of build_sample (ids, types, size, x, y, valid; then the headings): the ego at its logged anchor and
+    n agents on lane nodes within 60 m."""
     near = np.flatnonzero(((nodes.ctr - ego_xy) ** 2).sum(axis=1) < 60.0 ** 2)
     at = rng.choice(near, n_agents, replace=len(near) < n_agents)
     heading = nodes.vec[at] / np.linalg.norm(nodes.vec[at], axis=1, keepdims=True)
     back = np.arange(19, -1, -1) * 0.8  # 8 m/s for 2 s, oldest first
     x = np.vstack([ego_xy[0] - np.cos(ego_yaw) * back, nodes.ctr[at, 0:1] - heading[:, 0:1] * back])
     y = np.vstack([ego_xy[1] - np.sin(ego_yaw) * back, nodes.ctr[at, 1:2] - heading[:, 1:2] * back])
+    yaw = np.repeat(np.r_[ego_yaw, np.arctan2(heading[:, 1], heading[:, 0])][:, None], x.shape[1], axis=1)
     ids = ("ego", *(f"a{i}" for i in range(n_agents)))
     types = ("ego", *("vehicle",) * n_agents)
-    return ids, types, np.tile([4.5, 1.9], (n_agents + 1, 1)), x, y, np.ones(x.shape, dtype=bool)
+    return ids, types, np.tile([4.5, 1.9], (n_agents + 1, 1)), x, y, np.ones(x.shape, dtype=bool), yaw
 
 
 def timed(fn, calls: int) -> tuple[float, float]:
@@ -73,12 +75,12 @@ def main() -> int:
                                                       "default architecture, log head, K = 16)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    net = (load_model(args.model).net if args.model
-           else BehaviorNet(Architecture("log", 16)).eval())
+    model = load_model(args.model) if args.model else None
+    net = model.net if model else BehaviorNet(Architecture("log", 16)).eval()
     scenario = load(SCENE)
-    settings = SampleSettings()
+    settings = model.settings if model else SampleSettings()
     started = time.perf_counter()
-    nodes = scene_nodes(scenario.lane_graph)
+    nodes = scene_nodes(scenario.lane_graph, settings.node_spacing_m)
     graph_ms = (time.perf_counter() - started) * 1e3
     step = 50
     ego_xy = np.array([scenario.ego.x[0, step], scenario.ego.y[0, step]])
@@ -97,14 +99,15 @@ def main() -> int:
     product_ms, _ = timed(lambda: left @ right, args.calls)
     product_rate = 2 * left.numel() * right.shape[1] / 1e6 / product_ms  # GFLOP/s
     for n in (20, 50, 100):
-        arrays = scene_arrays(nodes, n, rng, ego_xy, ego_yaw)
-        sample = build_sample(nodes, settings, *arrays, ego_yaw)
+        *arrays, yaw = scene_arrays(nodes, n, rng, ego_xy, ego_yaw)
+        sample = build_sample(nodes, settings, *arrays, ego_yaw, yaw=yaw)
         with torch.no_grad():
             model_med, model_p95 = timed(lambda s=sample: net(collate([s], net.arch.radii)), args.calls)
             with FlopCounterMode(display=False) as counter:
                 net(collate([sample], net.arch.radii))
         mflop = counter.get_total_flops() / 1e6
-        build_med, build_p95 = timed(lambda a=arrays: build_sample(nodes, settings, *a, ego_yaw), args.calls)
+        build_med, build_p95 = timed(lambda a=arrays, w=yaw: build_sample(nodes, settings, *a, ego_yaw, yaw=w),
+                                          args.calls)
         print(f"| {n} | {len(sample.lane_ctr)} | {model_med:.2f} / {model_p95:.2f} | {model_med / pdm_med:.2f} | "
               f"{mflop:.0f} / {mflop / model_med:.0f} | {build_med:.2f} / {build_p95:.2f} | "
               f"{build_med / pdm_med:.2f} |")

@@ -30,6 +30,8 @@ def add_parsers(sub) -> dict:
     p.add_argument("--train-every-s", type=float, default=1.0,
                    help="train on a log's anchors every so many seconds only (default 1: all; val: --val-every-s): "
                         "more logs with fewer anchors each generalise better for the same training time")
+    p.add_argument("--leaders", action="store_true",
+                   help="give ActorNet each actor's leader per history step (1 / gap, closing speed, presence)")
     p.add_argument("--val-every-s", type=float, default=1.0,
                    help="evaluate val on a log's anchors every so many seconds only (default 1: all): with thousands "
                         "of val logs every anchor every epoch is a large share of the training time")
@@ -98,7 +100,10 @@ def cmd_train(args) -> int:
                     "radii": Radii(a2a=args.a2a_radius)}
     command = "cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
     files = tuple(f for f in (args.fits, args.clusters) if f is not None)
-    doc = train(folders, labels, args.out, options, architecture, hold_out_city=args.hold_out_city,
+    from cosim.learning.samples import SampleSettings
+
+    doc = train(folders, labels, args.out, options, architecture, SampleSettings(leaders=args.leaders),
+                hold_out_city=args.hold_out_city,
                 label_files=files, command=command, progress=not args.quiet, report_epochs=True)
     val = doc["metrics"]["val"]
     shown = (f"val top-1 {val['top1']:.3f} per anchor, {val['log_top1']:.3f} per log" if "top1" in val

@@ -36,6 +36,7 @@ class Architecture:
     l2l_blocks: int = 1
     context_layers: int = 1
     history_steps: int = 20
+    leaders: bool = False  # the samples' leader channels (samples.leader_channels) are inputs
     radii: Radii = field(default_factory=Radii)
 
     def to_dict(self) -> dict:
@@ -182,7 +183,7 @@ class BehaviorNet(nn.Module):
             raise ValueError(f"unknown head {arch.head!r}")
         h = arch.hidden
         self.arch = arch
-        self.actor_net = ActorNet(3 + 2 + len(ACTOR_TYPES), arch.actor_channels, h)
+        self.actor_net = ActorNet(3 + 3 * arch.leaders + 2 + len(ACTOR_TYPES), arch.actor_channels, h)
         self.lane_ctr = nn.Sequential(nn.Linear(2, h), nn.ReLU(), LinGN(h, h, act=False))
         self.lane_vec = nn.Sequential(nn.Linear(2, h), nn.ReLU(), LinGN(h, h, act=False))
         self.map_net = nn.ModuleList(LaneConv(h) for _ in range(arch.map_blocks))

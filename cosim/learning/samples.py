@@ -1,8 +1,9 @@
 """BehaviorNet's input: one scene at one anchor time, in the ego's frame (x ahead, y to the left).
 
 A sample holds every actor present at the anchor within ``radius`` of the ego (the ego first), each with its last
-``history_steps`` positions as displacements (dx, dy, mask) plus box size and type, and the lane nodes within the
-radius (graph.py) with their edges and meta, the traffic lights of that step included. Anchors fall every
+``history_steps`` positions as displacements (dx, dy, mask; with ``leaders`` also its leader's inverse gap and
+closing speed per step) plus box size and type, and the lane nodes within the radius (graph.py) with their edges
+and meta, the traffic lights of that step included. Anchors fall every
 ``anchor_every_s`` seconds once 2 s of past lie before them: from the first step where the scenario has a logged
 ``History``, else from t = 2 s (the log's first 2 s are history only).
 
@@ -15,11 +16,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from cosim.core.scenario import TL_GREEN, TL_RED, TL_YELLOW, Scenario
 from cosim.errors import CosimError
@@ -39,6 +42,12 @@ class SampleSettings:
     history_steps: int = 20
     anchor_every_s: float = 1.0
     node_spacing_m: float = 2.0
+    leaders: bool = False  # three more history channels per step: each actor's leader (see leader_channels)
+
+    def key(self) -> dict:
+        """The settings as the cache and the data hash read them: a field at its default that earlier samples did
+        not have is left out, so their keys (and the shipped checkpoints' data hashes) stay what they were."""
+        return {k: v for k, v in asdict(self).items() if not (k == "leaders" and not v)}
 
 
 @dataclass(frozen=True)
@@ -46,7 +55,8 @@ class Sample:
     """One scene at one anchor (A actors, the ego at index 0; N lane nodes; E edges), ego frame, float32.
 
     actor_hist: (A, H, 3) displacement of the box centre since the previous step (dx, dy) and its mask (1 where
-    both steps are valid), oldest first, the anchor last. actor_ctr: (A, 2) position at the anchor.
+    both steps are valid), oldest first, the anchor last; (A, H, 6) with ``leaders``: then the leader channels of
+    :func:`leader_channels`. actor_ctr: (A, 2) position at the anchor.
     actor_attr: (A, 2 + len(ACTOR_TYPES)) length, width (m) and the type one-hot.
     lane_ctr, lane_vec: (N, 2) node midpoints and segment vectors; lane_meta: (N, len(NODE_META)).
     lane_edges: (E, 3) int32 destination, source, relation (graph.RELATIONS).
@@ -76,7 +86,7 @@ _ARRAY_FIELDS = ("actor_hist", "actor_ctr", "actor_attr", "lane_ctr", "lane_vec"
 def build_sample(nodes: LaneNodes, settings: SampleSettings, ids: tuple[str, ...], types: tuple[str, ...],
                  size: np.ndarray, x: np.ndarray, y: np.ndarray, valid: np.ndarray, ego_yaw: float,
                  tl_states: dict[str, int] | None = None, scenario_id: str = "", city: str = "",
-                 time: float = 0.0) -> Sample:
+                 time: float = 0.0, yaw: np.ndarray | None = None) -> Sample:
     """A sample from the last H positions of every actor, the ego first.
 
     ids, types (A,), the ego's type "ego"; size (A, 2) length, width; x, y, valid (A, H) box centres, oldest first,
@@ -102,6 +112,10 @@ def build_sample(nodes: LaneNodes, settings: SampleSettings, ids: tuple[str, ...
     step_ok = ok[:, 1:] & ok[:, :-1]
     hist[:, 1:, :2] = np.where(step_ok[..., None], np.diff(pos, axis=1), 0.0)
     hist[:, 1:, 2] = step_ok
+    if settings.leaders:
+        if yaw is None:
+            raise CosimError("samples with leader channels need the actors' headings", scenario_id or None)
+        hist = np.concatenate([hist, leader_channels(x[keep], y[keep], yaw[keep], ok, size[keep, 0])], axis=2)
     type_index = {t: i for i, t in enumerate(ACTOR_TYPES)}
     attr = np.zeros((len(keep), 2 + len(ACTOR_TYPES)), dtype=np.float32)
     attr[:, :2] = size[keep]
@@ -121,6 +135,60 @@ def build_sample(nodes: LaneNodes, settings: SampleSettings, ids: tuple[str, ...
     return Sample(scenario_id, city, float(time), tuple(ids[i] for i in keep), hist,
                   to_ego(now[keep]).astype(np.float32), attr, to_ego(nodes.ctr[node_index]).astype(np.float32),
                   (nodes.vec[node_index] @ rotation).astype(np.float32), meta, edges.astype(np.int32))
+
+
+#: A leader is the nearest actor ahead whose centre lies within this of the follower's heading line.
+LEADER_HALF_WIDTH_M = 1.8
+LEADER_RANGE_M = 80.0
+
+
+def leader_channels(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, valid: np.ndarray,
+                    length: np.ndarray) -> np.ndarray:
+    """(A, H, 3) float32 per actor and step: 1 / gap to its leader (bumper to bumper, floored at 1 m), the closing
+    displacement since the previous step (its own minus the leader's, along its heading, m per step) and 1 where it
+    has a leader; zeros where it has none. x, y, yaw, valid (A, H); length (A,).
+
+    What IDM reads (gap and closing speed), which each actor's own displacements only imply through the A2A fusion
+    of the anchor's positions. The leader of an actor at a step is the nearest valid actor ahead (within
+    LEADER_RANGE_M) whose centre lies within LEADER_HALF_WIDTH_M of its heading line, heading the same way (within
+    60 degrees). Leaders are the sample's own actors (present at the anchor, within its radius), so a planner's
+    observation gives the log's sample."""
+    def by_step(a: np.ndarray, dtype) -> np.ndarray:  # (H, A): a step's actors side by side for the inner loop
+        return np.ascontiguousarray(a.T, dtype=dtype)
+
+    return _leaders(by_step(x, np.float64), by_step(y, np.float64), by_step(yaw, np.float64),
+                    by_step(valid, np.bool_), length.astype(np.float64), LEADER_HALF_WIDTH_M, LEADER_RANGE_M)
+
+
+@njit(cache=True)
+def _leaders(x, y, yaw, valid, length, half_width, reach):
+    """:func:`leader_channels` on (H, A) arrays, one follower and step at a time (the lowest index among equally
+    near leaders)."""
+    h_count, a_count = x.shape
+    out = np.zeros((a_count, h_count, 3), dtype=np.float32)
+    for t in range(h_count):
+        for i in range(a_count):
+            if not valid[t, i]:
+                continue
+            ux, uy = math.cos(yaw[t, i]), math.sin(yaw[t, i])
+            best, lead = np.inf, -1
+            for j in range(a_count):
+                dx, dy = x[t, j] - x[t, i], y[t, j] - y[t, i]
+                lon = dx * ux + dy * uy
+                if not 0.0 < lon < reach or abs(dy * ux - dx * uy) >= half_width or not valid[t, j] or j == i:
+                    continue
+                gap = lon - (length[i] + length[j]) / 2
+                if gap < best and math.cos(yaw[t, j] - yaw[t, i]) > 0.5:
+                    best, lead = gap, j
+            if lead < 0:
+                continue
+            out[i, t, 0] = 1.0 / max(best, 1.0)
+            out[i, t, 2] = 1.0
+            if t > 0 and valid[t - 1, i] and valid[t - 1, lead]:
+                own = (x[t, i] - x[t - 1, i]) * ux + (y[t, i] - y[t - 1, i]) * uy
+                theirs = (x[t, lead] - x[t - 1, lead]) * ux + (y[t, lead] - y[t - 1, lead]) * uy
+                out[i, t, 1] = own - theirs
+    return out
 
 
 def anchor_steps(scenario: Scenario, settings: SampleSettings) -> tuple[int, list[int]]:
@@ -154,7 +222,7 @@ def scenario_samples(scenario: Scenario, settings: SampleSettings = SampleSettin
     hist = scenario.history
     arrays = {name: np.concatenate([joined(name, ego, hist.ego if hist else None),
                                     joined(name, agents, hist.agents if hist else None)])
-              for name in ("x", "y", "valid")}
+              for name in ("x", "y", "yaw", "valid")}
     ids = ("ego", *agents.ids)
     types = ("ego", *agents.types)
     size = np.concatenate([np.stack([ego.length, ego.width], axis=1), np.stack([agents.length, agents.width], axis=1)])
@@ -167,7 +235,7 @@ def scenario_samples(scenario: Scenario, settings: SampleSettings = SampleSettin
               if lights is not None else None)
         out.append(build_sample(nodes, settings, ids, types, size, arrays["x"][:, window], arrays["y"][:, window],
                                 arrays["valid"][:, window], float(ego.yaw[0, step]), tl, scenario.id, scenario.city,
-                                round(step * scenario.dt, 6)))
+                                round(step * scenario.dt, 6), np.nan_to_num(arrays["yaw"][:, window])))
     return out
 
 
@@ -195,7 +263,7 @@ def _unpack(arrays, scenario_id: str, city: str) -> list[Sample]:
 def cache_key(folder: Path, settings: SampleSettings) -> str:
     from cosim.fileio import content_hash
 
-    text = json.dumps({"scenario": content_hash(folder), "settings": asdict(settings), "format": SAMPLE_FORMAT})
+    text = json.dumps({"scenario": content_hash(folder), "settings": settings.key(), "format": SAMPLE_FORMAT})
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 

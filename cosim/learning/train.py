@@ -95,7 +95,7 @@ def data_hash(folders: list[Path], label_files: list[Path], settings: SampleSett
     """What the model was trained on: every scenario folder's content, the label files' bytes, the settings."""
     from cosim.fileio import content_hash
 
-    digest = hashlib.sha256(json.dumps(asdict(settings), sort_keys=True).encode())
+    digest = hashlib.sha256(json.dumps(settings.key(), sort_keys=True).encode())
     for path in sorted(str(f) for f in folders):
         digest.update(content_hash(path).encode())
     for path in label_files:
@@ -260,6 +260,7 @@ def train(folders: list[Path], labels: Labels, out: Path, options: TrainOptions 
                              f"times counted from each log's start)")
     outputs = 5 if labels.space.head == "agent" else len(labels.space.names)
     arch = Architecture(head=labels.space.head, outputs=outputs, history_steps=settings.history_steps,
+                        leaders=settings.leaders,
                         **(architecture or {}))
     torch.manual_seed(options.seed)
     model = BehaviorNet(arch).to(options.device)

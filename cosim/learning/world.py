@@ -23,7 +23,7 @@ from cosim.core.scenario import Scenario
 from cosim.errors import CosimError
 from cosim.learning.graph import scene_nodes
 from cosim.learning.predict import predict_samples
-from cosim.learning.samples import build_sample
+from cosim.learning.samples import Sample, SampleSettings, build_sample
 from cosim.learning.source import loaded_model
 from cosim.planning.base import Observation
 from cosim.planning.worlds import WorldOptions, WorldParams
@@ -59,17 +59,7 @@ class NetWorld:
         return self._worlds
 
     def _predict(self, obs: Observation) -> list[tuple[float, WorldParams]]:
-        h = self.model.settings.history_steps
-        ego = np.full((h, 4), np.nan)
-        past = obs.ego_history[-h:]
-        ego[h - len(past):] = past
-        x = np.concatenate([ego[None, :, 0], obs.agent_history[:, -h:, 0]])
-        y = np.concatenate([ego[None, :, 1], obs.agent_history[:, -h:, 1]])
-        valid = np.concatenate([np.isfinite(ego[None, :, 0]), obs.agent_history_valid[:, -h:]])
-        size = np.concatenate([self.ego_size, obs.agent_sizes])
-        sample = build_sample(self.nodes, self.model.settings, ("ego", *obs.agent_ids), ("ego", *obs.agent_kinds),
-                              size, np.nan_to_num(x), np.nan_to_num(y), valid, float(obs.ego_history[-1, 2]),
-                              obs.traffic_lights, self.scenario_id, self.city, obs.time)
+        sample = observation_sample(obs, self.nodes, self.model.settings, self.ego_size, self.scenario_id, self.city)
         with _one_thread():
             record = predict_samples(self.model, [sample])[0]
         if self.name == "agent-net":
@@ -82,6 +72,24 @@ class NetWorld:
         weights = probs[top] / probs[top].sum()
         return [(float(w), WorldParams(self.model.space.params[k].astype(float))) for w, k in zip(weights, top,
                                                                                                   strict=True)]
+
+
+def observation_sample(obs: Observation, nodes, settings: SampleSettings, ego_size: np.ndarray, scenario_id: str,
+                       city: str) -> Sample:
+    """The sample of what a planner sees now (ego_size (1, 2): its length and width): on a log at an anchor, the
+    log's own sample there (tested)."""
+    h = settings.history_steps
+    ego = np.full((h, 4), np.nan)
+    past = obs.ego_history[-h:]
+    ego[h - len(past):] = past
+    x = np.concatenate([ego[None, :, 0], obs.agent_history[:, -h:, 0]])
+    y = np.concatenate([ego[None, :, 1], obs.agent_history[:, -h:, 1]])
+    yaw = np.concatenate([ego[None, :, 2], obs.agent_history[:, -h:, 2]])
+    valid = np.concatenate([np.isfinite(ego[None, :, 0]), obs.agent_history_valid[:, -h:]])
+    size = np.concatenate([ego_size, obs.agent_sizes])
+    return build_sample(nodes, settings, ("ego", *obs.agent_ids), ("ego", *obs.agent_kinds), size, np.nan_to_num(x),
+                        np.nan_to_num(y), valid, float(obs.ego_history[-1, 2]), obs.traffic_lights, scenario_id, city,
+                        obs.time, np.nan_to_num(yaw))
 
 
 @contextmanager
