@@ -41,7 +41,8 @@ SHIPPED_EPOCHS = {"city": 20, "log": 25, "agent": 12}
 
 def city(work: Path, epochs: int) -> None:
     data = work / "cities-train-3000"  # more logs with fewer anchors each: 0.415 per log on 600 fresh logs, 0.390
-    # from 1,500 logs (README: 6,000 logs gave 0.44-0.45, a gain that does not resolve on those 600; 12,000 0.37)
+    # from 1,500 logs (README: 6,000 logs gave 0.44-0.45, a gain that does not resolve on those 600; 12,000 0.37);
+    # with the leader channels 0.682
     if not (data / "ground_truth.json").exists():
         run([PYTHON, "tools/make_synthetic_cities.py", "--out", data, "--logs-per-layout", "120", "--seed", "3"])
     fits = work / "cities-train-city.json"  # the city fit of a 300-log set (seed 1): the label space's parameters
@@ -50,7 +51,7 @@ def city(work: Path, epochs: int) -> None:
         run([PYTHON, "tools/make_synthetic_cities.py", "--out", small, "--logs-per-layout", "12", "--seed", "1"])
         run(cosim("fit", small, "--level", "city", "--out", fits, "--workers", "2"))
     run(cosim("train", data, "--head", "city", "--fits", fits, "--out", CHECKPOINTS / "city", "--epochs", epochs,
-              "--train-every-s", "8", "--quiet"))
+              "--train-every-s", "8", "--leaders", "--quiet"))
     record_test(CHECKPOINTS / "city", ROOT / "scenarios" / "synthetic-cities", epochs)
 
 
