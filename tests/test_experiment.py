@@ -32,6 +32,7 @@ k_sweep_heads = true
 [quick.behaviornet]
 train = true
 epochs = 1
+leaders = true
 hold_out = ["LAS"]
 [quick.closed_loop]
 setups = ["pdm-closed", "pdm-closed-lc", "city-oracle", "log-oracle-cluster", "log-net"]
@@ -201,6 +202,7 @@ def test_example_config_parses_in_both_sizes(tmp_path):
      "k_sweep_heads = true trains a log head per K"),
     (f'bogus = 1\n[data]\nscenarios = ["{STYLES}"]', "unknown keys bogus"),
     (f'[data]\nscenarios = ["{STYLES}"]\nbogus = 1', "unknown keys in [data]: bogus"),
+    (f'[data]\nscenarios = ["{STYLES}"]\n[behaviornet]\nleaders = "yes"', "[behaviornet] leaders must be true"),
     ('[data\n', "corrupt experiment config"),
 ])
 def test_bad_configs_get_a_one_line_error_naming_the_file(tmp_path, text, message):
@@ -212,6 +214,15 @@ def test_bad_configs_get_a_one_line_error_naming_the_file(tmp_path, text, messag
     assert message in proc.stderr and str(path) in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_the_heads_an_experiment_trains_read_the_leader_channels_it_asks_for(experiment):
+    _, out, _ = experiment
+    docs = [json.loads(path.read_text()) for path in sorted((out / "models").glob("*/model.json"))]
+    assert len(docs) >= 3  # city, log, log-without-LAS (and the K sweep's)
+    for doc in docs:
+        assert doc["samples"]["leaders"] and doc["architecture"]["leaders"]
+        assert doc["training"]["command"].endswith("--leaders")
 
 
 def test_quick_without_quick_tables_is_refused(tmp_path):

@@ -317,6 +317,7 @@ def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], cluster
     """Step 4: (model directories by name: city, log, log-without-<CITY> and, for the K sweep, log-k<K>; notes on
     training logs left out)."""
     from cosim.learning.labels import read_labels
+    from cosim.learning.samples import SampleSettings
     from cosim.learning.train import TrainOptions, train
 
     if not plan.models.train:
@@ -329,6 +330,7 @@ def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], cluster
                          "that have 2 s of history)", plan.path)
     options = TrainOptions(epochs=plan.models.epochs, lr=plan.models.lr, batch=plan.models.batch, seed=plan.seed,
                            train_every_s=plan.models.train_every_s)
+    settings = SampleSettings(leaders=plan.models.leaders)
     jobs = [("city", "city", fits["city"], None, None), ("log", "log", fits["log"], clusters[f"k{plan.k}"], None)]
     jobs += [(f"log-without-{c}", "log", fits["log"], clusters[f"k{plan.k}-without-{c}"], c) for c in held_out]
     if plan.k_sweep_heads:  # the K sweep's log heads (K = plan.k is the log head itself)
@@ -346,11 +348,12 @@ def _train(plan: ExperimentPlan, logs: list[Log], fits: dict[str, Path], cluster
             command = (f"cosim train <{len(folders)} training logs> --head {head} --fits {shlex.quote(str(fit_file))}"
                        + (f" --clusters {shlex.quote(str(cluster_file))}" if cluster_file else "")
                        + f" --epochs {options.epochs} --lr {options.lr} --batch {options.batch} --seed {options.seed}"
-                       + f" --train-every-s {options.train_every_s}")
-            train(folders, labels, path, options, hold_out_city=None, label_files=files, command=command,
-                  progress=progress, report_epochs=False)
+                       + f" --train-every-s {options.train_every_s}" + (" --leaders" if settings.leaders else ""))
+            train(folders, labels, path, options, settings=settings, hold_out_city=None, label_files=files,
+                  command=command, progress=progress, report_epochs=False)
 
-        key = {"logs": log_digests(members), "files": [content_hash(f) for f in files], "options": asdict(options)}
+        key = {"logs": log_digests(members), "files": [content_hash(f) for f in files], "options": asdict(options),
+               **({"samples": settings.key()} if settings.leaders else {})}  # earlier runs' keys stay as they were
         models[name] = str(cached_step(out / "models" / name, key, make))
     return models, notes
 

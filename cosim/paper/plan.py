@@ -65,6 +65,7 @@ epochs = 10                    # the paper's 10 (lr: LaneGCN's 1e-3, see cosim t
 lr = 1e-3
 batch = 32
 train_every_s = 4.0
+leaders = false                # true: the leader channels (cosim train --leaders), as shipped:city has them
 hold_out = ["BOS", "LAS", "PIT", "SIN"]   # one log head per held-out city (Table V): the paper's four; or "all"
 
 [closed_loop]
@@ -163,6 +164,7 @@ class ModelPlan:
     batch: int = 32
     train_every_s: float = 4.0
     hold_out: tuple[str, ...] = ("all",)
+    leaders: bool = False  # the heads trained here read the leader channels (cosim train --leaders)
 
 
 @dataclass(frozen=True)
@@ -298,7 +300,7 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
                                             "test_logs_per_city"}), path)
     clusters = _table(doc, "clusters", path, {"k", "k_sweep", "k_sweep_heads", "assign"})
     nets = _table(doc, "behaviornet", path, {"train", "city", "log", "epochs", "lr", "batch", "train_every_s",
-                                             "hold_out"})
+                                             "hold_out", "leaders"})
     loop = _table(doc, "closed_loop", path, {"setups", "modes", "seeds", "timeout_s"})
     verdicts = _table(doc, "verdicts", path, {"margin", "resamples"})
     k = _number(clusters, "k", 16, path, int, 2, "[clusters] k")
@@ -306,9 +308,10 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
     if not isinstance(sweep, list) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 2
                                               for v in sweep):
         raise CosimError("[clusters] k_sweep must be a list of integers >= 2", path)
-    train = nets.get("train", True)
-    if not isinstance(train, bool):
-        raise CosimError("[behaviornet] train must be true or false", path)
+    train, leaders = nets.get("train", True), nets.get("leaders", False)
+    for name, value in (("train", train), ("leaders", leaders)):
+        if not isinstance(value, bool):
+            raise CosimError(f"[behaviornet] {name} must be true or false", path)
     sweep_heads = clusters.get("k_sweep_heads", False)
     if not isinstance(sweep_heads, bool):
         raise CosimError("[clusters] k_sweep_heads must be true or false", path)
@@ -324,7 +327,7 @@ def load_plan(path: str | Path, quick: bool = False) -> ExperimentPlan:
                        _number(nets, "lr", 1e-3, path, float, 1e-9, "[behaviornet] lr"),
                        _number(nets, "batch", 32, path, int, 1, "[behaviornet] batch"),
                        _number(nets, "train_every_s", 4.0, path, float, 1.0, "[behaviornet] train_every_s"),
-                       _names(nets, "hold_out", ("all",), path))
+                       _names(nets, "hold_out", ("all",), path), leaders)
     seeds = loop.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool)
                                                            for s in seeds):
