@@ -87,6 +87,7 @@ def cmd_train(args) -> int:
                              f"{getattr(args, name)}")
     from cosim.learning.batch import Radii
     from cosim.learning.labels import read_labels
+    from cosim.learning.samples import SampleSettings
     from cosim.learning.train import TrainOptions, train
     from cosim.scenario import find_scenarios
 
@@ -100,11 +101,9 @@ def cmd_train(args) -> int:
                     "radii": Radii(a2a=args.a2a_radius)}
     command = "cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
     files = tuple(f for f in (args.fits, args.clusters) if f is not None)
-    from cosim.learning.samples import SampleSettings
-
     doc = train(folders, labels, args.out, options, architecture, SampleSettings(leaders=args.leaders),
-                hold_out_city=args.hold_out_city,
-                label_files=files, command=command, progress=not args.quiet, report_epochs=True)
+                hold_out_city=args.hold_out_city, label_files=files, command=command, progress=not args.quiet,
+                report_epochs=True)
     val = doc["metrics"]["val"]
     shown = (f"val top-1 {val['top1']:.3f} per anchor, {val['log_top1']:.3f} per log" if "top1" in val
              else f"val MAE {val.get('mae')}")

@@ -91,7 +91,8 @@ def build_sample(nodes: LaneNodes, settings: SampleSettings, ids: tuple[str, ...
 
     ids, types (A,), the ego's type "ego"; size (A, 2) length, width; x, y, valid (A, H) box centres, oldest first,
     the anchor last (the ego must be valid there); ego_yaw: the ego's heading at the anchor (rad); tl_states: lane
-    id -> TL_* code at the anchor. Actors absent at the anchor or beyond the radius are left out.
+    id -> TL_* code at the anchor; yaw (A, H): every actor's heading (rad), which the leader channels need. Actors
+    absent at the anchor or beyond the radius are left out.
     """
     if not valid[0, -1]:
         raise CosimError("the ego is not valid at the anchor of a sample", scenario_id or None)
