@@ -223,7 +223,7 @@ def scenario_samples(scenario: Scenario, settings: SampleSettings = SampleSettin
     hist = scenario.history
     arrays = {name: np.concatenate([joined(name, ego, hist.ego if hist else None),
                                     joined(name, agents, hist.agents if hist else None)])
-              for name in ("x", "y", "yaw", "valid")}
+              for name in ("x", "y", "valid", *(("yaw",) if settings.leaders else ()))}
     ids = ("ego", *agents.ids)
     types = ("ego", *agents.types)
     size = np.concatenate([np.stack([ego.length, ego.width], axis=1), np.stack([agents.length, agents.width], axis=1)])
@@ -236,7 +236,8 @@ def scenario_samples(scenario: Scenario, settings: SampleSettings = SampleSettin
               if lights is not None else None)
         out.append(build_sample(nodes, settings, ids, types, size, arrays["x"][:, window], arrays["y"][:, window],
                                 arrays["valid"][:, window], float(ego.yaw[0, step]), tl, scenario.id, scenario.city,
-                                round(step * scenario.dt, 6), np.nan_to_num(arrays["yaw"][:, window])))
+                                round(step * scenario.dt, 6),
+                                np.nan_to_num(arrays["yaw"][:, window]) if settings.leaders else None))
     return out
 
 

@@ -84,12 +84,12 @@ def observation_sample(obs: Observation, nodes, settings: SampleSettings, ego_si
     ego[h - len(past):] = past
     x = np.concatenate([ego[None, :, 0], obs.agent_history[:, -h:, 0]])
     y = np.concatenate([ego[None, :, 1], obs.agent_history[:, -h:, 1]])
-    yaw = np.concatenate([ego[None, :, 2], obs.agent_history[:, -h:, 2]])
+    yaw = np.concatenate([ego[None, :, 2], obs.agent_history[:, -h:, 2]]) if settings.leaders else None
     valid = np.concatenate([np.isfinite(ego[None, :, 0]), obs.agent_history_valid[:, -h:]])
     size = np.concatenate([ego_size, obs.agent_sizes])
     return build_sample(nodes, settings, ("ego", *obs.agent_ids), ("ego", *obs.agent_kinds), size, np.nan_to_num(x),
                         np.nan_to_num(y), valid, float(obs.ego_history[-1, 2]), obs.traffic_lights, scenario_id, city,
-                        obs.time, np.nan_to_num(yaw))
+                        obs.time, None if yaw is None else np.nan_to_num(yaw))
 
 
 @contextmanager
